@@ -1,0 +1,78 @@
+"""Input distributions of a study and their chaospy counterparts.
+
+An input is described by a plain mapping, as stored in the study group's
+attributes (``attrs["inputs"]``)::
+
+    {"name": "C", "distribution": "lognormal", "mean": 1.1, "std": 0.165}
+    {"name": "bff", "distribution": "normal", "mean": 6.6, "std": 0.99}
+    {"name": "x1", "distribution": "uniform", "lower": -3.14, "upper": 3.14}
+
+The mean and std of a log-normal input are those of the variable itself;
+the parameters of its logarithm follow from
+``s^2 = ln(1 + (std/mean)^2)``, ``m = ln(mean) - s^2 / 2``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["DISTRIBUTIONS", "lognormal_parameters", "make_distribution", "make_joint", "to_inputs"]
+
+DISTRIBUTIONS = ("normal", "lognormal", "uniform")
+
+
+def lognormal_parameters(mean: float, std: float) -> tuple[float, float]:
+    """(mu, sigma) of ln X for a log-normal X with the given mean and std.
+
+    >>> mu, s = lognormal_parameters(10.0, 1.5)
+    >>> round(math.exp(mu + s**2 / 2), 12)
+    10.0
+    """
+    s2 = math.log1p((std / mean) ** 2)
+    return math.log(mean) - 0.5 * s2, math.sqrt(s2)
+
+
+def make_distribution(spec: Mapping):
+    """The chaospy distribution of one input mapping."""
+    import chaospy
+
+    kind = spec["distribution"]
+    if kind == "normal":
+        return chaospy.Normal(float(spec["mean"]), float(spec["std"]))
+    if kind == "lognormal":
+        mu, s = lognormal_parameters(float(spec["mean"]), float(spec["std"]))
+        return chaospy.LogNormal(mu, s)
+    if kind == "uniform":
+        return chaospy.Uniform(float(spec["lower"]), float(spec["upper"]))
+    raise ValueError(f"unknown distribution {kind!r}; allowed: {', '.join(DISTRIBUTIONS)}")
+
+
+def make_joint(inputs: Sequence[Mapping]):
+    """The joint (independent) chaospy distribution of a list of input mappings."""
+    import chaospy
+
+    return chaospy.J(*[make_distribution(s) for s in inputs])
+
+
+def to_inputs(unit: np.ndarray, inputs: Sequence[Mapping]) -> np.ndarray:
+    """Map points of the unit cube, shape (n, d), to input values (n, d) by inverse CDFs."""
+    from scipy import stats
+
+    unit = np.asarray(unit, dtype=float)
+    out = np.empty_like(unit)
+    for j, spec in enumerate(inputs):
+        u = unit[:, j]
+        kind = spec["distribution"]
+        if kind == "normal":
+            out[:, j] = stats.norm.ppf(u, loc=spec["mean"], scale=spec["std"])
+        elif kind == "lognormal":
+            mu, s = lognormal_parameters(float(spec["mean"]), float(spec["std"]))
+            out[:, j] = stats.lognorm.ppf(u, s, scale=math.exp(mu))
+        elif kind == "uniform":
+            out[:, j] = spec["lower"] + u * (spec["upper"] - spec["lower"])
+        else:
+            raise ValueError(f"unknown distribution {kind!r}; allowed: {', '.join(DISTRIBUTIONS)}")
+    return out
