@@ -55,8 +55,8 @@ def p1_mass(points: np.ndarray, cells: np.ndarray) -> sp.csr_matrix:
 
     >>> import numpy as np
     >>> pts = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
-    >>> float(p1_mass(pts, np.array([[0, 1, 2, 3]])).sum())  # = volume 1/6
-    0.16666666666666666
+    >>> round(float(p1_mass(pts, np.array([[0, 1, 2, 3]])).sum()), 12)  # = volume 1/6
+    0.166666666667
     """
     _, vol = p1_gradients(points, cells)
     ref = (np.ones((4, 4)) + np.eye(4)) / 20.0
