@@ -1,0 +1,210 @@
+"""The problem file of one forward solve (``lvuq solve PROBLEM.toml``, SPEC 4.6).
+
+:func:`load_problem_file` validates the file (unknown keys, negative
+stiffness, bad component index, unknown element, missing mesh, ... each a
+one-line :class:`~lvuq.errors.ProblemFileError`), :func:`solve_problem` runs
+it and returns the JSON summary.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lvuq.errors import ProblemFileError
+from lvuq.tomlcheck import check_keys, get_list, get_number, get_table, load_toml
+
+__all__ = ["ProblemSpec", "load_problem_file", "solve_problem", "solve_problem_file"]
+
+log = logging.getLogger(__name__)
+
+ELEMENTS = ("P1", "P2")
+MATERIAL_KEYS = ("C", "K", "bff", "bxx", "bfx")
+LDRB_KEYS = ("alpha_endo", "alpha_epi", "beta_endo", "beta_epi")
+TOP_KEYS = ("mesh", "element", "material", "fibers", "dirichlet", "pressure", "robin", "solver", "output")
+SOLVER_KEYS = ("load_steps", "max_iterations", "rtol", "atol", "careful", "initial_guess")
+OUTPUT_KEYS = ("probes", "vtu", "qoi")
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    """A validated problem file; paths are resolved against the file's folder."""
+
+    path: Path
+    mesh: Path
+    element: str
+    material: dict
+    fibers: dict
+    dirichlet: list = field(default_factory=list)   # (boundary, components, value)
+    pressure: list = field(default_factory=list)    # (boundary, value)
+    robin: list = field(default_factory=list)       # (boundary, stiffness)
+    solver: dict = field(default_factory=dict)
+    probes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    vtu: Path | None = None
+    qoi: bool | None = None
+
+
+def load_problem_file(path: Path) -> ProblemSpec:
+    """Read and validate a problem file (SPEC 4.6)."""
+    path = Path(path)
+    E = ProblemFileError
+    doc = load_toml(path, E)
+    check_keys(doc, TOP_KEYS, "", path, E)
+    base = path.parent
+
+    if "mesh" not in doc:
+        raise E(f"{path}: missing key 'mesh' (path of the mesh file, relative to the problem file)")
+    if not isinstance(doc["mesh"], str):
+        raise E(f"{path}: key 'mesh' must be a path string, got {doc['mesh']!r}")
+    mesh = (base / doc["mesh"]).resolve()
+    if not mesh.is_file():
+        raise E(f"{path}: key 'mesh': file not found: {doc['mesh']!r} (looked at {mesh})")
+
+    element = doc.get("element", "P1")
+    if element not in ELEMENTS:
+        raise E(f"{path}: key 'element' = {element!r} is unknown; allowed: {', '.join(ELEMENTS)}")
+
+    mat = get_table(doc, "material", "", path, E)
+    check_keys(mat, MATERIAL_KEYS, "material", path, E)
+    material = {k: float(get_number(mat, k, "material", path, E, positive=True)) for k in MATERIAL_KEYS}
+
+    fibers = _fibers(get_table(doc, "fibers", "", path, E), base, path)
+
+    dirichlet = []
+    for i, bc in enumerate(get_list(doc, "dirichlet", "", path, E)):
+        where = f"dirichlet[{i}]"
+        _table(bc, where, path)
+        check_keys(bc, ("boundary", "components", "value"), where, path, E)
+        comps = bc.get("components", [0, 1, 2])
+        if not isinstance(comps, list) or not comps or any(
+                isinstance(c, bool) or not isinstance(c, int) or c not in (0, 1, 2) for c in comps):
+            raise E(f"{path}: key '{where}.components' = {comps!r}: components are a list of 0, 1, 2 (x, y, z)")
+        value = bc.get("value", 0.0)
+        if isinstance(value, list):
+            if len(value) != len(comps) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+                raise E(f"{path}: key '{where}.value' = {value!r}: one number per component")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise E(f"{path}: key '{where}.value' = {value!r}: a number or a list of numbers")
+        dirichlet.append((_boundary(bc, where, path), tuple(comps), value))
+
+    pressure = []
+    for i, bc in enumerate(get_list(doc, "pressure", "", path, E)):
+        where = f"pressure[{i}]"
+        _table(bc, where, path)
+        check_keys(bc, ("boundary", "value"), where, path, E)
+        pressure.append((_boundary(bc, where, path), float(get_number(bc, "value", where, path, E))))
+
+    robin = []
+    for i, bc in enumerate(get_list(doc, "robin", "", path, E)):
+        where = f"robin[{i}]"
+        _table(bc, where, path)
+        check_keys(bc, ("boundary", "stiffness"), where, path, E)
+        robin.append((_boundary(bc, where, path),
+                      float(get_number(bc, "stiffness", where, path, E, nonnegative=True))))
+
+    sol = get_table(doc, "solver", "", path, E)
+    check_keys(sol, SOLVER_KEYS, "solver", path, E)
+    solver: dict[str, Any] = {}
+    if "load_steps" in sol:
+        solver["load_steps"] = int(get_number(sol, "load_steps", "solver", path, E, integer=True, minimum=1))
+    if "max_iterations" in sol:
+        solver["max_iterations"] = int(get_number(sol, "max_iterations", "solver", path, E, integer=True, minimum=1))
+    for key in ("rtol", "atol"):
+        if key in sol:
+            solver[key] = float(get_number(sol, key, "solver", path, E, positive=True))
+    if "careful" in sol:
+        if not isinstance(sol["careful"], bool):
+            raise E(f"{path}: key 'solver.careful' must be true or false, got {sol['careful']!r}")
+        solver["careful"] = sol["careful"]
+    if "initial_guess" in sol:
+        guess = (base / str(sol["initial_guess"])).resolve()
+        if not guess.is_file():
+            raise E(f"{path}: key 'solver.initial_guess': file not found: {sol['initial_guess']!r}")
+        solver["initial_guess"] = guess
+
+    out = get_table(doc, "output", "", path, E)
+    check_keys(out, OUTPUT_KEYS, "output", path, E)
+    probes = out.get("probes", [])
+    try:
+        probes_arr = np.asarray(probes, dtype=float).reshape(-1, 3) if len(probes) else np.zeros((0, 3))
+        if probes and any(len(p) != 3 for p in probes):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise E(f"{path}: key 'output.probes' = {probes!r}: a list of [x, y, z] points") from None
+    vtu = out.get("vtu")
+    if vtu is not None and not isinstance(vtu, str):
+        raise E(f"{path}: key 'output.vtu' must be a path string, got {vtu!r}")
+    qoi = out.get("qoi")
+    if qoi is not None and not isinstance(qoi, bool):
+        raise E(f"{path}: key 'output.qoi' must be true or false, got {qoi!r}")
+
+    return ProblemSpec(path=path, mesh=mesh, element=element, material=material, fibers=fibers,
+                       dirichlet=dirichlet, pressure=pressure, robin=robin, solver=solver,
+                       probes=probes_arr, vtu=(base / vtu).resolve() if vtu else None, qoi=qoi)
+
+
+def _table(bc, where: str, path: Path) -> None:
+    if not isinstance(bc, dict):
+        raise ProblemFileError(f"{path}: '{where}' must be a table, got {bc!r}")
+
+
+def _boundary(bc: dict, where: str, path: Path) -> str:
+    name = bc.get("boundary")
+    if not isinstance(name, str) or not name:
+        raise ProblemFileError(f"{path}: key '{where}.boundary' must be a physical name of the mesh, got {name!r}")
+    return name
+
+
+def _fibers(fib: dict, base: Path, path: Path) -> dict:
+    E = ProblemFileError
+    check_keys(fib, ("constant", "ldrb", "file"), "fibers", path, E)
+    if len(fib) > 1:
+        raise E(f"{path}: table 'fibers' takes one of constant, ldrb, file; got {', '.join(fib)}")
+    if not fib:
+        return {"constant": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]}}
+    if "constant" in fib:
+        c = fib["constant"]
+        if not isinstance(c, dict):
+            raise E(f"{path}: key 'fibers.constant' must be a table {{f = [..], s = [..], n = [..]}}, got {c!r}")
+        check_keys(c, ("f", "s", "n"), "fibers.constant", path, E)
+        for k in ("f", "s", "n"):
+            v = c.get(k)
+            if v is None:
+                raise E(f"{path}: missing key 'fibers.constant.{k}'")
+            if not isinstance(v, list) or len(v) != 3 or any(
+                    isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+                raise E(f"{path}: key 'fibers.constant.{k}' = {v!r}: a vector of three numbers")
+        return {"constant": {k: [float(x) for x in c[k]] for k in ("f", "s", "n")}}
+    if "ldrb" in fib:
+        c = fib["ldrb"]
+        if not isinstance(c, dict):
+            raise E(f"{path}: key 'fibers.ldrb' must be a table of angles, got {c!r}")
+        check_keys(c, LDRB_KEYS, "fibers.ldrb", path, E)
+        defaults = {"alpha_endo": 50.0, "alpha_epi": -40.0, "beta_endo": -65.0, "beta_epi": 25.0}
+        angles = {k: float(get_number(c, k, "fibers.ldrb", path, E, default=defaults[k])) for k in LDRB_KEYS}
+        for k, v in angles.items():
+            if abs(v) > 90:
+                raise E(f"{path}: key 'fibers.ldrb.{k}' = {v!r}: angles are degrees in [-90, 90]")
+        return {"ldrb": angles}
+    f = fib["file"]
+    if not isinstance(f, str):
+        raise E(f"{path}: key 'fibers.file' must be a path string, got {f!r}")
+    fpath = (base / f).resolve()
+    if not fpath.is_file():
+        raise E(f"{path}: key 'fibers.file': file not found: {f!r}")
+    return {"file": fpath}
+
+
+def solve_problem_file(path: Path) -> dict:
+    """Load, validate and solve a problem file; returns the JSON summary."""
+    return solve_problem(load_problem_file(path))
+
+
+def solve_problem(spec: ProblemSpec) -> dict:
+    """Run one forward solve and return the JSON summary (SPEC 4.6)."""
+    raise NotImplementedError  # wired once the mechanics API lands
