@@ -157,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--tol", type=float, default=None, help="pivoted-Cholesky relative residual tolerance")
     k.add_argument("--vtu", default=None, help="write sample fiber fields to this VTU")
     k.add_argument("--png", default=None, help="write a picture of sample epicardial fibers")
+    k.add_argument("--png-lengths", type=float, nargs="+", default=None, metavar="L",
+                   help="correlation lengths (cm) side by side in --png (default: --length)")
     k.add_argument("--samples", type=int, default=3, help="number of sample fields for --vtu/--png")
     k.add_argument("--seed", type=int, default=0)
     k.set_defaults(func=_cmd_kl)

@@ -1,19 +1,44 @@
-"""Tetrahedral meshes with named facet and vertex groups.
+"""Tetrahedral meshes with named facet and vertex groups, and their I/O.
 
-The :class:`Mesh` container is what every other layer uses. Reading and
-writing (meshio, gmsh physical names) live in this module too.
+The :class:`Mesh` container is what every other layer uses. :func:`read_mesh`
+reads any tetrahedral mesh meshio reads (named groups from gmsh physical
+names, meshio cell sets and point sets), checks it (no tetrahedra, degenerate
+or inverted cells, facets that are not boundary faces are errors) and derives
+the LV groups ENDORING, EPIRING, ENDOPT, EPIPT when the file does not name
+them. :func:`write_mesh` writes gmsh 2.2 (with physical names; round-trips
+through :func:`read_mesh`) or VTU (for viewing).
 """
 
 from __future__ import annotations
 
 import difflib
-from dataclasses import dataclass, field
+import logging
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from lvuq.errors import MeshError
 
-__all__ = ["Mesh"]
+__all__ = [
+    "Mesh",
+    "read_mesh",
+    "read_meshio",
+    "write_mesh",
+    "check_cells",
+    "checked_mesh",
+    "orient_facets",
+    "signed_volumes",
+    "boundary_faces",
+    "facet_plane",
+    "derive_lv_groups",
+    "DEGENERATE_RTOL",
+]
+
+log = logging.getLogger(__name__)
+
+#: A cell whose |volume| is below this fraction of the mean |volume| is degenerate.
+DEGENERATE_RTOL = 1e-8
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,7 +53,9 @@ class Mesh:
         Tetrahedra as vertex indices, shape (n_cells, 4), positively oriented
         (``det[x1-x0, x2-x0, x3-x0] > 0``).
     facets
-        Named facet groups: name -> (k, 3) vertex indices of boundary triangles.
+        Named facet groups: name -> (k, 3) vertex indices of boundary triangles
+        (:func:`read_mesh` orients them with the normal pointing out of the
+        domain, right-hand rule).
     vertex_groups
         Named vertex groups: name -> (k,) vertex indices.
     source
@@ -67,3 +94,298 @@ def _unknown(source: str, kind: str, name: str, known: dict) -> str:
     hint = difflib.get_close_matches(name, names, n=1)
     did_you_mean = f" (did you mean {hint[0]!r}?)" if hint else ""
     return f"{source}: unknown {kind} {name!r}{did_you_mean}; known: {', '.join(names) or 'none'}"
+
+
+# ------------------------------------------------------------------ checks
+# Faces of a positively oriented tet (a0, a1, a2, a3), each with its normal
+# pointing out of the cell: the face opposite vertex i is row i.
+_OUTWARD_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+
+
+def signed_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Signed tetrahedron volumes ``det[x1-x0, x2-x0, x3-x0] / 6``, shape (m,), cm^3."""
+    x = points[cells]
+    d = x[:, 1:] - x[:, :1]
+    return np.einsum("ci,ci->c", d[:, 0], np.cross(d[:, 1], d[:, 2])) / 6.0
+
+
+def check_cells(points: np.ndarray, cells: np.ndarray, source: str = "<memory>") -> np.ndarray:
+    """Raise :class:`MeshError` for degenerate or inverted tetrahedra.
+
+    A cell is degenerate when ``|V| <= DEGENERATE_RTOL * mean |V|`` and
+    inverted when ``V < 0``. Returns the signed volumes, shape (m,), cm^3.
+    """
+    vol = signed_volumes(points, cells)
+    scale = float(np.mean(np.abs(vol))) if vol.size else 0.0
+    bad = np.flatnonzero(np.abs(vol) <= DEGENERATE_RTOL * scale)
+    if bad.size:
+        raise MeshError(
+            f"{source}: {bad.size} degenerate cells (|volume| <= {DEGENERATE_RTOL:g} x mean "
+            f"{scale:.3g} cm^3); first: cell {bad[0]} with vertices {cells[bad[0]].tolist()}, "
+            f"volume {vol[bad[0]]:.3g}")
+    bad = np.flatnonzero(vol < 0)
+    if bad.size:
+        raise MeshError(
+            f"{source}: {bad.size} inverted cells (negative orientation "
+            f"det[x1-x0, x2-x0, x3-x0] < 0); first: cell {bad[0]} with vertices "
+            f"{cells[bad[0]].tolist()}, volume {vol[bad[0]]:.3g}; all cells must be positively oriented")
+    return vol
+
+
+def _face_keys(tris: np.ndarray, n: int) -> np.ndarray:
+    s = np.sort(tris, axis=1).astype(np.int64)
+    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+
+
+def boundary_faces(cells: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boundary triangles of a tet mesh, oriented outward.
+
+    Returns
+    -------
+    faces : (k, 3) int array, outward normal by the right-hand rule (cells
+        positively oriented)
+    keys : (k,) sorted int64 keys of the faces' vertex sets (for lookups)
+    """
+    if n_vertices >= 2**21:
+        raise MeshError(f"meshes with {n_vertices} >= 2^21 vertices are not supported")
+    faces = cells[:, _OUTWARD_FACES].reshape(-1, 3)
+    keys = _face_keys(faces, n_vertices)
+    uniq, first, counts = np.unique(keys, return_index=True, return_counts=True)
+    once = counts == 1
+    return faces[first[once]], uniq[once]
+
+
+def orient_facets(facets: dict[str, np.ndarray], cells: np.ndarray, n: int,
+                  source: str = "<memory>") -> dict[str, np.ndarray]:
+    """Check that facets are boundary faces of ``cells``; return them oriented outward.
+
+    Raises :class:`MeshError` naming the group, the count and the first
+    triangle that is not a boundary face.
+    """
+    if not facets:
+        return {}
+    bfaces, bkeys = boundary_faces(cells, n)
+    out = {}
+    for name, tris in facets.items():
+        keys = _face_keys(tris, n)
+        pos = np.clip(np.searchsorted(bkeys, keys), 0, max(len(bkeys) - 1, 0))
+        bad = np.flatnonzero(bkeys[pos] != keys) if len(bkeys) else np.arange(len(tris))
+        if bad.size:
+            raise MeshError(
+                f"{source}: facet group {name!r}: {bad.size} of {len(tris)} triangles are not "
+                f"boundary faces of the tetrahedra; first: triangle {bad[0]} with vertices "
+                f"{tris[bad[0]].tolist()}")
+        out[name] = bfaces[pos]
+    return out
+
+
+# -------------------------------------------------------------- LV groups
+def facet_plane(points: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted centroid and mean unit normal of a set of triangles.
+
+    Exact for a planar facet group (e.g. the LV base). Returns (centroid (3,),
+    normal (3,)); the normal follows the triangles' orientation.
+    """
+    x = points[tris]
+    cr = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])  # 2 * area * normal
+    area2 = np.linalg.norm(cr, axis=1)
+    total = cr.sum(axis=0)
+    norm = np.linalg.norm(total)
+    if norm == 0.0 or area2.sum() == 0.0:
+        raise MeshError("facet group with zero area: cannot define its plane")
+    centroid = (x.mean(axis=1) * area2[:, None]).sum(axis=0) / area2.sum()
+    return centroid, total / norm
+
+
+def derive_lv_groups(mesh: Mesh) -> Mesh:
+    """Add the LV vertex groups the mesh does not name yet.
+
+    ENDORING / EPIRING: vertices of ENDO (EPI) facets that are also vertices of
+    BASE facets. ENDOPT / EPIPT: the ENDO (EPI) vertex farthest from the base
+    plane (the plane of the BASE facets). Needs facet groups BASE, ENDO, EPI;
+    returns the mesh unchanged when one is missing.
+    """
+    if not all(k in mesh.facets for k in ("BASE", "ENDO", "EPI")):
+        return mesh
+    groups = dict(mesh.vertex_groups)
+    base_vertices = np.unique(mesh.facets["BASE"])
+    x0, normal = facet_plane(mesh.points, mesh.facets["BASE"])
+    for surf, ring, apex in (("ENDO", "ENDORING", "ENDOPT"), ("EPI", "EPIRING", "EPIPT")):
+        verts = np.unique(mesh.facets[surf])
+        if ring not in groups:
+            groups[ring] = np.intersect1d(verts, base_vertices)
+            if groups[ring].size == 0:
+                raise MeshError(f"{mesh.source}: {surf} and BASE share no vertex: cannot derive {ring}")
+        if apex not in groups:
+            dist = np.abs((mesh.points[verts] - x0) @ normal)
+            groups[apex] = verts[[int(np.argmax(dist))]]
+    return replace(mesh, vertex_groups=groups)
+
+
+# --------------------------------------------------------------------- I/O
+def read_mesh(path: str | Path) -> Mesh:
+    """Read a tetrahedral mesh with named groups (any format meshio reads).
+
+    Facet groups come from triangle cells tagged with gmsh physical groups
+    (``field_data`` names; unnamed tags are named by their number) and from
+    meshio cell sets of triangle blocks; vertex groups from "vertex" cells
+    with physical names and from meshio point sets. Points not used by any
+    tetrahedron are dropped (vertices renumbered). Facets are returned
+    oriented outward. LV groups are derived by :func:`derive_lv_groups`.
+
+    Raises
+    ------
+    MeshError
+        Missing or unreadable file, no tetrahedra, degenerate or inverted
+        cells, facets that are not boundary faces of the tetrahedra.
+    """
+    path = Path(path)
+    source = str(path)
+    m = read_meshio(path, "mesh")
+
+    tets = [b.data[:, :4] for b in m.cells if b.type in ("tetra", "tetra10")]
+    if not tets:
+        kinds = sorted({b.type for b in m.cells}) or ["none"]
+        raise MeshError(f"{source}: 0 tetrahedra (cell types found: {', '.join(kinds)})")
+    cells = np.concatenate(tets).astype(np.int64)
+    facets, vgroups = _named_groups(m)
+
+    points = np.asarray(m.points, dtype=float)
+    if points.shape[1] != 3:
+        raise MeshError(f"{source}: points have {points.shape[1]} coordinates, 3 needed")
+    used = np.unique(cells)
+    if used.size < points.shape[0]:  # compact: drop points not in any tet
+        new = np.full(points.shape[0], -1, dtype=np.int64)
+        new[used] = np.arange(used.size)
+        for name, tris in facets.items():
+            if np.any(new[tris] < 0):
+                raise MeshError(f"{source}: facet group {name!r} uses points that are in no tetrahedron")
+            facets[name] = new[tris]
+        for name, v in vgroups.items():
+            vgroups[name] = new[v][new[v] >= 0]
+        points, cells = points[used], new[cells]
+
+    return checked_mesh(points, cells, facets, vgroups, source)
+
+
+def checked_mesh(points: np.ndarray, cells: np.ndarray, facets: dict[str, np.ndarray] | None = None,
+                 vertex_groups: dict[str, np.ndarray] | None = None, source: str = "<memory>") -> Mesh:
+    """A :class:`Mesh` from arrays, checked as :func:`read_mesh` checks a file.
+
+    Raises :class:`MeshError` for degenerate or inverted cells and for facets
+    that are not boundary faces; orients the facets outward and derives the
+    LV groups (:func:`derive_lv_groups`).
+    """
+    points = np.asarray(points, dtype=float)
+    cells = np.asarray(cells, dtype=np.int64)
+    if cells.size == 0:
+        raise MeshError(f"{source}: 0 tetrahedra")
+    check_cells(points, cells, source)
+    facets = orient_facets({k: np.asarray(v, dtype=np.int64) for k, v in (facets or {}).items()},
+                            cells, points.shape[0], source)
+    vgroups = {k: np.asarray(v, dtype=np.int64) for k, v in (vertex_groups or {}).items()}
+    mesh = Mesh(points=points, cells=cells, facets=facets, vertex_groups=vgroups, source=source)
+    return derive_lv_groups(mesh)
+
+
+def read_meshio(path: str | Path, what: str = "mesh"):
+    """``meshio.read`` with one-line :class:`MeshError` messages and a quiet stdout.
+
+    meshio prints the errors of the formats it tries on stdout (``.msh`` is
+    tried as ANSYS first) and exits when none works; here ``.msh`` is read as
+    gmsh, and what meshio prints goes into the error message instead.
+    """
+    import contextlib
+    import io
+
+    import meshio  # lazily: meshio is slow to import
+
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: no such {what} file")
+    printed = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+            return meshio.read(path, file_format="gmsh" if path.suffix == ".msh" else None)
+    except (Exception, SystemExit) as exc:  # meshio raises many types, and exits on unreadable files
+        said = "" if isinstance(exc, SystemExit) else str(exc)
+        msg = " ".join(f"{printed.getvalue()} {said}".replace("Error:", "").split()) or type(exc).__name__
+        raise MeshError(f"{path}: cannot read {what}: {msg}") from exc
+
+
+def _named_groups(m) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Facet and vertex groups of a meshio mesh (physical names, cell/point sets)."""
+    names = {}  # (dim, tag) -> name
+    for name, value in (m.field_data or {}).items():
+        value = np.atleast_1d(value)
+        if value.size >= 2:
+            names[(int(value[1]), int(value[0]))] = name
+    facet_parts: dict[str, list] = {}
+    vertex_parts: dict[str, list] = {}
+    phys = m.cell_data.get("gmsh:physical")
+    for i, block in enumerate(m.cells):
+        dim = {"triangle": 2, "vertex": 0}.get(block.type)
+        if dim is None or phys is None:
+            continue
+        tags = np.asarray(phys[i]).astype(np.int64)
+        target = facet_parts if dim == 2 else vertex_parts
+        for tag in np.unique(tags):
+            name = names.get((dim, int(tag)), str(int(tag)))
+            target.setdefault(name, []).append(block.data[tags == tag])
+    for name, per_block in (m.cell_sets or {}).items():
+        if name.startswith("gmsh:") or name in facet_parts:
+            continue
+        for block, idx in zip(m.cells, per_block):
+            if block.type == "triangle" and idx is not None and len(idx):
+                facet_parts.setdefault(name, []).append(block.data[np.asarray(idx)])
+    for name, idx in (m.point_sets or {}).items():
+        if name not in vertex_parts:
+            vertex_parts[name] = [np.asarray(idx)]
+    facets = {k: np.concatenate(v).astype(np.int64).reshape(-1, 3) for k, v in facet_parts.items()}
+    vgroups = {k: np.unique(np.concatenate(v).astype(np.int64).ravel()) for k, v in vertex_parts.items()}
+    return facets, vgroups
+
+
+def write_mesh(mesh: Mesh, path: str | Path) -> None:
+    """Write a mesh as gmsh 2.2 ASCII (``.msh``) or VTU (``.vtu``).
+
+    ``.msh`` keeps every group as a gmsh physical group with its name
+    (facets: triangles, dim 2; vertex groups: points, dim 0; the cells: the
+    volume "DOMAIN"), so :func:`read_mesh` returns the same points, cells and
+    groups. ``.vtu`` is for viewing: cell data ``facet_group`` (0 on tets,
+    i + 1 on the triangles of the i-th facet group, sorted by name) and one
+    0/1 point-data array per vertex group.
+    """
+    import meshio
+
+    path = Path(path)
+    fnames, vnames = sorted(mesh.facets), sorted(mesh.vertex_groups)
+    if path.suffix == ".msh":
+        groups = [("triangle", name, mesh.facets[name], 2) for name in fnames]
+        groups += [("vertex", name, np.reshape(mesh.vertex_groups[name], (-1, 1)), 0) for name in vnames]
+        vol_name = "DOMAIN"
+        while vol_name in mesh.facets or vol_name in mesh.vertex_groups:
+            vol_name += "_"
+        groups.append(("tetra", vol_name, mesh.cells, 3))
+        cells, phys, field_data = [], [], {}
+        for tag, (kind, name, data, dim) in enumerate(groups, start=1):
+            cells.append((kind, np.asarray(data)))
+            phys.append(np.full(len(data), tag, dtype=np.int32))
+            field_data[name] = np.array([tag, dim])
+        out = meshio.Mesh(mesh.points, cells, field_data=field_data,
+                          cell_data={"gmsh:physical": phys, "gmsh:geometrical": phys})
+        meshio.write(path, out, file_format="gmsh22", binary=False)
+    elif path.suffix == ".vtu":
+        cells = [("tetra", mesh.cells)] + [("triangle", mesh.facets[k]) for k in fnames]
+        group = [np.zeros(mesh.n_cells, dtype=np.int32)] + [
+            np.full(len(mesh.facets[k]), i + 1, dtype=np.int32) for i, k in enumerate(fnames)]
+        point_data = {}
+        for k in vnames:
+            mask = np.zeros(mesh.n_vertices, dtype=np.int32)
+            mask[mesh.vertex_groups[k]] = 1
+            point_data[k] = mask
+        meshio.write(path, meshio.Mesh(mesh.points, cells, point_data=point_data,
+                                       cell_data={"facet_group": group}))
+    else:
+        raise MeshError(f"{path}: unknown mesh file suffix {path.suffix!r}; allowed: .msh, .vtu")
+    log.info("wrote %s (%d vertices, %d cells)", path, mesh.n_vertices, mesh.n_cells)

@@ -1,1 +1,6 @@
-"""lvuq.fibers"""
+"""lvuq.fibers: fiber fields (LDRB rule, constant fields, files)."""
+
+from lvuq.fibers.fields import FiberField, constant_field, orthonormal_frames, read_field, write_field_vtu
+from lvuq.fibers.ldrb import ldrb
+
+__all__ = ["FiberField", "constant_field", "orthonormal_frames", "read_field", "write_field_vtu", "ldrb"]

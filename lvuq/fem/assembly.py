@@ -1,0 +1,189 @@
+"""Vector-valued function spaces and sparse assembly, vectorised over cells.
+
+A :class:`Space` holds everything about the discretisation that does not
+change during a solve (node numbering, physical gradients at quadrature
+points, integration weights). A :class:`Pattern` holds the CSR sparsity of
+the vector-valued problem: the COO pattern is built once and every later
+matrix is filled through a precomputed index map with :func:`numpy.bincount`,
+so Newton iterations reuse the structure.
+
+Degrees of freedom are interleaved: dof ``3 * node + component``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from lvuq.errors import MeshError
+from lvuq.fem.elements import Element, element, p2_dofmap
+from lvuq.fem.mesh import Mesh
+from lvuq.fem.quadrature import QuadratureRule, tet_rule
+
+__all__ = ["Space", "Pattern", "assemble_vector", "cell_jacobians"]
+
+
+def cell_jacobians(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Affine map of each cell: Jacobian (m, 3, 3) (columns x_i - x_0) and its determinant (m,)."""
+    x = points[cells]
+    jac = np.swapaxes(x[:, 1:4] - x[:, :1], 1, 2)
+    return jac, np.linalg.det(jac)
+
+
+class Space:
+    """Continuous vector Lagrange space (P1 or P2) on a tetrahedral mesh.
+
+    Parameters
+    ----------
+    mesh
+        The mesh (affine cells).
+    element_name
+        ``"P1"`` or ``"P2"``.
+    quadrature_degree
+        Degree of the cell rule; default 1 for P1 (gradients are constant;
+        fibers enter at the centroid) and 2 for P2.
+
+    Attributes
+    ----------
+    cell_nodes : (m, nb) int array, global node numbers (vertices first)
+    node_points : (n_nodes, 3) array, node coordinates in cm
+    edges : (n_edges, 2) int array (P2 only; empty for P1)
+    rule : QuadratureRule
+    values : (q, nb) array, shape functions at the quadrature points
+    grads : (m, q, nb, 3) array, physical gradients (1/cm)
+    dx : (m, q) array, quadrature weights times |det J| (cm^3)
+    cell_dofs : (m, 3 nb) int array, dof ``3 node + comp`` at local ``3 a + comp``
+    """
+
+    def __init__(self, mesh: Mesh, element_name: str = "P1", quadrature_degree: int | None = None):
+        self.mesh = mesh
+        self.element: Element = element(element_name)
+        nv = mesh.n_vertices
+        if self.element.degree == 1:
+            self.cell_nodes = np.asarray(mesh.cells, dtype=np.int64)
+            self.edges = np.zeros((0, 2), dtype=np.int64)
+            self.node_points = np.asarray(mesh.points, dtype=float)
+        else:
+            self.cell_nodes, self.edges = p2_dofmap(np.asarray(mesh.cells), nv)
+            mid = 0.5 * (mesh.points[self.edges[:, 0]] + mesh.points[self.edges[:, 1]])
+            self.node_points = np.vstack([mesh.points, mid])
+        degree = quadrature_degree if quadrature_degree is not None else self.element.degree
+        self.rule: QuadratureRule = tet_rule(degree)
+        jac, det = cell_jacobians(mesh.points, mesh.cells)
+        if np.any(det <= 0.0):
+            bad = int(np.argmin(det))
+            raise MeshError(f"{mesh.source}: cell {bad} has non-positive volume {det[bad] / 6:.3e}; cells must be positively oriented")
+        self.inv_jac = np.linalg.inv(jac)
+        self.det_jac = det
+        self.values = self.element.values(self.rule.points)
+        ref = self.element.gradients(self.rule.points)  # (q, nb, 3)
+        self.grads = np.einsum("qnr,crd->cqnd", ref, self.inv_jac, optimize=True)
+        self.dx = det[:, None] * self.rule.weights[None, :]
+        nb = self.element.n_nodes
+        self.cell_dofs = (3 * self.cell_nodes[:, :, None] + np.arange(3)).reshape(-1, 3 * nb)
+        self._pattern: Pattern | None = None
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.node_points.shape[0])
+
+    @property
+    def n_dofs(self) -> int:
+        return 3 * self.n_nodes
+
+    @property
+    def pattern(self) -> "Pattern":
+        """The CSR pattern of the cell couplings (built on first use)."""
+        if self._pattern is None:
+            self._pattern = Pattern(self.cell_dofs, self.n_dofs)
+        return self._pattern
+
+    def facet_nodes(self, triangles: np.ndarray) -> np.ndarray:
+        """Global nodes on boundary triangles (vertices, and edge nodes for P2), unique (k,)."""
+        tri = np.asarray(triangles, dtype=np.int64)
+        nodes = [np.unique(tri)]
+        if self.element.degree == 2:
+            nv = self.mesh.n_vertices
+            pairs = np.sort(tri[:, [[0, 1], [1, 2], [0, 2]]].reshape(-1, 2), axis=1)
+            key = pairs[:, 0] * nv + pairs[:, 1]
+            ekey = self.edges[:, 0] * nv + self.edges[:, 1]
+            pos = np.searchsorted(ekey, key)
+            nodes.append(nv + np.unique(pos))
+        return np.concatenate(nodes)
+
+    def interpolate_p1(self, field: np.ndarray) -> np.ndarray:
+        """A P1 vertex field (n_vertices, k) at the quadrature points -> (m, q, k)."""
+        p1 = element("P1").values(self.rule.points)  # (q, 4)
+        return np.einsum("qa,cak->cqk", p1, field[self.mesh.cells], optimize=True)
+
+    def vertex_values(self, u: np.ndarray) -> np.ndarray:
+        """Nodal vector field (n_dofs,) -> values at the mesh vertices (n_vertices, 3)."""
+        return np.asarray(u).reshape(-1, 3)[: self.mesh.n_vertices]
+
+
+class Pattern:
+    """CSR sparsity of local matrices scattered by ``cell_dofs``, built once.
+
+    Parameters
+    ----------
+    cell_dofs : (m, d) int array
+    n : number of global dofs
+    """
+
+    def __init__(self, cell_dofs: np.ndarray, n: int):
+        d = cell_dofs.shape[1]
+        rows = np.repeat(cell_dofs, d, axis=1).ravel().astype(np.int64)
+        cols = np.tile(cell_dofs, (1, d)).ravel().astype(np.int64)
+        keys = rows * n + cols
+        self.keys, self.map = np.unique(keys, return_inverse=True)
+        self.map = self.map.astype(np.intp)
+        self.n = n
+        self.nnz = int(self.keys.size)
+        self.indices = (self.keys % n).astype(np.int32)
+        counts = np.bincount(self.keys // n, minlength=n)
+        self.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        self._sub: dict = {}
+
+    def locate(self, local_dofs: np.ndarray) -> np.ndarray:
+        """Positions in the CSR data of the entries of local matrices on ``local_dofs`` (k, d')."""
+        d = local_dofs.shape[1]
+        rows = np.repeat(local_dofs, d, axis=1).ravel().astype(np.int64)
+        cols = np.tile(local_dofs, (1, d)).ravel().astype(np.int64)
+        pos = np.searchsorted(self.keys, rows * self.n + cols)
+        if np.any(self.keys[np.minimum(pos, self.nnz - 1)] != rows * self.n + cols):
+            raise ValueError("local dofs couple entries outside the pattern")
+        return pos.astype(np.intp)
+
+    def data(self, local: np.ndarray, extra: list[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
+        """CSR data from cell local matrices (m, d, d) plus (positions, values) pairs."""
+        if extra:
+            idx = np.concatenate([self.map] + [p for p, _ in extra])
+            w = np.concatenate([local.ravel()] + [v.ravel() for _, v in extra])
+            return np.bincount(idx, weights=w, minlength=self.nnz)
+        return np.bincount(self.map, weights=local.ravel(), minlength=self.nnz)
+
+    def matrix(self, data: np.ndarray) -> sp.csr_matrix:
+        """The full (n, n) CSR matrix with ``data``."""
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+    def restricted(self, data: np.ndarray, free: np.ndarray) -> sp.csr_matrix:
+        """The block on the ``free`` dofs (sorted int array), structure cached per ``free``."""
+        key = (free.size, hash(free.tobytes()))
+        if key not in self._sub:
+            new = np.full(self.n, -1, dtype=np.int64)
+            new[free] = np.arange(free.size)
+            rows = np.repeat(np.arange(self.n), np.diff(self.indptr))
+            keep = (new[rows] >= 0) & (new[self.indices] >= 0)
+            take = np.flatnonzero(keep)
+            r, c = new[rows[take]], new[self.indices[take]]
+            counts = np.bincount(r, minlength=free.size)
+            indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+            self._sub = {key: (take, c.astype(np.int32), indptr)}
+        take, indices, indptr = self._sub[key]
+        m = free.size
+        return sp.csr_matrix((data[take], indices, indptr), shape=(m, m))
+
+
+def assemble_vector(cell_dofs: np.ndarray, local: np.ndarray, n: int) -> np.ndarray:
+    """Sum local vectors (m, d) into a global vector (n,)."""
+    return np.bincount(cell_dofs.ravel(), weights=local.ravel(), minlength=n)

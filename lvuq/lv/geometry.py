@@ -1,0 +1,332 @@
+"""The idealised LV: two truncated prolate ellipsoids and a deterministic tet mesher.
+
+Geometry. Endocardium and epicardium are prolate spheroids with a common
+centre on the long axis (z), cut by the flat base plane z = 0; the apex points
+to negative z. With the centre at z = -h (h > 0: the base plane lies h above
+the equator),
+
+    (x^2 + y^2) / r^2 + (z + h)^2 / l^2 = 1,     z <= 0,
+
+with (r, l) = (r_endo, l_endo) and (r_epi, l_epi). The four unknown semi-axes
+solve the four reference QoIs of SPEC 1.4 (cavity volume 170 cm^3, apex
+lengthening l_epi - l_endo = 1.11 cm, base wall thickness 0.699 cm, wall volume
+126 cm^3); the fifth parameter, the truncation height h, is chosen: h = 2.0 cm,
+a quarter of the endocardial long semi-axis, close to the proportions of the
+Land et al. 2015 benchmark ellipsoid (5 mm of 17 mm). This gives
+r_endo = 2.7070, l_endo = 8.1376, r_epi = 3.4035, l_epi = 9.2476 cm
+(endocardial aspect ratio 3.0; see :func:`lv_shape`).
+
+Mesher. A disk in a flat map (apex at the centre, base ring at the rim) is
+triangulated ring by ring: ring k sits at meridional arc-length fraction
+k / n_rings, carries a number of points proportional to its circumference
+(staggered by half a spacing on odd rings) and neighbouring rings are joined
+by a strip triangulation walking both rings in angle. There is no pole
+singularity: the apex is a single vertex with a fan. The disk is mapped to the
+endocardium and the epicardium (same arc-length fractions and angles), and
+the wall between them is filled by straight-line interpolation in L layers.
+Each prism (triangle x layer) is split into 3 tetrahedra by the global vertex
+index rule (every quad face is cut by the diagonal through its lowest-index
+vertex), so neighbouring prisms agree and the mesh is conforming.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from lvuq.errors import InputError
+from lvuq.fem.mesh import Mesh, checked_mesh, read_mesh, write_mesh
+
+__all__ = [
+    "SPEC_QOIS",
+    "RESOLUTIONS",
+    "LVShape",
+    "lv_shape",
+    "lv_mesh",
+    "generate_shipped_meshes",
+    "mesh_info",
+]
+
+log = logging.getLogger(__name__)
+
+#: Reference (unloaded) QoIs of the original patient geometry, SPEC 1.4 (cm^3, cm).
+SPEC_QOIS = {"cavity_volume": 170.0, "apex_lengthening": 1.11, "wall_thickness": 0.699, "wall_volume": 126.0}
+
+#: Named resolutions: (target number of vertices, number of cell layers through the wall).
+RESOLUTIONS = {"coarse": (1200, 2), "medium": (4600, 2), "fine": (20000, 3)}
+
+#: The chosen free parameter: height of the base plane above the common equator, cm.
+TRUNCATION_HEIGHT = 2.0
+
+
+@dataclass(frozen=True)
+class LVShape:
+    """Semi-axes (cm) of the two spheroids and the truncation height h (cm).
+
+    The common centre is at z = -h, the base plane at z = 0.
+    """
+
+    r_endo: float
+    l_endo: float
+    r_epi: float
+    l_epi: float
+    h: float
+
+    def base_radius(self, surface: str) -> float:
+        """Radius of the base ring (cm) of ``surface`` = "endo" or "epi"."""
+        r, l = (self.r_endo, self.l_endo) if surface == "endo" else (self.r_epi, self.l_epi)
+        return r * np.sqrt(1.0 - (self.h / l) ** 2)
+
+    def exact_qois(self) -> dict[str, float]:
+        """The four reference QoIs of the smooth shape (cm^3, cm)."""
+        cav = _cap_volume(self.r_endo, self.l_endo, self.h)
+        return {
+            "cavity_volume": cav,
+            "apex_lengthening": self.l_epi - self.l_endo,
+            "wall_thickness": float(self.base_radius("epi") - self.base_radius("endo")),
+            "wall_volume": _cap_volume(self.r_epi, self.l_epi, self.h) - cav,
+        }
+
+
+def _cap_volume(r: float, l: float, h: float) -> float:
+    """Volume of the spheroid part below the plane h above its centre, cm^3."""
+    return float(np.pi * r * r * ((h + l) - (h**3 + l**3) / (3.0 * l * l)))
+
+
+@lru_cache(maxsize=None)
+def lv_shape(h: float = TRUNCATION_HEIGHT) -> LVShape:
+    """Solve the semi-axes so that the exact QoIs equal :data:`SPEC_QOIS`.
+
+    >>> s = lv_shape()
+    >>> [round(v, 4) for v in (s.r_endo, s.l_endo, s.r_epi, s.l_epi, s.h)]
+    [2.707, 8.1376, 3.4035, 9.2476, 2.0]
+    """
+    from scipy.optimize import fsolve
+
+    q = SPEC_QOIS
+
+    def residual(x):
+        shape = LVShape(*x, h)
+        got = shape.exact_qois()
+        return [got[k] - q[k] for k in ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")]
+
+    x, info, ier, msg = fsolve(residual, [2.7, 8.1, 3.4, 9.2], xtol=1e-13, full_output=True)
+    if ier != 1 or np.max(np.abs(residual(x))) > 1e-9:
+        raise InputError(f"truncation height h={h}: no idealised LV matches the SPEC QoIs ({msg})")
+    return LVShape(*map(float, x), h)
+
+
+# ----------------------------------------------------------------- surfaces
+def _meridian(r: float, l: float, h: float):
+    """Map arc-length fraction (0 apex, 1 base) to the spheroid angle v."""
+    vb = np.arccos(-h / l)
+    v = np.linspace(0.0, vb, 4001)
+    ds = np.sqrt((r * np.cos(v)) ** 2 + (l * np.sin(v)) ** 2)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (ds[1:] + ds[:-1]) * np.diff(v))])
+    return s[-1], lambda rho: np.interp(rho * s[-1], s, v)
+
+
+def _surface_points(shape: LVShape, surface: str, rho: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    r, l = (shape.r_endo, shape.l_endo) if surface == "endo" else (shape.r_epi, shape.l_epi)
+    _, v_of = _meridian(r, l, shape.h)
+    v = v_of(rho)
+    p = np.column_stack([r * np.sin(v) * np.cos(theta), r * np.sin(v) * np.sin(theta),
+                         -shape.h - l * np.cos(v)])
+    p[rho >= 1.0, 2] = 0.0  # the base ring lies exactly in the base plane
+    return p
+
+
+def _ring_counts(shape: LVShape, spacing: float) -> np.ndarray:
+    """Points per ring (ring 0 = apex) for a target point spacing (cm)."""
+    rm, lm = 0.5 * (shape.r_endo + shape.r_epi), 0.5 * (shape.l_endo + shape.l_epi)
+    length, v_of = _meridian(rm, lm, shape.h)
+    n_rings = max(2, int(round(length / (spacing * np.sqrt(3.0) / 2.0))))
+    radius = rm * np.sin(v_of(np.arange(n_rings + 1) / n_rings))
+    counts = np.maximum(6, np.round(2.0 * np.pi * radius / spacing)).astype(int)
+    counts[0] = 1
+    return counts
+
+
+def _disk(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ring triangulation of the unit disk: (rho (N,), theta (N,), tris (T, 3))."""
+    n_rings = len(counts) - 1
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    rho = np.repeat(np.arange(n_rings + 1) / n_rings, counts)
+    theta = np.concatenate([2.0 * np.pi * (np.arange(n) + 0.5 * (k % 2)) / n for k, n in enumerate(counts)])
+    theta[0] = 0.0
+    tris = [[0, 1 + j, 1 + (j + 1) % counts[1]] for j in range(counts[1])]  # apex fan
+    for k in range(1, n_rings):
+        tris += _strip(theta, starts[k], counts[k], starts[k + 1], counts[k + 1])
+    tris = np.array(tris, dtype=np.int64)
+    xy = np.column_stack([rho * np.cos(theta), rho * np.sin(theta)])
+    d1, d2 = xy[tris[:, 1]] - xy[tris[:, 0]], xy[tris[:, 2]] - xy[tris[:, 0]]
+    flip = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] < 0
+    tris[flip] = tris[flip][:, [0, 2, 1]]
+    return rho, theta, tris
+
+
+def _strip(theta, a0: int, na: int, b0: int, nb: int) -> list[list[int]]:
+    """Triangles joining ring A (na points from index a0) to ring B, walking in angle."""
+    ta, tb = theta[a0:a0 + na], theta[b0:b0 + nb]
+
+    def ang_a(i):
+        return ta[i % na] + 2.0 * np.pi * (i // na)
+
+    def ang_b(j):
+        return tb[j % nb] + 2.0 * np.pi * (j // nb)
+
+    i, j = 0, int(np.searchsorted(tb, ta[0], side="right")) - 1  # B point at or before A_0
+    j_end = j + nb
+    tris = []
+    while i < na or j < j_end:
+        if i < na and (j == j_end or ang_a(i + 1) <= ang_b(j + 1)):
+            tris.append([a0 + i % na, a0 + (i + 1) % na, b0 + j % nb])
+            i += 1
+        else:
+            tris.append([a0 + i % na, b0 + j % nb, b0 + (j + 1) % nb])
+            j += 1
+    return tris
+
+
+def _spacing_for(shape: LVShape, n_surface: int) -> float:
+    """Point spacing (cm) whose ring disk has about ``n_surface`` points (bisection)."""
+    lo, hi = 1e-3, 5.0
+    for _ in range(60):
+        mid = np.sqrt(lo * hi)
+        if _ring_counts(shape, mid).sum() > n_surface:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+# -------------------------------------------------------------------- mesh
+def _extrude(rho, theta, tris, shape: LVShape, layers: int):
+    n = rho.size
+    endo = _surface_points(shape, "endo", rho, theta)
+    epi = _surface_points(shape, "epi", rho, theta)
+    t = (np.arange(layers + 1) / layers)[:, None, None]
+    points = ((1.0 - t) * endo[None] + t * epi[None]).reshape(-1, 3)
+    a, b, c = np.sort(tris, axis=1).T  # a < b < c: diagonals a0-b1, a0-c1, b0-c1
+    cells = []
+    for j in range(layers):
+        lo, up = j * n, (j + 1) * n
+        cells += [np.column_stack([a + lo, b + lo, c + lo, c + up]),
+                  np.column_stack([a + lo, b + lo, b + up, c + up]),
+                  np.column_stack([a + lo, a + up, b + up, c + up])]
+    cells = np.concatenate(cells)
+    rim = np.flatnonzero(rho >= 1.0)
+    e0, e1 = rim, np.roll(rim, -1)
+    p, q = np.minimum(e0, e1), np.maximum(e0, e1)
+    base = []
+    for j in range(layers):
+        lo, up = j * n, (j + 1) * n
+        base += [np.column_stack([p + lo, q + lo, q + up]), np.column_stack([p + lo, q + up, p + up])]
+    facets = {"ENDO": tris, "EPI": tris + layers * n, "BASE": np.concatenate(base)}
+    groups = {"ENDOPT": np.array([0]), "EPIPT": np.array([layers * n]),
+              "ENDORING": rim, "EPIRING": rim + layers * n}
+    return points, cells, facets, groups
+
+
+def _orient_positive(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    x = points[cells]
+    d = x[:, 1:] - x[:, :1]
+    neg = np.einsum("ci,ci->c", d[:, 0], np.cross(d[:, 1], d[:, 2])) < 0
+    cells = cells.copy()
+    cells[neg] = cells[neg][:, [0, 2, 1, 3]]
+    return cells
+
+
+def lv_mesh(resolution: str | None = None, *, n_vertices: int | None = None,
+            layers: int | None = None) -> Mesh:
+    """Tetrahedral mesh of the idealised LV (see the module docstring).
+
+    Parameters
+    ----------
+    resolution
+        One of :data:`RESOLUTIONS` ("coarse", "medium", "fine").
+    n_vertices
+        Instead of a resolution: a target vertex count (met within a few %).
+    layers
+        Cell layers through the wall; default: the preset's, or for
+        ``n_vertices`` the number that makes cells about as thick as wide
+        (at least 2).
+
+    Returns
+    -------
+    Mesh with facet groups BASE, ENDO, EPI (outward) and vertex groups ENDOPT,
+    EPIPT, ENDORING, EPIRING; positively oriented cells, cm.
+    """
+    if (resolution is None) == (n_vertices is None):
+        raise InputError("lv_mesh: give exactly one of resolution or n_vertices")
+    shape = lv_shape()
+    if resolution is not None:
+        if resolution not in RESOLUTIONS:
+            raise InputError(f"unknown mesh resolution {resolution!r}; known: {', '.join(RESOLUTIONS)}")
+        n_vertices, preset_layers = RESOLUTIONS[resolution]
+        layers = layers or preset_layers
+    if n_vertices < 100:
+        raise InputError(f"lv_mesh: n_vertices={n_vertices} is too small; at least 100")
+    if layers is None:  # cells about as thick as wide
+        thickness = shape.exact_qois()["wall_volume"] / 176.0  # mean thickness: volume / mid-wall area
+        layers = 2
+        for _ in range(8):
+            spacing = _spacing_for(shape, n_vertices // (layers + 1))
+            layers = max(2, int(round(thickness / spacing)))
+    spacing = _spacing_for(shape, n_vertices // (layers + 1))
+    rho, theta, tris = _disk(_ring_counts(shape, spacing))
+    points, cells, facets, groups = _extrude(rho, theta, tris, shape, layers)
+    name = resolution or f"n{n_vertices}"
+    log.info("LV mesh %s: spacing %.3f cm, %d layers, %d vertices", name, spacing, layers, len(points))
+    return checked_mesh(points, _orient_positive(points, cells), facets, groups, source=f"<lv-{name}>")
+
+
+def generate_shipped_meshes(out_dir: Path, resolutions: list[str] | None = None) -> dict:
+    """Write ``lv-<resolution>.msh`` for each resolution (default: all) into ``out_dir``.
+
+    Returns a mapping resolution -> {path, n_vertices, n_cells, bytes, qoi,
+    deviation} (deviation: relative to :data:`SPEC_QOIS`).
+    """
+    out_dir = Path(out_dir)
+    for res in resolutions or []:
+        if res not in RESOLUTIONS:
+            raise InputError(f"unknown mesh resolution {res!r}; known: {', '.join(RESOLUTIONS)}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for res in resolutions or list(RESOLUTIONS):
+        mesh = lv_mesh(res)
+        path = out_dir / f"lv-{res}.msh"
+        write_mesh(mesh, path)
+        info = _qoi_info(mesh)
+        written[res] = {"path": str(path), "n_vertices": mesh.n_vertices, "n_cells": mesh.n_cells,
+                        "bytes": path.stat().st_size, **info}
+    written["shape"] = asdict(lv_shape())
+    return written
+
+
+def _qoi_info(mesh: Mesh) -> dict:
+    from lvuq.lv.qoi import LVGeometry, lv_qois
+
+    q = lv_qois(LVGeometry.from_mesh(mesh), mesh.points)
+    return {"qoi": q, "deviation": {k: (q[k] - v) / v for k, v in SPEC_QOIS.items()}}
+
+
+def mesh_info(path: Path) -> dict:
+    """Vertex and cell counts, groups and reference QoIs of a mesh file.
+
+    QoIs (and their relative deviation from :data:`SPEC_QOIS`) only when the
+    mesh has the LV facet groups BASE, ENDO, EPI.
+    """
+    mesh = read_mesh(path)
+    info = {
+        "path": str(path), "n_vertices": mesh.n_vertices, "n_cells": mesh.n_cells,
+        "facet_groups": {k: int(len(v)) for k, v in sorted(mesh.facets.items())},
+        "vertex_groups": {k: int(len(v)) for k, v in sorted(mesh.vertex_groups.items())},
+    }
+    if all(k in mesh.facets for k in ("BASE", "ENDO", "EPI")):
+        info.update(_qoi_info(mesh))
+    return info

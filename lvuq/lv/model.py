@@ -1,0 +1,212 @@
+"""The LV forward model: Model A parameters (+ fiber perturbation) -> QoIs.
+
+One :class:`LVForwardMap` per mesh and element holds everything that does
+not change between samples: the mesh, its LV geometry (long axis, rings,
+apex points), the finite-element space (sparsity pattern, shape-function
+gradients) and a linear solver whose factorisation is reused from sample to
+sample. :meth:`LVForwardMap.solve` builds the fibers (LDRB with the sample's
+angles, optionally rotated by a random-field perturbation), the Guccione
+material and the boundary conditions of SPEC 1.2, solves, and returns the
+QoIs of SPEC 1.6 at the loaded state.
+
+Boundary conditions (SPEC 1.2): a follower pressure ``pressure`` (kPa) on
+ENDO; on BASE a Robin spring ``base_spring`` (kPa/cm) on the full
+displacement and the long-axis component clamped. The long axis must be the
+z axis of the mesh (as in the bundled meshes) for the clamp; other meshes are
+refused with a clear message.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from lvuq.errors import InputError, MeshError
+
+__all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "model_a_means"]
+
+log = logging.getLogger(__name__)
+
+#: The nine Model A inputs (SPEC 2.1): name -> (unit, distribution, mean, std).
+MODEL_A: dict[str, tuple[str, str, float, float]] = {
+    "bff": ("-", "normal", 6.6, 0.99),
+    "bxx": ("-", "normal", 4.0, 0.6),
+    "bfx": ("-", "normal", 2.6, 0.39),
+    "K": ("kPa", "lognormal", 10.0, 1.5),
+    "C": ("kPa", "lognormal", 1.1, 0.165),
+    "alpha_endo": ("degree", "normal", 50.0, 7.5),
+    "alpha_epi": ("degree", "normal", -40.0, 6.0),
+    "beta_endo": ("degree", "normal", -65.0, 9.75),
+    "beta_epi": ("degree", "normal", 25.0, 3.75),
+}
+LV_INPUTS: tuple[str, ...] = tuple(MODEL_A)
+LV_QOIS: tuple[str, ...] = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
+MATERIAL_INPUTS = ("C", "K", "bff", "bxx", "bfx")
+ANGLE_INPUTS = ("alpha_endo", "alpha_epi", "beta_endo", "beta_epi")
+
+
+def model_a_means() -> dict[str, float]:
+    """The Model A means (SPEC 2.1) as a parameter mapping."""
+    return {k: v[2] for k, v in MODEL_A.items()}
+
+
+@dataclass
+class ForwardResult:
+    """Outcome of one forward solve.
+
+    Attributes
+    ----------
+    qoi : the four QoIs of the loaded state (NaN when not converged)
+    converged : whether full pressure was reached
+    reason : why not (empty when converged)
+    newton_iterations : all Newton updates of the solve
+    wall_time : seconds, fibers + solve + QoIs
+    displacement : (n_dofs,) solution (the last converged state if not converged)
+    reference_qoi : the QoIs of the unloaded mesh
+    solution : the :class:`~lvuq.mechanics.newton.Solution` (steps, timings)
+    """
+
+    qoi: dict[str, float]
+    converged: bool
+    reason: str
+    newton_iterations: int
+    wall_time: float
+    displacement: np.ndarray
+    reference_qoi: dict[str, float] = field(default_factory=dict)
+    solution: object = None
+
+
+class LVForwardMap:
+    """Parameters -> QoIs of the LV passive-inflation problem on one mesh.
+
+    Parameters
+    ----------
+    mesh
+        Path of an LV mesh (facets BASE, ENDO, EPI) or a :class:`~lvuq.fem.mesh.Mesh`.
+    element
+        ``"P1"`` (the reference model) or ``"P2"``.
+    pressure
+        End-diastolic cavity pressure, kPa (SPEC: 2).
+    base_spring
+        Robin stiffness on the base, kPa/cm (SPEC: 1).
+    load_steps
+        Initial number of pressure increments of a cold solve.
+    linear_solver
+        Name of the linear solver (see :mod:`lvuq.mechanics.linsolve`).
+    """
+
+    def __init__(self, mesh, element: str = "P1", pressure: float = 2.0, base_spring: float = 1.0,
+                 load_steps: int = 4, linear_solver: str = "lu-reuse"):
+        from lvuq.fem.assembly import Space
+        from lvuq.fem.mesh import Mesh, read_mesh
+        from lvuq.lv.qoi import LVGeometry, lv_qois
+        from lvuq.mechanics.linsolve import make_linear_solver
+
+        if element not in ("P1", "P2"):
+            raise InputError(f"LV model: element {element!r} is unknown; allowed: P1, P2")
+        if not pressure >= 0:
+            raise InputError(f"LV model: pressure must be >= 0 kPa, got {pressure!r}")
+        if not base_spring >= 0:
+            raise InputError(f"LV model: base_spring must be >= 0 kPa/cm, got {base_spring!r}")
+        self.mesh = mesh if isinstance(mesh, Mesh) else read_mesh(Path(mesh))
+        self.geometry = LVGeometry.from_mesh(self.mesh)
+        self._check_axis()
+        self.element, self.pressure, self.base_spring = element, float(pressure), float(base_spring)
+        self.load_steps = int(load_steps)
+        self.space = Space(self.mesh, element)
+        self.linear_solver = make_linear_solver(linear_solver)
+        self.reference_qoi = lv_qois(self.geometry, self.mesh.points)
+        self._fiber_cache: dict[tuple, object] = {}
+
+    @property
+    def n_vertices(self) -> int:
+        return self.mesh.n_vertices
+
+    @property
+    def n_dofs(self) -> int:
+        return self.space.n_dofs
+
+    def _check_axis(self) -> None:
+        from lvuq.fem.mesh import facet_plane, orient_facets
+
+        base = orient_facets({"BASE": self.mesh.facet_group("BASE")}, self.mesh.cells,
+                             self.mesh.n_vertices, self.mesh.source)["BASE"]
+        _, normal = facet_plane(self.mesh.points, base)
+        if abs(abs(normal[2]) - 1.0) > 1e-6:
+            raise MeshError(f"{self.mesh.source}: the LV model clamps the z displacement on BASE, but the base "
+                            f"plane normal is {np.round(normal, 4).tolist()}, not the z axis; rotate the mesh")
+
+    # ---------------------------------------------------------------- fibers
+    def fibers(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None):
+        """The fiber field of a sample: LDRB with its angles, rotated by ``fiber_angle`` (rad, per vertex)."""
+        from lvuq.fibers.ldrb import ldrb
+        from lvuq.fibers.perturbation import rotate_frame
+
+        key = tuple(float(params[k]) for k in ANGLE_INPUTS)
+        field_ = self._fiber_cache.get(key)
+        if field_ is None:
+            field_ = ldrb(self.mesh, *key)
+            if len(self._fiber_cache) > 8:
+                self._fiber_cache.clear()
+            self._fiber_cache[key] = field_
+        if fiber_angle is not None:
+            angle = np.asarray(fiber_angle, dtype=float)
+            if angle.shape != (self.n_vertices,):
+                raise InputError(f"LV model: fiber_angle has shape {angle.shape}; expected ({self.n_vertices},)")
+            field_ = rotate_frame(field_, angle)
+        return field_
+
+    def problem(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None):
+        """The :class:`~lvuq.mechanics.problem.MechanicsProblem` of one sample."""
+        from lvuq.mechanics.guccione import Guccione
+        from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
+
+        missing = [k for k in LV_INPUTS if k not in params]
+        if missing:
+            raise InputError(f"LV model: missing inputs {', '.join(missing)}; the nine are {', '.join(LV_INPUTS)}")
+        unknown = [k for k in params if k not in LV_INPUTS]
+        if unknown:
+            raise InputError(f"LV model: unknown inputs {', '.join(unknown)}; the nine are {', '.join(LV_INPUTS)}")
+        material = Guccione(**{k: float(params[k]) for k in MATERIAL_INPUTS})
+        fib = self.fibers(params, fiber_angle)
+        bcs = [Pressure("ENDO", self.pressure), Robin("BASE", self.base_spring), Dirichlet("BASE", (2,))]
+        return MechanicsProblem(self.mesh, material, (fib.f, fib.s, fib.n), self.element, bcs, space=self.space)
+
+    # ----------------------------------------------------------------- solve
+    def solve(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None,
+              initial_guess: np.ndarray | None = None, careful: bool = False) -> ForwardResult:
+        """Solve one sample; never raises for non-convergence (``converged=False``, ``reason``)."""
+        from lvuq.lv.qoi import lv_qois
+        from lvuq.mechanics.newton import solve
+
+        t0 = time.perf_counter()
+        problem = self.problem(params, fiber_angle)
+        if initial_guess is not None and np.shape(initial_guess) != (problem.n_dofs,):
+            initial_guess = None
+        sol = solve(problem, u0=initial_guess, load_steps=self.load_steps, careful=careful,
+                    linear_solver=self.linear_solver)
+        if sol.converged:
+            positions = self.mesh.points + problem.vertex_displacement(sol.u)
+            qoi = lv_qois(self.geometry, positions)
+            if not all(np.isfinite(v) for v in qoi.values()):
+                return ForwardResult({k: float("nan") for k in LV_QOIS}, False, "non-finite QoIs",
+                                     sol.total_iterations, time.perf_counter() - t0, sol.u,
+                                     self.reference_qoi, sol)
+            return ForwardResult(qoi, True, "", sol.total_iterations, time.perf_counter() - t0, sol.u,
+                                 self.reference_qoi, sol)
+        return ForwardResult({k: float("nan") for k in LV_QOIS}, False, sol.reason, sol.total_iterations,
+                             time.perf_counter() - t0, sol.u, self.reference_qoi, sol)
+
+    def __call__(self, params: Mapping[str, float], **kwargs) -> dict[str, float]:
+        """QoIs of a sample (raises :class:`~lvuq.errors.ConvergenceError` if it fails)."""
+        from lvuq.errors import ConvergenceError
+
+        res = self.solve(params, **kwargs)
+        if not res.converged:
+            raise ConvergenceError(f"LV solve failed: {res.reason}", res.solution)
+        return res.qoi

@@ -1,0 +1,222 @@
+"""Guccione's transversely isotropic, nearly incompressible strain energy.
+
+    Psi = C/2 (exp(W) - 1) + K (J ln J - J + 1),    J = det F,
+    W   = bff Eff^2 + bxx (Ess^2 + Enn^2 + Esn^2 + Ens^2)
+                    + bfx (Efn^2 + Enf^2 + Efs^2 + Esf^2),
+
+with ``E_ab = b . E a`` the Green-Lagrange strain in the local orthonormal
+frame (f, s, n) (SPEC 1.1; no isochoric split). All functions are vectorised
+over leading axes: ``F`` (..., 3, 3) and ``frame`` (..., 3, 3) whose columns
+are f, s, n (orthonormal, either handedness).
+
+In the frame, with ``Fl = F R`` (R = frame), ``El = R^T E R``,
+``B`` the matrix of the b's and ``o`` the entrywise product:
+
+    S_l  = C exp(W) B o El + K J ln J Cl^-1,           Cl = Fl^T Fl
+    dS_l/dEl = C exp(W) [2 (B o El) x (B o El) + B_ab sym(I_ac I_bd)]
+               + K J (ln J + 1) Cl^-1 x Cl^-1 - 2 K J ln J sym(Cl^-1 Cl^-1)
+
+and ``P = F S = Pl R^T``; the tangent ``A_iJkL = dP_iJ / dF_kL`` is written in
+closed form (no 4th-order rotation) in :func:`local_response`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from lvuq.errors import InputError
+
+__all__ = [
+    "Guccione",
+    "strain_energy",
+    "second_piola",
+    "first_piola",
+    "tangent",
+    "local_response",
+    "TangentTerms",
+]
+
+
+@dataclass(frozen=True)
+class Guccione:
+    """Guccione material parameters.
+
+    Attributes
+    ----------
+    C : float
+        Stiffness scale of the exponential term (kPa).
+    K : float
+        Bulk (incompressibility) modulus of ``K (J ln J - J + 1)`` (kPa).
+    bff : float
+        Fiber stiffness (dimensionless).
+    bxx : float
+        Cross-fiber (sheet / sheet-normal) stiffness (dimensionless).
+    bfx : float
+        Fiber-shear stiffness (dimensionless).
+    """
+
+    C: float
+    K: float
+    bff: float
+    bxx: float
+    bfx: float
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            try:
+                ok = bool(np.isfinite(value) and value > 0)
+            except TypeError:
+                ok = False
+            if not ok:
+                raise InputError(f"Guccione material: {f.name} = {value!r} is not allowed; must be a finite number > 0")
+
+    @classmethod
+    def model_a_mean(cls) -> "Guccione":
+        """Means of SPEC 2.1 (Model A): C = 1.1 kPa, K = 10 kPa, bff = 6.6, bxx = 4.0, bfx = 2.6."""
+        return cls(C=1.1, K=10.0, bff=6.6, bxx=4.0, bfx=2.6)
+
+    @classmethod
+    def guccione_1995(cls) -> "Guccione":
+        """Guccione, Costa & McCulloch 1995 (J Biomech 28:1167): C = 0.876 kPa, bff = 18.48, bxx = 3.58, bfx = 1.627; K = 100 kPa (not in the paper)."""
+        return cls(C=0.876, K=100.0, bff=18.48, bxx=3.58, bfx=1.627)
+
+    @classmethod
+    def land_benchmark(cls) -> "Guccione":
+        """Land et al. 2015 (Proc R Soc A 471:20150641) problem 2/3: C = 10 kPa, bf = bt = bfs = 1; K = 1000 kPa (penalty chosen here)."""
+        return cls(C=10.0, K=1000.0, bff=1.0, bxx=1.0, bfx=1.0)
+
+    @property
+    def b_matrix(self) -> np.ndarray:
+        """The 3x3 matrix of exponents in the (f, s, n) frame."""
+        bff, bxx, bfx = self.bff, self.bxx, self.bfx
+        return np.array([[bff, bfx, bfx], [bfx, bxx, bxx], [bfx, bxx, bxx]])
+
+
+def _inv_det(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse and determinant of (..., 3, 3) via cofactors."""
+    c0 = np.cross(a[..., :, 1], a[..., :, 2])
+    c1 = np.cross(a[..., :, 2], a[..., :, 0])
+    c2 = np.cross(a[..., :, 0], a[..., :, 1])
+    det = np.einsum("...i,...i->...", a[..., :, 0], c0)
+    cof = np.stack([c0, c1, c2], axis=-1)  # cof(A)_iJ
+    inv = np.swapaxes(cof, -1, -2) / det[..., None, None]
+    return inv, det
+
+
+def _local_strain(mat: Guccione, Fl: np.ndarray):
+    El = 0.5 * (np.swapaxes(Fl, -1, -2) @ Fl - np.eye(3))
+    BE = mat.b_matrix * El
+    W = np.sum(BE * El, axis=(-2, -1))
+    return El, BE, W
+
+
+@dataclass(frozen=True, eq=False)
+class TangentTerms:
+    """Low-rank form of the local tangent ``Al_iJkN = dPl_iJ / dFl_kN``::
+
+        Al_iJkN = sum_r U1[r]_iJ V1[r]_kN + sum_r U2[r]_iN V2[r]_kJ
+                  + delta_ik D_JN + delta_JN E[J]_ik
+
+    Arrays have leading shape ``Fl.shape[:-2]``; U1, V1: (..., r1, 3, 3),
+    U2, V2: (..., r2, 3, 3), D: (..., 3, 3), E: (..., 3, 3, 3) indexed [J, i, k].
+    """
+
+    U1: np.ndarray
+    V1: np.ndarray
+    U2: np.ndarray
+    V2: np.ndarray
+    D: np.ndarray
+    E: np.ndarray
+
+    def full(self) -> np.ndarray:
+        """The tensor (..., 3, 3, 3, 3)."""
+        A = np.einsum("...riJ,...rkN->...iJkN", self.U1, self.V1)
+        A += np.einsum("...riN,...rkJ->...iJkN", self.U2, self.V2)
+        A += np.einsum("ik,...JN->...iJkN", np.eye(3), self.D)
+        A += np.einsum("JN,...Jik->...iJkN", np.eye(3), self.E)
+        return A
+
+
+def local_response(mat: Guccione, Fl: np.ndarray, det_frame: np.ndarray | float = 1.0, tangent: bool = True):
+    """Stress and tangent in the fiber frame.
+
+    Parameters
+    ----------
+    mat
+        Material.
+    Fl : (..., 3, 3)
+        ``F R``: the deformation gradient acting on the frame vectors.
+    det_frame : (...) or float
+        ``det R`` (+1 or -1), so that ``J = det F = det(Fl) det R``.
+    tangent
+        Also return the tangent.
+
+    Returns
+    -------
+    Pl : (..., 3, 3)
+        ``P R = Fl S_l`` (kPa); ``P = Pl R^T``.
+    terms : TangentTerms or None
+        ``d Pl_iA / d Fl_kB`` (kPa) in low-rank form, so that
+        ``A_iJkL = Al_iAkB R_JA R_LB``.
+    """
+    El, BE, W = _local_strain(mat, Fl)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        ew = mat.C * np.exp(W)
+        Finv, detF = _inv_det(Fl)
+        J = detF * det_frame
+        lnJ = np.log(J)
+        a = np.swapaxes(Finv, -1, -2)  # Fl^-T
+        Cinv = Finv @ a
+        kj = mat.K * J * lnJ
+        S = ew[..., None, None] * BE + kj[..., None, None] * Cinv
+        Pl = Fl @ S
+        if not tangent:
+            return Pl, None
+        FB = Fl @ BE
+        lam, vec = np.linalg.eigh(mat.b_matrix)  # B = sum_r lam_r v_r v_r^T
+        X = Fl[..., None, :, :] * vec.T[:, None, :]  # X[r]_iN = F_iN v_rN
+        sc = lambda c: c[..., None, None, None]  # noqa: E731
+        U1 = np.stack([sc(2.0 * ew)[..., 0, :, :] * FB, sc(mat.K * J * (lnJ + 1.0))[..., 0, :, :] * a], axis=-3)
+        V1 = np.stack([FB, a], axis=-3)
+        U2 = np.concatenate([sc(0.5 * ew) * lam[:, None, None] * X, sc(-kj) * a[..., None, :, :]], axis=-3)
+        V2 = np.concatenate([X, a[..., None, :, :]], axis=-3)
+        D = S - kj[..., None, None] * Cinv
+        B = mat.b_matrix
+        E = np.stack([(Fl * B[:, j]) @ np.swapaxes(Fl, -1, -2) for j in range(3)], axis=-3) * sc(0.5 * ew)
+    return Pl, TangentTerms(U1, V1, U2, V2, D, E)
+
+
+def _frame_det(frame: np.ndarray) -> np.ndarray:
+    return np.sign(np.linalg.det(frame))
+
+
+def strain_energy(mat: Guccione, F: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Strain energy per reference volume Psi (kPa), shape ``F.shape[:-2]``."""
+    _, _, W = _local_strain(mat, F @ frame)
+    J = np.linalg.det(F)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        return 0.5 * mat.C * (np.exp(W) - 1.0) + mat.K * (J * np.log(J) - J + 1.0)
+
+
+def second_piola(mat: Guccione, F: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Second Piola-Kirchhoff stress S = dPsi/dE (kPa), (..., 3, 3), global basis."""
+    Fl = F @ frame
+    Pl, _ = local_response(mat, Fl, _frame_det(frame), tangent=False)
+    Sl = np.linalg.solve(Fl, Pl)
+    return frame @ Sl @ np.swapaxes(frame, -1, -2)
+
+
+def first_piola(mat: Guccione, F: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """First Piola-Kirchhoff stress P = F S (kPa), (..., 3, 3)."""
+    Pl, _ = local_response(mat, F @ frame, _frame_det(frame), tangent=False)
+    return Pl @ np.swapaxes(frame, -1, -2)
+
+
+def tangent(mat: Guccione, F: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Consistent tangent ``A_iJkL = dP_iJ / dF_kL`` (kPa), (..., 3, 3, 3, 3)."""
+    _, terms = local_response(mat, F @ frame, _frame_det(frame), tangent=True)
+    return np.einsum("...iAkB,...JA,...LB->...iJkL", terms.full(), frame, frame, optimize=True)

@@ -1,0 +1,266 @@
+"""Linear solvers for the Newton tangent systems.
+
+All solvers share one small interface: ``bind(problem)`` (once per problem:
+dof coordinates for the near-null space), ``solve(A, b) -> x`` and a
+``stats`` dict (solves, factorizations, krylov iterations, seconds).
+
+- :class:`DirectLU` ("lu"): SuperLU on every system.
+- :class:`ReusedLU` ("lu-reuse", the default): an LU factorisation of an
+  earlier tangent preconditions GMRES on the current one; the matrix is
+  refactored only when GMRES needs more than ``max_krylov`` iterations. The
+  factorisation survives across Newton iterations, load steps and solves of
+  neighbouring problems (a worker can keep one solver for many samples).
+- :class:`AMGKrylov` ("amg"): pyamg smoothed aggregation with the rigid-body
+  near-null space as a GMRES preconditioner, its hierarchy likewise reused
+  until the iteration count grows.
+
+The choice of the default is measured in ``benchmarks/bench_linear_solvers.py``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from lvuq.errors import InputError
+
+__all__ = ["LinearSolver", "DirectLU", "ReusedLU", "AMGKrylov", "make_linear_solver", "rigid_body_modes", "nested_dissection"]
+
+log = logging.getLogger(__name__)
+
+
+def rigid_body_modes(points: np.ndarray) -> np.ndarray:
+    """The 6 rigid-body displacement modes at nodes (n, 3) as an (3 n, 6) array (interleaved dofs)."""
+    x = points - points.mean(axis=0)
+    n = x.shape[0]
+    B = np.zeros((n, 3, 6))
+    B[:, 0, 0] = B[:, 1, 1] = B[:, 2, 2] = 1.0
+    B[:, 0, 3], B[:, 1, 3] = -x[:, 1], x[:, 0]
+    B[:, 1, 4], B[:, 2, 4] = -x[:, 2], x[:, 1]
+    B[:, 0, 5], B[:, 2, 5] = x[:, 2], -x[:, 0]
+    return B.reshape(3 * n, 6)
+
+
+class LinearSolver:
+    """Base class: counts solves and time."""
+
+    name = "base"
+
+    def __init__(self) -> None:
+        self.stats = {"solves": 0, "factorizations": 0, "krylov_iterations": 0, "seconds": 0.0}
+        self.near_null: np.ndarray | None = None
+        self._key: tuple | None = None
+
+    def bind(self, problem) -> None:
+        """Attach to a problem (its free dofs); keeps reusable state if the free dofs are the same."""
+        key = (problem.n_dofs, problem.free.size, hash(problem.free.tobytes()))
+        if key != self._key:
+            self.reset()
+            self._key = key
+        self.near_null = rigid_body_modes(problem.space.node_points)[problem.free]
+
+    def reset(self) -> None:
+        """Forget any factorisation or hierarchy."""
+
+    def solve(self, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        x = self._solve(A, b)
+        self.stats["solves"] += 1
+        self.stats["seconds"] += time.perf_counter() - t0
+        return x
+
+    def _solve(self, A, b):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def nested_dissection(A: sp.csr_matrix) -> np.ndarray | None:
+    """METIS nested-dissection ordering of the graph of ``A`` (needs ``pymetis``), or None without it."""
+    try:
+        import pymetis
+    except ImportError:  # pragma: no cover - optional dependency
+        return None
+    G = sp.csr_matrix((np.ones(A.nnz), A.indices, A.indptr), shape=A.shape)
+    G.setdiag(0.0)
+    G.eliminate_zeros()
+    adjacency = pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
+    perm, _ = pymetis.nested_dissection(adjacency)
+    return np.asarray(perm, dtype=np.intp)
+
+
+class _Factor:
+    """SuperLU factors of ``A[perm][:, perm]`` with a fill-reducing ``perm``."""
+
+    def __init__(self, A: sp.csr_matrix, perm: np.ndarray | None):
+        self.shape = A.shape
+        opts = {"SymmetricMode": True}
+        if perm is None:
+            self.perm = None
+            self.lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", options=opts, diag_pivot_thresh=0.0)
+        else:
+            self.perm = perm
+            Ap = A[perm][:, perm].tocsc()
+            self.lu = spla.splu(Ap, permc_spec="NATURAL", options=opts, diag_pivot_thresh=0.0)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        if self.perm is None:
+            return self.lu.solve(b)
+        x = np.empty_like(b)
+        x[self.perm] = self.lu.solve(b[self.perm])
+        return x
+
+
+class _Ordered(LinearSolver):
+    """Keeps the nested-dissection ordering of the (fixed) sparsity pattern."""
+
+    ordering = "metis"
+
+    def reset(self) -> None:
+        self._perm_key = None
+        self._perm = None
+
+    def _factor_of(self, A: sp.csr_matrix) -> _Factor:
+        key = (A.shape, A.nnz)
+        if getattr(self, "_perm_key", None) != key:
+            self._perm = nested_dissection(A) if self.ordering == "metis" else None
+            self._perm_key = key
+        self.stats["factorizations"] += 1
+        return _Factor(A, self._perm)
+
+
+class DirectLU(_Ordered):
+    """SuperLU factorisation of every matrix (METIS ordering when pymetis is installed)."""
+
+    name = "lu"
+
+    def __init__(self, ordering: str = "metis"):
+        super().__init__()
+        self.ordering = ordering
+
+    def _solve(self, A, b):
+        return self._factor_of(A).solve(b)
+
+
+class _Counter:
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __call__(self, _):
+        self.n += 1
+
+
+class ReusedLU(_Ordered):
+    """GMRES preconditioned by the LU factors of an earlier matrix.
+
+    Parameters
+    ----------
+    rtol
+        Relative residual tolerance of GMRES.
+    refactor_after
+        Refactor before the next system when GMRES needed more iterations than this.
+    max_krylov
+        GMRES iterations allowed before giving up on the old factors (the
+        current matrix is then factored and solved directly).
+    ordering
+        ``"metis"`` (nested dissection, needs pymetis) or ``"mmd"`` (SuperLU's own).
+    """
+
+    name = "lu-reuse"
+
+    def __init__(self, rtol: float = 1e-10, refactor_after: int = 12, max_krylov: int = 30, ordering: str = "metis"):
+        super().__init__()
+        self.rtol, self.refactor_after, self.max_krylov = rtol, refactor_after, max_krylov
+        self.ordering = ordering
+        self._lu = None
+
+    def reset(self) -> None:
+        super().reset()
+        self._lu = None
+
+    def _solve(self, A, b):
+        if self._lu is None or self._lu.shape != A.shape:
+            self._lu = self._factor_of(A)
+            return self._lu.solve(b)
+        M = spla.LinearOperator(A.shape, self._lu.solve)
+        count = _Counter()
+        x, info = spla.gmres(
+            A, b, M=M, rtol=self.rtol, atol=0.0, restart=self.max_krylov, maxiter=1, callback=count, callback_type="pr_norm"
+        )
+        self.stats["krylov_iterations"] += count.n
+        if info != 0:
+            log.debug("reused LU: GMRES did not converge in %d iterations; refactoring", count.n)
+            self._lu = self._factor_of(A)
+            return self._lu.solve(b)
+        if count.n > self.refactor_after:
+            self._lu = None  # refactor at the next system
+        return x
+
+
+class AMGKrylov(LinearSolver):
+    """GMRES with a pyamg smoothed-aggregation preconditioner (rigid-body near-null space).
+
+    Parameters
+    ----------
+    rtol
+        Relative residual tolerance of GMRES.
+    rebuild_after
+        Rebuild the hierarchy when GMRES needs more iterations than this.
+    """
+
+    name = "amg"
+
+    def __init__(self, rtol: float = 1e-10, rebuild_after: int = 40, maxiter: int = 300):
+        super().__init__()
+        self.rtol, self.rebuild_after, self.maxiter = rtol, rebuild_after, maxiter
+        self._ml = None
+
+    def reset(self) -> None:
+        self._ml = None
+
+    def _build(self, A):
+        import pyamg
+
+        B = self.near_null if self.near_null is not None and self.near_null.shape[0] == A.shape[0] else None
+        self._ml = pyamg.smoothed_aggregation_solver(
+            A.tobsr(blocksize=(3, 3)) if A.shape[0] % 3 == 0 else A,
+            B=B,
+            symmetry="hermitian",
+            strength=("symmetric", {"theta": 0.0}),
+            smooth=("jacobi", {"omega": 4.0 / 3.0}),
+            presmoother=("block_gauss_seidel", {"sweep": "symmetric"}),
+            postsmoother=("block_gauss_seidel", {"sweep": "symmetric"}),
+            max_coarse=500,
+        )
+        self.stats["factorizations"] += 1
+
+    def _solve(self, A, b):
+        if self._ml is None or self._ml.levels[0].A.shape != A.shape:
+            self._build(A)
+        M = self._ml.aspreconditioner(cycle="V")
+        count = _Counter()
+        x, info = spla.gmres(
+            A, b, M=M, rtol=self.rtol, atol=0.0, restart=self.maxiter, maxiter=1, callback=count, callback_type="pr_norm"
+        )
+        self.stats["krylov_iterations"] += count.n
+        if info != 0 or count.n > self.rebuild_after:
+            self._build(A)
+            if info != 0:
+                M = self._ml.aspreconditioner(cycle="V")
+                x, info = spla.gmres(A, b, M=M, rtol=self.rtol, atol=0.0, restart=self.maxiter, maxiter=1)
+                if info != 0:
+                    log.warning("AMG-GMRES did not converge; falling back to LU")
+                    return _Factor(A, nested_dissection(A)).solve(b)
+        return x
+
+
+_SOLVERS = {"lu": DirectLU, "lu-reuse": ReusedLU, "amg": AMGKrylov}
+
+
+def make_linear_solver(name: str = "lu-reuse", **options) -> LinearSolver:
+    """A linear solver by name: ``"lu"``, ``"lu-reuse"`` (default) or ``"amg"``."""
+    if name not in _SOLVERS:
+        raise InputError(f"linear solver {name!r} not known; allowed: {', '.join(_SOLVERS)}")
+    return _SOLVERS[name](**options)

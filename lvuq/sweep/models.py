@@ -1,0 +1,195 @@
+"""Evaluating one sample of a study on a worker.
+
+:func:`evaluate` runs the model of a study at one input vector: the analytic
+models of :mod:`lvuq.sweep.analytic` or the LV forward map
+(:class:`lvuq.lv.model.LVForwardMap`). Each worker process builds the LV
+forward map once per (mesh, element, pressure, base spring) and keeps it in a
+module-level cache, together with the last converged displacement, which is
+the initial guess of the next solve when warm starts are on.
+
+:func:`run_sample` is the Dask task of one sample: it skips a sample already
+recorded as ok (so a sample is never computed twice), marks it running,
+evaluates it, retries a failed solve once with ``careful=True`` load stepping,
+and writes the result to the store (data first, status last).
+
+The task description ``task`` is a small dict built by the driver
+(:func:`task_spec`): model, options, the model's input names, the uncertain
+input names (column order of ``x``), fixed values, QoI names, store path,
+study name, number of samples, and whether a KL random field is present.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from lvuq.sweep import store as _store
+
+__all__ = ["Evaluation", "task_spec", "evaluate", "run_sample", "clear_caches"]
+
+log = logging.getLogger(__name__)
+
+_FORWARD_MAPS: dict[tuple, object] = {}
+_LAST_SOLUTION: dict[tuple, np.ndarray] = {}
+#: Warm starts for the LV model unless the study sets model.warm_start (see the runner benchmark).
+WARM_START_DEFAULT = False
+
+
+@dataclass
+class Evaluation:
+    """Result of one model evaluation: QoIs (in the study's order) or the reason of a failure."""
+
+    y: list[float]
+    converged: bool
+    reason: str = ""
+    newton_iterations: int = 0
+    wall_time: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def task_spec(study, store_path: str | Path, n_samples: int) -> dict:
+    """The small, picklable description of a study that each task carries."""
+    from lvuq.sweep.studyfile import MODEL_A
+
+    if study.model == "lv":
+        model_inputs = list(MODEL_A)
+    else:
+        model_inputs = sorted({*study.fixed, *study.input_names}, key=lambda s: int(s[1:]))
+    return {"model": study.model, "options": dict(study.options), "model_inputs": model_inputs,
+            "inputs": study.input_names, "fixed": dict(study.fixed), "qois": study.qois,
+            "random_field": study.random_field is not None, "store": str(store_path),
+            "study": study.name, "n_samples": int(n_samples)}
+
+
+def clear_caches() -> None:
+    """Forget the cached forward maps and warm-start solutions of this process."""
+    _FORWARD_MAPS.clear()
+    _LAST_SOLUTION.clear()
+
+
+def _over(opts: Mapping, key: str, values: Mapping[str, float]) -> str:
+    for name, thr in opts.get(key, {}).items():
+        if values[name] > thr:
+            return f"{key}: {name} = {values[name]:.6g} > {thr:.6g}"
+    return ""
+
+
+def _analytic(task: Mapping, values: Mapping[str, float], careful: bool) -> Evaluation:
+    from lvuq.sweep import analytic
+
+    opts = task["options"]
+    t0 = time.perf_counter()
+    if opts.get("delay"):
+        time.sleep(float(opts["delay"]))
+    if _over(opts, "crash_if", values):  # testing aid: an infrastructure loss
+        os._exit(17)
+    reason = _over(opts, "fail_if", values) or ("" if careful else _over(opts, "fail_if_not_careful", values))
+    if reason:
+        return Evaluation([math.nan] * len(task["qois"]), False, reason, 0, time.perf_counter() - t0)
+    v = np.array([values[n] for n in task["model_inputs"]])
+    if task["model"] == "ishigami":
+        y = float(analytic.ishigami(v, a=opts["a"], b=opts["b"]))
+    else:
+        y = float(analytic.sobol_g(v, opts["a"]))
+    return Evaluation([y], True, "", 0, time.perf_counter() - t0)
+
+
+def _forward_map(opts: Mapping):
+    from lvuq.lv.model import LVForwardMap
+
+    # one forward map (and warm-start state) per worker thread: solves need not be thread-safe
+    key = (opts["mesh"], opts["element"], float(opts["pressure"]), float(opts["base_spring"]),
+           threading.get_ident())
+    fm = _FORWARD_MAPS.get(key)
+    if fm is None:
+        log.info("building the LV forward map for %s (%s)", opts["mesh"], opts["element"])
+        fm = LVForwardMap(opts["mesh"], element=opts["element"], pressure=opts["pressure"],
+                          base_spring=opts["base_spring"])
+        _FORWARD_MAPS[key] = fm
+    return key, fm
+
+
+def fiber_angle(task: Mapping, values: Mapping[str, float]) -> np.ndarray | None:
+    """The KL random fiber-angle field (n_vertices,) rad at the sample's eta, or None."""
+    if not task["random_field"]:
+        return None
+    eig, modes, _ = _store.read_kl(task["store"], task["study"])
+    eta = np.array([values[f"eta_{k}"] for k in range(1, eig.shape[0] + 1)])
+    return modes @ (np.sqrt(np.maximum(eig, 0.0)) * eta)
+
+
+def _lv(task: Mapping, values: Mapping[str, float], careful: bool) -> Evaluation:
+    opts = task["options"]
+    key, fm = _forward_map(opts)
+    params = {n: float(values[n]) for n in task["model_inputs"]}
+    warm = bool(opts.get("warm_start", WARM_START_DEFAULT))
+    guess = _LAST_SOLUTION.get(key) if warm else None
+    t0 = time.perf_counter()
+    res = fm.solve(params, fiber_angle=fiber_angle(task, values), initial_guess=guess, careful=careful)
+    wall = float(getattr(res, "wall_time", time.perf_counter() - t0))
+    if not res.converged:
+        return Evaluation([math.nan] * len(task["qois"]), False, str(res.reason or "not converged"),
+                          int(res.newton_iterations), wall)
+    if warm:
+        _LAST_SOLUTION[key] = res.displacement
+    return Evaluation([float(res.qoi[q]) for q in task["qois"]], True, "", int(res.newton_iterations), wall)
+
+
+def evaluate(task: Mapping, x: Sequence[float], careful: bool = False) -> Evaluation:
+    """Evaluate the study's model at the uncertain inputs ``x`` (column order of the study).
+
+    Exceptions raised by the model are returned as a failed evaluation with
+    the exception as its reason (one line).
+    """
+    values = dict(task["fixed"])
+    values.update(zip(task["inputs"], (float(v) for v in x)))
+    t0 = time.perf_counter()
+    try:
+        if task["model"] == "lv":
+            return _lv(task, values, careful)
+        return _analytic(task, values, careful)
+    except Exception as exc:  # noqa: BLE001 - a model failure is data, not a crash
+        reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+        return Evaluation([math.nan] * len(task["qois"]), False, reason, 0, time.perf_counter() - t0)
+
+
+def run_sample(task: Mapping, i: int, x: Sequence[float]) -> dict:
+    """The Dask task of sample i: evaluate (retry once carefully) and record it in the store.
+
+    Returns ``{"i", "status": "ok" | "failed" | "skipped", "attempts", "wall_time"}``;
+    "skipped" means the store already records the sample as ok.
+    """
+    store_path, name, n = task["store"], task["study"], task["n_samples"]
+    if _store.sample_status(store_path, name, i, n) == _store.OK:
+        return {"i": i, "status": "skipped", "attempts": 0, "wall_time": 0.0}
+    _store.mark_running(store_path, name, i, n)
+    t0 = time.perf_counter()
+    ev, attempts = None, 0
+    for careful in (False, True):
+        attempts += 1
+        _call_log(task, i, attempts, careful)
+        ev = evaluate(task, x, careful=careful)
+        if ev.converged:
+            break
+        log.warning("sample %d attempt %d failed: %s", i, attempts, ev.reason)
+    wall = time.perf_counter() - t0
+    _store.write_sample_result(store_path, name, i, n, y=ev.y, ok=ev.converged, error=ev.reason,
+                               wall_time=wall, newton_iterations=ev.newton_iterations, attempts=attempts)
+    return {"i": i, "status": "ok" if ev.converged else "failed", "attempts": attempts,
+            "wall_time": wall, "error": ev.reason}
+
+
+def _call_log(task: Mapping, i: int, attempt: int, careful: bool) -> None:
+    folder = task["options"].get("call_log")
+    if folder:
+        os.makedirs(folder, exist_ok=True)
+        with open(Path(folder) / f"{i}.log", "a") as f:
+            f.write(f"{i} attempt={attempt} careful={careful} pid={os.getpid()} t={time.time():.6f}\n")

@@ -1,0 +1,66 @@
+"""Figures of the report (matplotlib's Agg canvas, imported lazily; pyplot is not used).
+
+One PNG per QoI: left, the surrogate's density with the mean, mean +- std
+and the 95% prediction interval marked; right, bars of the main and total
+Sobol indices per input.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_qoi"]
+
+
+def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
+    """Write the figure of one QoI (an entry of the analysis document) to ``path`` (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    FigureCanvasAgg(fig)  # the Agg canvas, without touching pyplot's global backend
+    ax, bx = fig.subplots(1, 2, width_ratios=[1, 1.3])
+    dens = entry.get("density") or {}
+    x = np.asarray(dens.get("x") or [], dtype=float)
+    pdf = np.asarray([np.nan if v is None else v for v in dens.get("pdf") or []], dtype=float)
+    if x.size > 1 and np.isfinite(pdf).any():
+        ax.plot(x, pdf, color="C0", label="density (KDE of surrogate samples)")
+        ax.fill_between(x, pdf, alpha=0.15, color="C0")
+    mean, std = entry.get("mean"), entry.get("std")
+    if mean is not None:
+        ax.axvline(mean, color="k", lw=1.5, label=f"mean {mean:.4g}")
+        if std is not None:
+            for sgn in (-1, 1):
+                ax.axvline(mean + sgn * std, color="k", ls="--", lw=1,
+                           label="mean $\\pm$ std" if sgn < 0 else None)
+    lo, hi = (entry.get("pi95") or [None, None])[:2]
+    if lo is not None and hi is not None:
+        ax.axvspan(lo, hi, color="C1", alpha=0.08)
+        for v in (lo, hi):
+            ax.axvline(v, color="C1", ls=":", lw=1.5, label="PI95" if v == lo else None)
+    ax.set_xlabel(name)
+    ax.set_ylabel("probability density")
+    ax.set_title(f"{name}: order {entry.get('order')}, {entry.get('n_samples')} samples "
+                 f"({entry.get('method')})", fontsize=9)
+    ax.legend(fontsize=8)
+
+    main = entry.get("sobol_main") or {}
+    total = entry.get("sobol_total") or {}
+    names = list(main)
+    pos = np.arange(len(names))
+    vm = [main[n] if main[n] is not None else np.nan for n in names]
+    vt = [total.get(n) if total.get(n) is not None else np.nan for n in names]
+    bx.bar(pos - 0.2, vm, width=0.4, label="main $S_i$", color="C2")
+    bx.bar(pos + 0.2, vt, width=0.4, label="total $S_i^T$", color="C3")
+    bx.set_xticks(pos, names, rotation=45 if len(names) > 6 else 0, ha="right" if len(names) > 6 else "center",
+                  fontsize=8)
+    bx.set_ylim(0, 1.05)
+    bx.set_ylabel("Sobol index")
+    bx.set_title(f"{name}: Sobol indices", fontsize=9)
+    bx.legend(fontsize=8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, format="png")
+    return path

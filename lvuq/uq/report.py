@@ -1,0 +1,143 @@
+"""Markdown tables and the report of a study (``lvuq report``).
+
+:func:`format_tables` gives the statistics table
+``Quantity | mean | std (QMC) | cov | PI95`` (std shown as "pce (qmc)") and the
+Sobol table (rows: inputs; per QoI a column "main / total");
+:func:`write_report` writes ``report.md`` with those, the model-selection
+table and one figure per QoI (``<qoi>.png``), plus ``analysis.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import sys
+from pathlib import Path
+
+__all__ = ["format_selection", "format_tables", "report_cli", "write_report"]
+
+log = logging.getLogger(__name__)
+
+
+def _g(v, fmt: str = ".4g") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _qois(analysis: dict) -> list[str]:
+    return [k for k in analysis if not k.startswith("_")]
+
+
+def format_tables(analysis: dict) -> str:
+    """The statistics and Sobol tables of an analysis document (Markdown).
+
+    >>> a = {"y": {"mean": 3.5, "std": 3.72, "qmc_std": 3.7, "cov": 1.06, "pi95": [-4.0, 11.0],
+    ...            "sobol_main": {"x1": 0.31}, "sobol_total": {"x1": 0.56}}}
+    >>> print(format_tables(a).splitlines()[2])
+    | y | 3.5 | 3.72 (3.7) | 1.06 | [-4, 11] |
+    """
+    qois = _qois(analysis)
+    lines = ["| Quantity | mean | std (QMC) | cov | PI95 |", "|---|---|---|---|---|"]
+    for q in qois:
+        e = analysis[q]
+        lo, hi = (e.get("pi95") or [None, None])[:2]
+        lines.append(f"| {q} | {_g(e.get('mean'))} | {_g(e.get('std'))} ({_g(e.get('qmc_std'))}) "
+                     f"| {_g(e.get('cov'), '.3g')} | [{_g(lo)}, {_g(hi)}] |")
+    inputs: list[str] = []
+    for q in qois:
+        inputs += [i for i in analysis[q].get("sobol_main", {}) if i not in inputs]
+    lines += ["", "Sobol indices, main / total:", "",
+              "| Input | " + " | ".join(qois) + " |", "|---|" + "---|" * len(qois)]
+    for i in inputs:
+        cells = [f"{_g(analysis[q]['sobol_main'].get(i), '.3f')} / "
+                 f"{_g(analysis[q]['sobol_total'].get(i), '.3f')}" for q in qois]
+        lines.append(f"| {i} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_selection(analysis: dict) -> str:
+    """The model-selection table: every candidate of every QoI, the chosen one in bold."""
+    lines = ["| Quantity | order | ratio | terms | samples (masked) | method | validation error "
+             "| LOO error | note |", "|---|---|---|---|---|---|---|---|---|"]
+    for q in _qois(analysis):
+        for c in analysis[q].get("candidates", []):
+            b = "**" if c.get("chosen") else ""
+            lines.append(
+                f"| {b}{q}{b} | {c['order']} | {_g(c['oversampling'], 'g')} | "
+                f"{c.get('terms') if c.get('terms') is not None else '-'} / {c['n_terms']} | "
+                f"{c['n_samples']} ({c['n_masked']}) | {c['method']} | "
+                f"{_g(c.get('validation_error'), '.3e')} | {_g(c.get('loo_error'), '.3e')} | "
+                f"{'chosen' if c.get('chosen') else c.get('note', '')} |")
+    return "\n".join(lines)
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "qoi"
+
+
+def write_report(store_path: str | Path, study: str, out_dir: str | Path | None = None,
+                 analysis: dict | None = None, sparse: str = "none") -> Path:
+    """Write ``report.md`` (tables, model selection, figures) for one study.
+
+    Parameters
+    ----------
+    store_path, study
+        The store and study.
+    out_dir
+        Output folder (default ``report-<study>`` next to the store).
+    analysis
+        A document from :func:`lvuq.uq.analysis.analyze_study`; computed (and the
+        surrogates written) when not given.
+    sparse
+        Passed to ``analyze_study`` when ``analysis`` is None.
+
+    Returns
+    -------
+    The path of report.md.
+    """
+    from lvuq.uq.analysis import analyze_study
+    from lvuq.uq.plots import plot_qoi
+
+    store_path = Path(store_path)
+    out = Path(out_dir) if out_dir else store_path.parent / f"report-{study}"
+    out.mkdir(parents=True, exist_ok=True)
+    if analysis is None:
+        analysis = analyze_study(store_path, study, sparse=sparse)
+    info = analysis.get("_study", {})
+    counts = info.get("counts", {})
+    parts = [f"# lvuq report: study `{study}`", "",
+             f"Store: `{store_path}`; model: `{info.get('model')}`; "
+             f"inputs: {', '.join(info.get('inputs', []))}.", ""]
+    if counts:
+        parts += ["| role | ok | failed | not done |", "|---|---|---|---|"]
+        for role, c in counts.items():
+            parts.append(f"| {role} | {c.get('ok', 0)} | {c.get('failed', 0)} | "
+                         f"{c.get('pending', 0) + c.get('running', 0)} |")
+        parts.append("")
+    if info.get("failed"):
+        parts.append(f"{info['failed']} failed samples were masked in the analysis. Reasons:")
+        parts += [f"- {n} x `{r}`" for r, n in info.get("failure_reasons", {}).items()]
+        parts.append("")
+    parts += ["## Statistics and Sobol indices", "",
+              "Mean and std from the PCE coefficients, std of the direct QMC samples in "
+              "parentheses; cov = std / |mean|; PI95 from surrogate samples.", "",
+              format_tables(analysis), "", "## Model selection", "",
+              "Chosen per QoI by the smallest validation error (LOO without validation "
+              "samples); errors are mean squared errors relative to the sample variance.", "",
+              format_selection(analysis), "", "## Figures", ""]
+    for q in _qois(analysis):
+        png = plot_qoi(q, analysis[q], out / f"{_slug(q)}.png")
+        parts += [f"### {q}", "", f"![{q}]({png.name})", ""]
+    (out / "analysis.json").write_text(json.dumps(analysis, indent=1))
+    path = out / "report.md"
+    path.write_text("\n".join(parts))
+    log.info("report written to %s", path)
+    return path
+
+
+def report_cli(args) -> int:
+    """Handler of ``lvuq report``: writes the report and prints its path."""
+    path = write_report(args.store, args.study, args.out, sparse=getattr(args, "sparse", "none"))
+    print(path)
+    sys.stdout.flush()
+    return 0

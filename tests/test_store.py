@@ -1,0 +1,131 @@
+"""The Zarr store: layout, worker writes, spec-change refusal, extension."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+from conftest_sweep import write_study
+
+from lvuq.errors import StoreError
+from lvuq.sweep import store as st
+from lvuq.sweep.design import design_rows
+from lvuq.sweep.studyfile import load_study
+
+DESIGN = "orders = [1]\noversampling = [2]\nvalidation = 2\nqmc = 3"
+
+
+def _study(tmp_path, sub="s", **kw):
+    kw.setdefault("design", DESIGN)
+    return load_study(write_study(tmp_path / sub, **kw))
+
+
+def test_created_layout(tmp_path):
+    s = _study(tmp_path)
+    store = tmp_path / "st.zarr"
+    attrs = st.prepare_study(store, s)
+    assert attrs["spec_hash"] == s.spec_hash() and attrs["n_samples"] == 8 + 2 + 3
+    assert attrs["design"]["counts"] == {"collocation": 8, "validation": 2, "qmc": 3}
+    assert attrs["inputs"] == list(map(dict, s.inputs)) and attrs["qois"] == ["y"]
+    json.dumps(attrs)  # JSON-able, no pickles
+    g = zarr.open_group(store=zarr.storage.LocalStore(store), mode="r", path="ish")
+    assert g["x"].metadata.dimension_names == ("sample", "input")
+    assert g["y"].metadata.dimension_names == ("sample", "qoi")
+    for name in ("status", "error", "wall_time", "newton_iterations", "attempts", "role", "role_index"):
+        assert g[name].metadata.dimension_names == ("sample",) and g[name].chunks == (1,)
+    assert g["x"].chunks == (1, 3) and g["y"].chunks == (1, 1)
+    assert g["status"].attrs["flag_meanings"] == "pending running ok failed"
+    rows = design_rows(s)
+    a = st.read_arrays(store, "ish")
+    assert np.array_equal(a["x"], rows.x) and np.array_equal(a["role"], rows.role)
+    assert np.all(a["status"] == st.PENDING) and np.all(np.isnan(a["y"]))
+    assert st.list_studies(store) == ["ish"]
+    # xarray sees the labelled dataset
+    import xarray as xr
+
+    ds = xr.open_zarr(str(store), group="ish", consolidated=False)
+    assert ds["x"].dims == ("sample", "input") and list(ds["input"].values) == ["x1", "x2", "x3"]
+
+
+def test_worker_writes_only_its_own_chunks(tmp_path):
+    s = _study(tmp_path)
+    store = tmp_path / "st.zarr"
+    st.prepare_study(store, s)
+    before = {p.relative_to(store) for p in store.rglob("*") if p.is_file()}
+    st.mark_running(store, "ish", 5, 13)
+    assert st.read_status(store, "ish")[5] == st.RUNNING
+    st.write_sample_result(store, "ish", 5, 13, y=[1.25], ok=True, wall_time=0.5, newton_iterations=7)
+    st.write_sample_result(store, "ish", 6, 13, y=[np.nan], ok=False, error="did not converge", attempts=2)
+    after = {p.relative_to(store) for p in store.rglob("*") if p.is_file()}
+    new = after - before
+    assert new and all(p.parts[-1] in ("5", "6", "0") for p in new), new
+    assert all(p.parts[2] == "c" and p.parts[3] in ("5", "6") for p in new), new
+    a = st.read_arrays(store, "ish")
+    assert a["status"].tolist() == [0] * 5 + [st.OK, st.FAILED] + [0] * 6
+    assert a["y"][5, 0] == 1.25 and a["newton_iterations"][5] == 7 and a["wall_time"][5] == 0.5
+    assert a["error"][6] == "did not converge" and a["attempts"][6] == 2 and a["error"][5] == ""
+    with pytest.raises(StoreError, match="expected 99"):
+        st.write_sample_result(store, "ish", 1, 99, y=[0.0], ok=True)
+
+
+def test_changed_study_is_refused_and_extension_accepted(tmp_path):
+    store = tmp_path / "st.zarr"
+    s = _study(tmp_path, "a")
+    st.prepare_study(store, s)
+    st.write_sample_result(store, "ish", 0, 13, y=[3.0], ok=True)
+    old = st.read_arrays(store, "ish")
+    changed = _study(tmp_path, "b", model_opts="a = 5.0")
+    with pytest.raises(StoreError) as exc:
+        st.prepare_study(store, changed)
+    msg = str(exc.value)
+    assert "\n" not in msg and "model.a" in msg and "extending" in msg
+    shrunk = _study(tmp_path, "c", design="orders = [1]\noversampling = [2]\nvalidation = 1\nqmc = 3")
+    with pytest.raises(StoreError, match="design.validation asks for 1"):
+        st.prepare_study(store, shrunk)
+    grown = _study(tmp_path, "d", design="orders = [1, 2]\noversampling = [2]\nvalidation = 4\nqmc = 3")
+    attrs = st.prepare_study(store, grown)
+    assert attrs["n_samples"] == 20 + 4 + 3 and attrs["design"]["orders"] == [1, 2]
+    new = st.read_arrays(store, "ish")
+    for k in ("x", "role", "role_index", "status"):
+        assert np.array_equal(new[k][:13], old[k]), k
+    assert new["y"][0, 0] == 3.0
+    assert new["role"][13:].tolist() == [0] * 12 + [1] * 2
+    assert new["role_index"][13:].tolist() == list(range(8, 20)) + [2, 3]
+    assert np.all(new["status"][13:] == st.PENDING)
+    # running the same (grown) study again changes nothing
+    assert st.prepare_study(store, grown)["n_samples"] == 27
+
+
+def test_interrupted_creation_is_redone(tmp_path):
+    store = tmp_path / "st.zarr"
+    root = zarr.open_group(store=zarr.storage.LocalStore(store), mode="a")
+    root.create_group("ish").create_array("x", shape=(2,), dtype="float64")  # no spec_hash: incomplete
+    attrs = st.prepare_study(store, _study(tmp_path))
+    assert attrs["n_samples"] == 13
+
+
+def test_missing_store_and_study(tmp_path):
+    with pytest.raises(StoreError, match="not a lvuq store"):
+        st.read_status(tmp_path / "none.zarr", "x")
+    store = tmp_path / "st.zarr"
+    st.prepare_study(store, _study(tmp_path))
+    with pytest.raises(StoreError, match="studies in this store: ish"):
+        st.read_status(store, "other")
+    (tmp_path / "plain").mkdir()
+    with pytest.raises(StoreError, match="not a Zarr store"):
+        st.prepare_study(tmp_path / "plain", _study(tmp_path))
+
+
+def test_kl_roundtrip(tmp_path):
+    store = tmp_path / "st.zarr"
+    st.prepare_study(store, _study(tmp_path))
+    ev = np.array([3.0, 2.0, 0.5])
+    modes = np.arange(30.0).reshape(10, 3)
+    st.write_kl(store, "ish", ev, modes, {"sigma": 0.1, "length": 3.0})
+    assert st.has_kl(store, "ish")
+    e, m, attrs = st.read_kl(str(store), "ish")
+    assert np.array_equal(e, ev) and np.array_equal(m, modes) and attrs["n_kl"] == 3
+    assert Path(store, "ish", "kl", "modes", "zarr.json").is_file()
