@@ -205,6 +205,130 @@ def solve_problem_file(path: Path) -> dict:
     return solve_problem(load_problem_file(path))
 
 
+def _fiber_field(spec: ProblemSpec, mesh):
+    from lvuq.fibers.fields import constant_field, read_field
+
+    if "constant" in spec.fibers:
+        c = spec.fibers["constant"]
+        try:
+            return constant_field(mesh, c["f"], c["s"], c["n"])
+        except ValueError as exc:
+            raise ProblemFileError(f"{spec.path}: key 'fibers.constant': {exc}") from None
+    if "ldrb" in spec.fibers:
+        from lvuq.fibers.ldrb import ldrb
+
+        return ldrb(mesh, **spec.fibers["ldrb"])
+    return read_field(spec.fibers["file"], mesh)
+
+
 def solve_problem(spec: ProblemSpec) -> dict:
-    """Run one forward solve and return the JSON summary (SPEC 4.6)."""
-    raise NotImplementedError  # wired once the mechanics API lands
+    """Run one forward solve and return the JSON summary (SPEC 4.6).
+
+    The summary holds ``converged``, ``reason``, ``probes`` (deformed
+    positions of the reference probe points, in order), ``qoi`` (the four LV
+    QoIs of the loaded state, when the mesh has the LV groups) and
+    ``reference_qoi``, the Newton iterations and load factors per step, the
+    time spent in assembly and linear solves and the wall time.
+    """
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.mechanics.guccione import Guccione
+    from lvuq.mechanics.newton import solve
+    from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
+
+    t0 = time.perf_counter()
+    mesh = read_mesh(spec.mesh)
+    for kind, bcs in (("dirichlet", spec.dirichlet), ("pressure", spec.pressure), ("robin", spec.robin)):
+        for i, bc in enumerate(bcs):
+            if bc[0] not in mesh.facets:
+                mesh.facet_group(bc[0])  # raises MeshError listing the known names
+    fib = _fiber_field(spec, mesh)
+    bcs: list = [Dirichlet(b, c, v if not isinstance(v, list) else _component_values(c, v)) for b, c, v in spec.dirichlet]
+    bcs += [Pressure(b, v) for b, v in spec.pressure]
+    bcs += [Robin(b, k) for b, k in spec.robin]
+    problem = MechanicsProblem(mesh, Guccione(**spec.material), (fib.f, fib.s, fib.n), spec.element, bcs)
+    u0 = None
+    if "initial_guess" in spec.solver:
+        u0 = _read_initial_guess(spec, problem.n_dofs)
+    options = {k: spec.solver[k] for k in ("rtol", "atol", "max_iterations", "careful") if k in spec.solver}
+    sol = solve(problem, u0=u0, load_steps=spec.solver.get("load_steps", 10), **options)
+
+    summary: dict[str, Any] = {
+        "converged": bool(sol.converged),
+        "reason": sol.reason,
+        "element": spec.element,
+        "n_vertices": mesh.n_vertices,
+        "n_cells": mesh.n_cells,
+        "n_dofs": problem.n_dofs,
+        "load_factor": sol.load_factor,
+        "load_factors": sol.load_factors,
+        "newton_iterations": sol.newton_iterations,
+        "total_newton_iterations": sol.total_iterations,
+        "failed_steps": sol.failed_steps,
+        "warm_start": sol.warm_start,
+        "probes": problem.deformed_points(sol.u, spec.probes).tolist() if len(spec.probes) else [],
+    }
+    lv = all(g in mesh.facets for g in ("BASE", "ENDO", "EPI")) if spec.qoi is None else spec.qoi
+    if lv:
+        from lvuq.lv.qoi import LVGeometry, lv_qois
+
+        geometry = LVGeometry.from_mesh(mesh)
+        summary["reference_qoi"] = lv_qois(geometry, mesh.points)
+        summary["qoi"] = lv_qois(geometry, mesh.points + problem.vertex_displacement(sol.u))
+    if spec.vtu is not None:
+        write_solution_vtu(problem, sol.u, fib, spec.vtu)
+        summary["vtu"] = str(spec.vtu)
+    summary["assembly_time"] = sol.assembly_time
+    summary["linear_time"] = sol.linear_time
+    summary["wall_time"] = time.perf_counter() - t0
+    return summary
+
+
+def _component_values(components, values) -> float:
+    # Dirichlet takes one value for all its components; a list becomes a callable.
+    vals = np.zeros(3)
+    vals[list(components)] = values
+
+    def value(points):
+        return np.broadcast_to(vals, (len(points), 3))
+
+    return value
+
+
+def _read_initial_guess(spec: ProblemSpec, n_dofs: int) -> np.ndarray:
+    path = spec.solver["initial_guess"]
+    try:
+        with np.load(path) as data:
+            u = np.asarray(data["u"], dtype=float).ravel()
+    except (OSError, KeyError, ValueError) as exc:
+        raise ProblemFileError(f"{spec.path}: key 'solver.initial_guess': {path}: needs an .npz with array 'u': {exc}") from None
+    if u.size != n_dofs:
+        raise ProblemFileError(f"{spec.path}: key 'solver.initial_guess': {path} has {u.size} values; the problem has {n_dofs} dofs")
+    return u
+
+
+def write_solution_vtu(problem, u: np.ndarray, fibers, path: Path) -> None:
+    """Write a solution for ParaView: point data u, f, s, n; cell data J, Cauchy stress, fiber stress.
+
+    The file is written on the linear mesh (for P2, the vertex values of u);
+    stresses are cell means of the quadrature values (kPa).
+    """
+    import meshio
+
+    mesh = problem.mesh
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sigma = problem.cauchy_stress(u).reshape(mesh.n_cells, 9)
+    out = meshio.Mesh(
+        mesh.points,
+        [("tetra", mesh.cells)],
+        point_data={"u": problem.vertex_displacement(u), "f": fibers.f, "s": fibers.s, "n": fibers.n},
+        cell_data={"J": [problem.cell_J(u)], "cauchy_stress": [sigma],
+                   "fiber_stress": [problem.fiber_stress(u)],
+                   "von_mises": [_von_mises(sigma.reshape(-1, 3, 3))]},
+    )
+    out.write(path)
+
+
+def _von_mises(s: np.ndarray) -> np.ndarray:
+    dev = s - np.trace(s, axis1=1, axis2=2)[:, None, None] / 3 * np.eye(3)
+    return np.sqrt(1.5 * np.einsum("cij,cij->c", dev, dev))

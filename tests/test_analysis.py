@@ -116,8 +116,9 @@ def test_lognormal_study_and_loo_selection_without_validation(tmp_path):
     path = make_store(tmp_path / "s.zarr", "lin", inputs,
                       lambda x: np.column_stack([x[:, 0] + 2 * x[:, 1], x[:, 0] * x[:, 1]]),
                       qois=("sum", "prod"), orders=(1, 2), oversampling=(2,), validation=0, qmc=0,
-                      model_name="lv")
+                      pending=[4], model_name="lv")
     a = analyze_study(path, "lin")
+    assert a["_study"]["not_done"] == 1 and a["prod"]["n_samples"] == 11  # 2 M(2, 2) - 1
     assert a["sum"]["selected_by"] == "loo_error"
     assert a["sum"]["mean"] == pytest.approx(10.0 + 2 * 6.6, rel=1e-10)
     assert a["sum"]["std"] == pytest.approx(math.sqrt(1.5**2 + 4 * 0.99**2), rel=1e-10)
@@ -131,3 +132,35 @@ def test_too_few_samples_is_a_clear_store_error(tmp_path, capsys):
     with pytest.raises(StoreError, match="too few for every candidate"):
         analyze_study(path, "few")
     assert main(["analyze", "--store", str(path), "--study", "few"]) == 2
+
+
+def test_end_to_end_ishigami_study_through_the_runner(tmp_path, capsys):
+    """A real study: `lvuq run` (1 local Dask worker), the runner's analysis and report,
+    failures from the model's testing aid (x1 > 3.0 fails), then `lvuq analyze`."""
+    study = tmp_path / "ish.toml"
+    study.write_text("[study]\nname = 'ish'\nmodel = 'ishigami'\n"
+                     "[model]\nfail_if = { x1 = 3.0 }\n"
+                     "[design]\norders = [4, 6]\noversampling = [2]\nvalidation = 20\nqmc = 50\n")
+    store = tmp_path / "s.zarr"
+    code = main(["run", str(study), "--store", str(store), "--workers", "1"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "| Quantity | mean | std (QMC) | cov | PI95 |" in out
+    assert (tmp_path / "report-ish" / "report.md").is_file()
+    a = analyze_study(store, "ish")
+    info = a["_study"]
+    n_failed = sum(c["failed"] for c in info["counts"].values())
+    assert n_failed == info["failed"] > 0
+    assert sum(c["ok"] for c in info["counts"].values()) + n_failed == info["n_samples"] == 238
+    e = a["y"]
+    assert e["order"] == 6 and e["n_samples"] == 168 - e["n_masked"]
+    exact = ishigami_exact()
+    for name in ("x1", "x2"):
+        assert e["sobol_total"][name] == pytest.approx(exact["total"][name], abs=0.05)
+    # the stored surrogate reproduces the reported validation error on the stored samples
+    s = load_surrogate(store, "ish", "y")
+    data, _ = load_study_data(store, "ish")
+    val = (data.role == 1) & data.usable
+    y = data.y[val, 0]
+    err = np.mean((y - s.evaluate(data.x[val])) ** 2) / np.var(y, ddof=1)
+    assert err == pytest.approx(e["validation_error"], rel=1e-10)

@@ -121,15 +121,21 @@ def test_pivoted_cholesky_factor(box):
     Q = squared_exponential(box.points, box.points, 0.3, 2.0)
     w = mass(box).sum(axis=1)
     f = pivoted_cholesky(box.points, 0.3, 2.0, weights=w, tol=1e-6)
-    E = Q - f.L @ f.L.T
+    L = f.L
+    E = Q - L @ L.T
     assert f.converged and f.residual <= 1e-6
     np.testing.assert_allclose(np.diag(E), f.residual_diagonal, atol=1e-13)
     assert np.all(np.linalg.eigvalsh(E) > -1e-12)  # E is PSD
     assert abs(w @ np.diag(E) / (0.09 * w.sum()) - f.residual) < 1e-12
     # pivot rows form a lower-triangular matrix with the residual's sqrt on the diagonal
-    P = f.L[f.pivots]
+    P = L[f.pivots]
     np.testing.assert_array_equal(np.triu(P, 1), 0.0)
     assert np.all(np.diag(P) > 0)
+    # storage in small row blocks gives the same factor
+    g = pivoted_cholesky(box.points, 0.3, 2.0, weights=w, tol=1e-6, block=7)
+    assert len(g.blocks) > 1 and g.offsets()[-1][1] == f.rank
+    np.testing.assert_array_equal(g.pivots, f.pivots)
+    np.testing.assert_allclose(g.L, L, atol=1e-13)
 
 
 def test_error_variance_two_ways(lv):
@@ -138,16 +144,17 @@ def test_error_variance_two_ways(lv):
     b = compute_kl(lv, sigma, length)
     M = p1_mass(lv.points, lv.cells)
     f = pivoted_cholesky(lv.points, sigma, length, weights=np.asarray(M.sum(axis=1)).ravel(), tol=b.tol)
-    lam, W = scipy.linalg.eigh(f.L.T @ (M @ f.L))
+    L = f.L
+    lam, W = scipy.linalg.eigh(L.T @ (M @ L))
     Wn = W[:, ::-1][:, : b.n_kl]  # projector on the leading eigenspace of L^T M L
-    trunc_diag = np.einsum("ij,ij->i", f.L @ Wn, f.L @ Wn)
+    trunc_diag = np.einsum("ij,ij->i", L @ Wn, L @ Wn)
     np.testing.assert_allclose(b.error_variance, 1 - trunc_diag / sigma**2, atol=1e-10)
     # all modes: sum lambda phi^2 = diag(L L^T) = sigma^2 - residual diagonal
-    full = np.einsum("ij,ij->i", f.L, f.L)
+    full = np.einsum("ij,ij->i", L, L)
     np.testing.assert_allclose(1 - full / sigma**2, f.residual_diagonal / sigma**2, atol=1e-12)
     below = np.mean(b.error_variance < 0.05)
     assert below == b.fraction_below and below > 0.92
-    fewer = 1 - np.einsum("ij,ij->i", f.L @ Wn[:, :-1], f.L @ Wn[:, :-1]) / sigma**2
+    fewer = 1 - np.einsum("ij,ij->i", L @ Wn[:, :-1], L @ Wn[:, :-1]) / sigma**2
     assert np.mean(fewer < 0.05) <= 0.92  # n_kl is the smallest number that works
 
 
@@ -251,3 +258,20 @@ def test_cli_vtu_and_png(tmp_path, lv, capsys):
         np.testing.assert_allclose(data[f"angle_{i}"], angles[i], atol=1e-12)
         np.testing.assert_allclose(data[f"f_{i}"], rotate_frame(base, angles[i]).f, atol=1e-12)
     np.testing.assert_allclose(data["f"], base.f, atol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.benchmark
+def test_benchmark_script_quick():
+    """benchmarks/bench_kl.py --quick runs and agrees with compute_kl on the paper-size mesh."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "benchmarks" / "bench_kl.py"), "--quick"],
+                         capture_output=True, text=True, check=True)
+    cases = json.loads(out.stdout)["cases"]
+    assert [c["length"] for c in cases] == [3.0, 5.0, 10.0]
+    n_kl = [c["n_kl"] for c in cases]
+    assert n_kl[0] > n_kl[1] > n_kl[2]

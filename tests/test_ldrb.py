@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from lvuq.errors import InputError
 from lvuq.fem.mesh import Mesh
-from lvuq.fibers import FiberField, constant_field, ldrb, read_field, write_field_vtu
+from lvuq.fibers import FiberField, constant_field, ldrb, read_field, with_angles, write_field_vtu
 from lvuq.lv.geometry import lv_mesh, lv_shape
 
 ANGLES = {"ENDO": (50.0, -65.0), "EPI": (-40.0, 25.0)}
@@ -173,7 +173,8 @@ def test_field_file_errors_name_file_and_key(mesh, field, tmp_path):
         read_field(npz, mesh)
     bad = tmp_path / "shape.npz"
     np.savez(bad, f=field.f[:10], s=field.s, n=field.n)
-    with pytest.raises(InputError, match=rf"shape\.npz: array 'f' has shape \(10, 3\), expected \({mesh.n_vertices}, 3\)"):
+    expected = rf"shape\.npz: array 'f' has shape \(10, 3\), expected \({mesh.n_vertices}, 3\)"
+    with pytest.raises(InputError, match=expected):
         read_field(bad, mesh)
     moved = tmp_path / "moved.vtu"
     meshio.write(moved, meshio.Mesh(mesh.points + 1.0, [("tetra", mesh.cells)],
@@ -188,3 +189,24 @@ def test_field_is_frozen(field):
     assert isinstance(field, FiberField)
     with pytest.raises(dataclasses.FrozenInstanceError):
         field.f = field.s
+
+
+def test_amg_cg_and_direct_laplace_solves_agree(mesh, monkeypatch):
+    import importlib
+
+    ldrb_module = importlib.import_module("lvuq.fibers.ldrb")  # the module; lvuq.fibers.ldrb is the function
+    direct = ldrb(mesh)
+    monkeypatch.setattr(ldrb_module, "DIRECT_LIMIT", 0)  # force the pyamg-preconditioned CG path
+    iterative = ldrb(mesh)
+    np.testing.assert_allclose(iterative.phi, direct.phi, atol=1e-9)
+    np.testing.assert_allclose(iterative.psi, direct.psi, atol=1e-9)
+    np.testing.assert_allclose(iterative.f, direct.f, atol=1e-6)
+
+
+def test_with_angles_equals_a_fresh_ldrb(mesh, field):
+    again = with_angles(field, 60.0, -50.0, -30.0, 10.0)
+    fresh = ldrb(mesh, 60.0, -50.0, -30.0, 10.0)
+    for name in ("f", "s", "n"):
+        np.testing.assert_allclose(getattr(again, name), getattr(fresh, name), atol=1e-12)
+    with pytest.raises(InputError, match="no LDRB axes"):
+        with_angles(constant_field(mesh, [1, 0, 0], [0, 1, 0], [0, 0, 1]))

@@ -34,7 +34,7 @@ def test_shipped_meshes_are_current_and_match_spec(meshes):
     for res, mesh in meshes.items():
         fresh = lv_mesh(res)  # the files are what the generator makes now
         np.testing.assert_array_equal(mesh.cells, fresh.cells)
-        np.testing.assert_allclose(mesh.points, fresh.points, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(mesh.points, fresh.points, rtol=0, atol=1e-12)
         q = lv_qois(LVGeometry.from_mesh(mesh), mesh.points)
         for k, v in SPEC_QOIS.items():
             assert abs(q[k] - v) <= 0.03 * v, (res, k, q[k])

@@ -169,3 +169,20 @@ def test_checked_mesh_rejects_inverted_arrays():
     cells = _cube_cells()
     with pytest.raises(MeshError, match="6 inverted cells"):
         checked_mesh(CUBE, cells[:, [1, 0, 2, 3]], source="<cube>")
+
+
+def test_derived_apex_and_rings_on_a_tilted_user_mesh(coarse, tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_rotvec([0.7, 0.2, -0.4])
+    user = Mesh(points=rot.apply(coarse.points) + [1.0, 2.0, 3.0], cells=coarse.cells, facets=coarse.facets)
+    path = tmp_path / "tilted.msh"
+    write_mesh(user, path)
+    back = read_mesh(path)
+    for k in ("ENDOPT", "EPIPT", "ENDORING", "EPIRING"):
+        np.testing.assert_array_equal(back.vertex_group(k), coarse.vertex_groups[k])
+
+
+def test_write_mesh_unknown_suffix(coarse, tmp_path):
+    with pytest.raises(MeshError, match=r"unknown mesh file suffix '\.stl'; allowed: \.msh, \.vtu"):
+        write_mesh(coarse, tmp_path / "lv.stl")

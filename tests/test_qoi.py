@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lvuq.errors import MeshError
+from lvuq.errors import InputError, MeshError
 from lvuq.fem.mesh import Mesh, checked_mesh
 from lvuq.fem.scalar import p1_mass
 from lvuq.lv.geometry import lv_mesh
@@ -110,6 +110,11 @@ def test_loaded_state_displacement(geom, mesh, ref):
     q = lv_qois(geom, mesh.points + u)
     assert q["cavity_volume"] == pytest.approx((1 + eps) ** 2 * ref["cavity_volume"], rel=1e-12)
     assert q["apex_lengthening"] == pytest.approx(ref["apex_lengthening"], rel=1e-12)
+
+
+def test_positions_shape_is_checked(geom, mesh):
+    with pytest.raises(InputError, match=rf"positions have shape \(10, 3\), expected \({mesh.n_vertices}, 3\)"):
+        lv_qois(geom, mesh.points[:10])
 
 
 def test_missing_groups_are_clear_errors(mesh):

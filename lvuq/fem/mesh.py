@@ -324,14 +324,15 @@ def _named_groups(m) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     vertex_parts: dict[str, list] = {}
     phys = m.cell_data.get("gmsh:physical")
     for i, block in enumerate(m.cells):
-        dim = {"triangle": 2, "vertex": 0}.get(block.type)
+        dim = {"triangle": 2, "triangle6": 2, "vertex": 0}.get(block.type)
         if dim is None or phys is None:
             continue
         tags = np.asarray(phys[i]).astype(np.int64)
         target = facet_parts if dim == 2 else vertex_parts
+        corners = block.data[:, :3] if dim == 2 else block.data  # triangle6: the corner vertices
         for tag in np.unique(tags):
             name = names.get((dim, int(tag)), str(int(tag)))
-            target.setdefault(name, []).append(block.data[tags == tag])
+            target.setdefault(name, []).append(corners[tags == tag])
     for name, per_block in (m.cell_sets or {}).items():
         if name.startswith("gmsh:") or name in facet_parts:
             continue

@@ -32,7 +32,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 
 import numpy as np
 import scipy.linalg
@@ -80,18 +81,34 @@ class CholeskyFactor:
 
     Attributes
     ----------
-    L : (n, r) array, rad
+    blocks : tuple of (r_i, n) arrays, rad
+        Consecutive row blocks of ``L^T`` (kept apart so that the factor is
+        never copied; :attr:`L` joins them).
     pivots : (r,) int array, the vertices chosen, in order
     residual_diagonal : (n,) array, ``diag(Q - L L^T)`` in rad^2 (>= 0 up to rounding)
     residual : float, ``sum_i w_i E_ii / (sigma^2 sum_i w_i)`` at the end
     converged : bool, False if ``max_rank`` stopped it before ``tol``
     """
 
-    L: np.ndarray
+    blocks: tuple
     pivots: np.ndarray
     residual_diagonal: np.ndarray
     residual: float
     converged: bool
+
+    @property
+    def rank(self) -> int:
+        return int(self.pivots.size)
+
+    @property
+    def L(self) -> np.ndarray:
+        """The factor as one (n, r) array (a copy; for small problems and tests)."""
+        return np.concatenate(self.blocks).T
+
+    def offsets(self) -> list[tuple[int, int]]:
+        """Column ranges of L held by each block."""
+        ends = np.cumsum([b.shape[0] for b in self.blocks])
+        return [(int(e - b.shape[0]), int(e)) for b, e in zip(self.blocks, ends)]
 
 
 def pivoted_cholesky(points: np.ndarray, sigma: float, length: float, *,
@@ -160,11 +177,11 @@ def pivoted_cholesky(points: np.ndarray, sigma: float, length: float, *,
             full.append(cur)
             cur = np.empty((min(block, max(max_rank - len(pivots), 1)), n))
             k_cur = 0
-    full.append(cur[:k_cur])
-    rows = np.concatenate(full) if len(full) > 1 else full[0].copy()
+    if k_cur or not full:
+        full.append(cur[:k_cur].copy())  # drop the unused rows of the last block
     total = var * float(w.sum())
-    return CholeskyFactor(L=rows.T, pivots=np.array(pivots, dtype=np.int64), residual_diagonal=d,
-                          residual=err / total, converged=err <= target)
+    return CholeskyFactor(blocks=tuple(full), pivots=np.array(pivots, dtype=np.int64),
+                          residual_diagonal=d, residual=err / total, converged=err <= target)
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,7 +225,7 @@ class KLBasis:
     volume: float
     tol: float | None
     method: str
-    timings: dict = field(default_factory=dict)
+    timings: dict = dc_field(default_factory=dict)
 
     def __post_init__(self):
         for a in (self.eigenvalues, self.modes, self.error_variance):
@@ -219,6 +236,11 @@ class KLBasis:
     @property
     def n_vertices(self) -> int:
         return int(self.modes.shape[0])
+
+    @property
+    def retained_eigenvalues(self) -> np.ndarray:
+        """The n_kl eigenvalues of the retained modes, shape (n_kl,) (rad^2 cm^3)."""
+        return self.eigenvalues[: self.n_kl]
 
     @property
     def variance_captured(self) -> float:
@@ -241,7 +263,7 @@ class KLBasis:
         if eta.ndim not in (1, 2) or eta.shape[-1] != self.n_kl:
             raise InputError(f"KLBasis.field: eta has shape {eta.shape}; expected ({self.n_kl},) "
                              f"or (n_samples, {self.n_kl})")
-        scaled = eta * np.sqrt(self.eigenvalues[: self.n_kl])
+        scaled = eta * np.sqrt(self.retained_eigenvalues)
         return scaled @ self.modes.T
 
     def summary(self) -> dict:
@@ -342,19 +364,22 @@ def compute_kl(mesh: Mesh, sigma: float, length: float, *, tol: float | None = N
     if not chol.converged:
         log.warning("pivoted Cholesky stopped at rank %d (max_rank) with residual %.3g > tol %.3g",
                     chol.pivots.size, chol.residual, tol)
-    L, r = chol.L, chol.L.shape[1]
+    r, parts = chol.rank, list(zip(chol.offsets(), chol.blocks))
     t2 = time.perf_counter()
     G = np.empty((r, r))
-    for j0 in range(0, r, 256):  # G = L^T M L, a block of columns at a time
-        j1 = min(j0 + 256, r)
-        G[:, j0:j1] = L.T @ (M @ np.ascontiguousarray(L[:, j0:j1]))
+    for (j0, _), bj in parts:  # G = L^T M L, 64 columns of L at a time
+        for c0 in range(0, bj.shape[0], 64):
+            c1 = min(c0 + 64, bj.shape[0])
+            mb = M @ np.ascontiguousarray(bj[c0:c1].T)
+            for (i0, i1), bi in parts:
+                G[i0:i1, j0 + c0:j0 + c1] = bi @ mb
     G = 0.5 * (G + G.T)
     lam, W = scipy.linalg.eigh(G)
     lam, W = lam[::-1].copy(), W[:, ::-1]
     t3 = time.perf_counter()
 
     def modes_of(k0: int, k1: int) -> np.ndarray:
-        return (L @ W[:, k0:k1]) / np.sqrt(lam[k0:k1])
+        return sum(b.T @ W[i0:i1, k0:k1] for (i0, i1), b in parts) / np.sqrt(lam[k0:k1])
 
     found = _truncate(lam, modes_of, sigma, threshold, fraction)
     if found is None:

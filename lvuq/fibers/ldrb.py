@@ -5,8 +5,9 @@ natural (zero-flux) conditions elsewhere:
 
 - psi, apex to base: psi = 0 at the apex points ENDOPT and EPIPT, psi = 1 on
   the BASE vertices. Fixing both apex points (not only the epicardial one)
-  keeps grad psi tangential to the endocardium near the apex, so that the
-  endocardial frames stay well defined closer to the pole.
+  keeps grad psi closer to the wall's tangent planes within ~1 cm of the
+  axis (lv-medium: mean tilt of e1 out of the surface there 13 / 7.5 degrees
+  on ENDO / EPI, against 16 / 16 degrees with EPIPT alone).
 - phi, transmural: phi = 0 on ENDO, phi = 1 on EPI.
 
 Vertex gradients are recovered as the volume-weighted mean of the constant
@@ -32,21 +33,30 @@ makes the fibers rise towards the base while turning counter-clockwise, a
 right-handed helix; alpha < 0 (epicardium, -40) a left-handed one.
 
 Transmural profile: alpha(phi) = (1 - phi) alpha_endo + phi alpha_epi and the
-same for beta (linear in the angles). Bayer's bislerp instead interpolates
-the two rotated frames Q_endo, Q_epi along the SO(3) geodesic (quaternion
-slerp, after choosing the closest of the frame's sign-flip symmetries). In
-the LV-only case both frames share the axis frame (e0, e1, e2); with beta = 0
-they differ by a rotation about e2 only and slerp equals the linear profile
-exactly; with beta != 0 the two agree at endo and epi and differ inside the
-wall (the geodesic is not the straight line in (alpha, beta)); and bislerp's
-symmetry choice is ambiguous when alpha_endo - alpha_epi = 90 degrees (the
-default), which the linear profile avoids.
+same for beta (linear in the angles), as in Bayer's alpha_w(d), beta_w(d).
+Bayer's bislerp instead interpolates the two rotated frames Q_endo, Q_epi
+along the SO(3) geodesic (quaternion slerp) after replacing Q_endo by the
+closest of its four sign-flip symmetries ((f, s, n) -> (f, -s, -n),
+(-f, s, -n), (-f, -s, n)). In the LV-only case both frames are rotations of
+the same axis frame (e0, e1, e2), and the two profiles differ:
+- plain slerp (no flip) agrees with the linear profile at phi = 0, 1/2, 1 and
+  differs by at most 2.5 degrees in between for the default angles (beta != 0;
+  for beta = 0 it is exactly linear);
+- but the symmetry choice picks a flipped frame whenever that is a shorter
+  rotation: for the default angles the symmetric endo frames are 120, 120,
+  152 and 96.7 degrees from Q_epi, bislerp takes the last one (f -> -f) and
+  the fiber axis then turns through the longitudinal direction, helix angle
+  (mod 180) 50 -> 95 -> 140 at phi = 0, 1/2, 1, instead of through the
+  circumferential one (50 -> 5 -> -40). The same happens for any
+  |alpha_endo - alpha_epi| > 90 degrees at beta = 0. The linear profile is
+  used so that the helix runs from alpha_endo through 0 to alpha_epi as the
+  SPEC inputs intend.
 
 Degenerate frames: where grad psi and grad phi are (nearly) parallel -
 around the apex, on the long axis - the fallback is e2 = grad phi / |grad phi|,
 e1 = the long axis (base-plane normal) projected orthogonally to e2, and on
-the axis itself (where that projection vanishes too) the coordinate axis least
-aligned with e2, projected. No frame is NaN.
+the axis itself (where that projection vanishes too) the x axis (the y axis
+where e2 is within 26 degrees of x), projected. No frame is NaN.
 """
 
 from __future__ import annotations
@@ -56,12 +66,12 @@ import logging
 import numpy as np
 import scipy.sparse as sp
 
-from lvuq.errors import MeshError
+from lvuq.errors import InputError, MeshError
 from lvuq.fem.mesh import Mesh, facet_plane, orient_facets
 from lvuq.fem.scalar import p1_gradients, p1_stiffness
 from lvuq.fibers.fields import FiberField
 
-__all__ = ["ldrb", "laplace_dirichlet", "vertex_gradients", "DEGENERATE_SIN"]
+__all__ = ["ldrb", "with_angles", "laplace_dirichlet", "vertex_gradients", "DEGENERATE_SIN"]
 
 log = logging.getLogger(__name__)
 
@@ -127,12 +137,12 @@ def _frames(gpsi: np.ndarray, gphi: np.ndarray, axis: np.ndarray):
     if np.any(bad):
         t, _ = _unit(gphi[bad])
         zero = ~(np.linalg.norm(t, axis=1) > 0)
-        t[zero] = np.cross(axis, np.eye(3)[np.argmin(np.abs(axis))])  # no transmural info at all
+        t[zero] = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])  # no phi info
         t, _ = _unit(t)
         lon, nl = _unit(axis[None] - (t @ axis)[:, None] * t)
         on_axis = ~(nl > 0.1)
-        if np.any(on_axis):
-            ref = np.eye(3)[np.argmin(np.abs(t[on_axis]), axis=1)]
+        if np.any(on_axis):  # x, or y where t is close to x: robust to round-off
+            ref = np.where(np.abs(t[on_axis, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
             lon[on_axis], _ = _unit(ref - np.einsum("ij,ij->i", ref, t[on_axis])[:, None] * t[on_axis])
         e1[bad], e2[bad] = lon, t
         log.debug("LDRB: %d degenerate frames (apex) replaced", int(bad.sum()))
@@ -174,11 +184,26 @@ def ldrb(mesh: Mesh, alpha_endo: float = 50.0, alpha_epi: float = -40.0,
     _, axis = facet_plane(pts, base)  # outward base normal: the long axis towards the base
     e0, e1, e2 = _frames(vertex_gradients(pts, cells, psi), vertex_gradients(pts, cells, phi), axis)
 
-    t = np.clip(phi, 0.0, 1.0)[:, None]
+    axes = FiberField(f=e0, s=e1, n=e2, transmural=e2, longitudinal=e1, circumferential=e0, phi=phi, psi=psi)
+    return with_angles(axes, alpha_endo, alpha_epi, beta_endo, beta_epi)
+
+
+def with_angles(field: FiberField, alpha_endo: float = 50.0, alpha_epi: float = -40.0,
+                beta_endo: float = -65.0, beta_epi: float = 25.0) -> FiberField:
+    """The LDRB field for other angles on the axes of an LDRB ``field`` (no Laplace solves).
+
+    ``ldrb(mesh, *angles)`` equals ``with_angles(ldrb(mesh), *angles)``; use it
+    when only the angles change between samples (Model A).
+    """
+    if field.transmural is None or field.circumferential is None or field.longitudinal is None or field.phi is None:
+        raise InputError("with_angles: the field has no LDRB axes (circumferential, longitudinal, transmural, phi)")
+    e0, e1, e2 = field.circumferential, field.longitudinal, field.transmural
+    t = np.clip(field.phi, 0.0, 1.0)[:, None]
     alpha = np.radians((1.0 - t) * alpha_endo + t * alpha_epi)
     beta = np.radians((1.0 - t) * beta_endo + t * beta_epi)
     f = np.cos(alpha) * e0 + np.sin(alpha) * e1
     a = -np.sin(alpha) * e0 + np.cos(alpha) * e1
     s = np.cos(beta) * a - np.sin(beta) * e2
     n = np.sin(beta) * a + np.cos(beta) * e2
-    return FiberField(f=f, s=s, n=n, transmural=e2, longitudinal=e1, circumferential=e0, phi=phi, psi=psi)
+    return FiberField(f=f, s=s, n=n, transmural=e2, longitudinal=e1, circumferential=e0,
+                      phi=field.phi, psi=field.psi)

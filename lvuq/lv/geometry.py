@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from lvuq.errors import InputError
-from lvuq.fem.mesh import Mesh, checked_mesh, read_mesh, write_mesh
+from lvuq.fem.mesh import Mesh, checked_mesh, read_mesh, signed_volumes, write_mesh
 
 __all__ = [
     "SPEC_QOIS",
@@ -128,6 +128,14 @@ def _meridian(r: float, l: float, h: float):
     ds = np.sqrt((r * np.cos(v)) ** 2 + (l * np.sin(v)) ** 2)
     s = np.concatenate([[0.0], np.cumsum(0.5 * (ds[1:] + ds[:-1]) * np.diff(v))])
     return s[-1], lambda rho: np.interp(rho * s[-1], s, v)
+
+
+def _mid_wall_area(shape: LVShape) -> float:
+    """Area (cm^2) of the spheroid with the mean semi-axes, cut by the base plane."""
+    r, l = 0.5 * (shape.r_endo + shape.r_epi), 0.5 * (shape.l_endo + shape.l_epi)
+    v = np.linspace(0.0, np.arccos(-shape.h / l), 4001)
+    da = 2.0 * np.pi * r * np.sin(v) * np.sqrt((r * np.cos(v)) ** 2 + (l * np.sin(v)) ** 2)
+    return float(np.sum(0.5 * (da[1:] + da[:-1]) * np.diff(v)))
 
 
 def _surface_points(shape: LVShape, surface: str, rho: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -233,9 +241,7 @@ def _extrude(rho, theta, tris, shape: LVShape, layers: int):
 
 
 def _orient_positive(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    x = points[cells]
-    d = x[:, 1:] - x[:, :1]
-    neg = np.einsum("ci,ci->c", d[:, 0], np.cross(d[:, 1], d[:, 2])) < 0
+    neg = signed_volumes(points, cells) < 0
     cells = cells.copy()
     cells[neg] = cells[neg][:, [0, 2, 1, 3]]
     return cells
@@ -272,7 +278,7 @@ def lv_mesh(resolution: str | None = None, *, n_vertices: int | None = None,
     if n_vertices < 100:
         raise InputError(f"lv_mesh: n_vertices={n_vertices} is too small; at least 100")
     if layers is None:  # cells about as thick as wide
-        thickness = shape.exact_qois()["wall_volume"] / 176.0  # mean thickness: volume / mid-wall area
+        thickness = shape.exact_qois()["wall_volume"] / _mid_wall_area(shape)  # mean wall thickness, cm
         layers = 2
         for _ in range(8):
             spacing = _spacing_for(shape, n_vertices // (layers + 1))
@@ -289,7 +295,8 @@ def generate_shipped_meshes(out_dir: Path, resolutions: list[str] | None = None)
     """Write ``lv-<resolution>.msh`` for each resolution (default: all) into ``out_dir``.
 
     Returns a mapping resolution -> {path, n_vertices, n_cells, bytes, qoi,
-    deviation} (deviation: relative to :data:`SPEC_QOIS`).
+    deviation} (deviation: relative to :data:`SPEC_QOIS`), plus "shape": the
+    spheroid parameters (:class:`LVShape` as a dict, cm).
     """
     out_dir = Path(out_dir)
     for res in resolutions or []:

@@ -121,7 +121,7 @@ class LVForwardMap:
         self.space = Space(self.mesh, element)
         self.linear_solver = make_linear_solver(linear_solver)
         self.reference_qoi = lv_qois(self.geometry, self.mesh.points)
-        self._fiber_cache: dict[tuple, object] = {}
+        self._axes = None
 
     @property
     def n_vertices(self) -> int:
@@ -143,17 +143,17 @@ class LVForwardMap:
 
     # ---------------------------------------------------------------- fibers
     def fibers(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None):
-        """The fiber field of a sample: LDRB with its angles, rotated by ``fiber_angle`` (rad, per vertex)."""
-        from lvuq.fibers.ldrb import ldrb
+        """The fiber field of a sample: LDRB with its angles, rotated by ``fiber_angle`` (rad, per vertex).
+
+        The two LDRB Laplace problems do not depend on the angles: they are
+        solved once per forward map and only the rotations are redone.
+        """
+        from lvuq.fibers.ldrb import ldrb, with_angles
         from lvuq.fibers.perturbation import rotate_frame
 
-        key = tuple(float(params[k]) for k in ANGLE_INPUTS)
-        field_ = self._fiber_cache.get(key)
-        if field_ is None:
-            field_ = ldrb(self.mesh, *key)
-            if len(self._fiber_cache) > 8:
-                self._fiber_cache.clear()
-            self._fiber_cache[key] = field_
+        if self._axes is None:
+            self._axes = ldrb(self.mesh)
+        field_ = with_angles(self._axes, *(float(params[k]) for k in ANGLE_INPUTS))
         if fiber_angle is not None:
             angle = np.asarray(fiber_angle, dtype=float)
             if angle.shape != (self.n_vertices,):

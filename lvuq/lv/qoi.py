@@ -30,8 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lvuq.errors import MeshError
-from lvuq.fem.mesh import Mesh, facet_plane, orient_facets
+from lvuq.errors import InputError, MeshError
+from lvuq.fem.mesh import Mesh, facet_plane, orient_facets, signed_volumes
 
 __all__ = ["QOI_NAMES", "LVGeometry", "lv_qois"]
 
@@ -50,6 +50,7 @@ class LVGeometry:
     base : (b, 3) int, BASE triangles with the normal pointing away from the apex
     endo_ring, epi_ring : int arrays, base ring vertices
     endo_apex, epi_apex : int, apex vertices
+    n_vertices : int, number of mesh vertices (the positions' first dimension)
     """
 
     cells: np.ndarray
@@ -59,6 +60,7 @@ class LVGeometry:
     epi_ring: np.ndarray
     endo_apex: int
     epi_apex: int
+    n_vertices: int
 
     @classmethod
     def from_mesh(cls, mesh: Mesh) -> LVGeometry:
@@ -82,7 +84,7 @@ class LVGeometry:
             raise MeshError(f"{mesh.source}: the BASE facets' outward normal points towards the apex")
         return cls(cells=mesh.cells, endo=oriented["ENDO"], base=oriented["BASE"],
                    endo_ring=mesh.vertex_group("ENDORING"), epi_ring=mesh.vertex_group("EPIRING"),
-                   endo_apex=endo_apex, epi_apex=epi_apex)
+                   endo_apex=endo_apex, epi_apex=epi_apex, n_vertices=mesh.n_vertices)
 
     def axis(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x0, e): the base-plane point on the long axis and the unit axis (towards the base)."""
@@ -97,6 +99,8 @@ def lv_qois(geometry: LVGeometry, positions: np.ndarray) -> dict[str, float]:
     Returns a dict with keys :data:`QOI_NAMES` (cm^3, cm, cm, cm^3).
     """
     x = np.asarray(positions, dtype=float)
+    if x.shape != (geometry.n_vertices, 3):
+        raise InputError(f"lv_qois: positions have shape {x.shape}, expected ({geometry.n_vertices}, 3)")
     x0, e = geometry.axis(x)
     # cavity: outward cavity normal = -n, so V = sum over triangles of det(p0-x0, p1-x0, p2-x0)/6
     # taken with the reversed (cavity-outward) orientation
@@ -109,9 +113,7 @@ def lv_qois(geometry: LVGeometry, positions: np.ndarray) -> dict[str, float]:
         d = x[ring] - x0
         return float(np.linalg.norm(d - np.outer(d @ e, e), axis=1).mean())
 
-    c = x[geometry.cells]
-    d = c[:, 1:] - c[:, :1]
-    wall = np.einsum("ci,ci->", d[:, 0], np.cross(d[:, 1], d[:, 2])) / 6.0
+    wall = signed_volumes(x, geometry.cells).sum()
     return {
         "cavity_volume": float(cavity),
         "apex_lengthening": float(depth_epi - depth_endo),

@@ -121,14 +121,19 @@ def univariate_basis(x: np.ndarray, rec: np.ndarray) -> np.ndarray:
 
 
 def basis_matrix(x: np.ndarray, alphas: np.ndarray, rec: np.ndarray) -> np.ndarray:
-    """Basis matrix Psi (n, M), Psi[i, a] = prod_j p_{alpha[a, j]}(x[i, j])."""
+    """Basis matrix Psi (n, M), Psi[i, a] = prod_j p_{alpha[a, j]}(x[i, j]).
+
+    Built term-major (M, n) and returned as its transpose (a Fortran-ordered
+    view); each input multiplies only the terms in which it appears.
+    """
     p = univariate_basis(x, rec)
     alphas = np.asarray(alphas, dtype=np.int64)
-    psi = np.ones((x.shape[0], alphas.shape[0]))
+    psi_t = np.ones((alphas.shape[0], x.shape[0]))
     for j in range(alphas.shape[1]):
-        if alphas[:, j].any():
-            psi *= p[j][alphas[:, j]].T
-    return psi
+        terms = np.flatnonzero(alphas[:, j])
+        if terms.size:
+            psi_t[terms] *= p[j][alphas[terms, j]]
+    return psi_t.T
 
 
 def gauss_rule(rec: np.ndarray, n_points: Sequence[int]) -> tuple[list, list]:
@@ -230,7 +235,7 @@ def _lar_order(psi: np.ndarray, y: np.ndarray, k_max: int) -> list[int]:
     while len(active) < min(k_max, p) and np.max(np.abs(c), initial=0.0) > tol:
         g = x[:, active].T @ x[:, j]
         l12 = solve_triangular(chol, g, lower=True) if active else np.zeros(0)
-        d2 = 1.0 - l12 @ l12
+        d2 = x[:, j] @ x[:, j] - l12 @ l12  # 1, or 0 for a constant column
         inactive[j] = False
         if d2 > 1e-10:  # otherwise collinear with the active set: never use it
             chol = np.block([[chol, np.zeros((len(active), 1))],
@@ -298,8 +303,6 @@ def fit_sparse(psi: np.ndarray, y: np.ndarray, method: str = "omp",
     selected term indices (k,) sorted, their coefficients (k,), the LOO error
     of the refit, the corrected LOO error.
     """
-    from scipy.linalg import solve_triangular
-
     if method not in SPARSE_METHODS:
         raise ValueError(f"sparse method {method!r}; allowed: {', '.join(SPARSE_METHODS)}")
     n, m = psi.shape

@@ -1,0 +1,114 @@
+"""The LV forward model: nominal solves, mesh convergence, invariance, warm starts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lvuq.fem.mesh import Mesh, read_mesh
+from lvuq.fibers.ldrb import ldrb
+from lvuq.lv.model import LV_QOIS, LVForwardMap, model_a_means
+from lvuq.lv.qoi import LVGeometry, lv_qois
+from lvuq.mechanics.guccione import Guccione
+from lvuq.mechanics.newton import solve
+from lvuq.mechanics.problem import MechanicsProblem, Pressure, Robin
+
+MESHES = Path(__file__).resolve().parents[1] / "meshes"
+
+
+@pytest.fixture(scope="module")
+def coarse_map():
+    return LVForwardMap(MESHES / "lv-coarse.msh")
+
+
+def test_nominal_lv_inflates(coarse_map):
+    res = coarse_map.solve(model_a_means())
+    assert res.converged, res.reason
+    ref, q = res.reference_qoi, res.qoi
+    assert set(q) == set(LV_QOIS)
+    # filling: the cavity grows, the wall thins at the base and at the apex
+    assert q["cavity_volume"] > 1.2 * ref["cavity_volume"]
+    assert q["wall_thickness"] < ref["wall_thickness"]
+    assert q["apex_lengthening"] < ref["apex_lengthening"]
+    # nearly incompressible wall (K = 10 kPa against stresses of a few kPa): volume within 20%
+    assert abs(q["wall_volume"] / ref["wall_volume"] - 1) < 0.2
+
+
+def test_stiffer_material_inflates_less(coarse_map):
+    soft = coarse_map.solve(dict(model_a_means(), C=0.9)).qoi["cavity_volume"]
+    stiff = coarse_map.solve(dict(model_a_means(), C=1.3)).qoi["cavity_volume"]
+    assert stiff < soft
+
+
+def test_warm_start_equals_cold_start_with_fewer_iterations(coarse_map):
+    p0 = model_a_means()
+    base = coarse_map.solve(p0)
+    p1 = dict(p0, bff=7.0, alpha_endo=55.0)
+    cold = coarse_map.solve(p1)
+    warm = coarse_map.solve(p1, initial_guess=base.displacement)
+    assert cold.converged and warm.converged
+    assert warm.newton_iterations < cold.newton_iterations
+    for k in LV_QOIS:
+        assert warm.qoi[k] == pytest.approx(cold.qoi[k], rel=1e-7)
+
+
+def test_fiber_perturbation_zero_is_identity(coarse_map):
+    p = model_a_means()
+    a = coarse_map.solve(p).qoi
+    b = coarse_map.solve(p, fiber_angle=np.zeros(coarse_map.n_vertices)).qoi
+    assert a == b
+
+
+def test_failed_solve_reports_reason(coarse_map):
+    fm = LVForwardMap(coarse_map.mesh, pressure=2000.0, load_steps=1)
+    res = fm.solve(model_a_means())
+    assert not res.converged and res.reason
+    assert all(np.isnan(v) for v in res.qoi.values())
+
+
+def _rotation(rng) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def test_rigid_rotation_invariance():
+    """Rotating mesh, fibers and loads together leaves the QoIs unchanged.
+
+    Base spring on all components and the endocardial pressure: no condition
+    tied to a coordinate axis, so the rotated problem is the same problem.
+    """
+    mesh = read_mesh(MESHES / "lv-coarse.msh")
+    fib = ldrb(mesh)
+    mat = Guccione.model_a_mean()
+    R = _rotation(np.random.default_rng(3))
+    rotated = Mesh(mesh.points @ R.T, mesh.cells, mesh.facets, mesh.vertex_groups, source="rotated")
+    out = []
+    for m, fields in ((mesh, (fib.f, fib.s, fib.n)), (rotated, tuple(v @ R.T for v in (fib.f, fib.s, fib.n)))):
+        prob = MechanicsProblem(m, mat, fields, "P1", [Pressure("ENDO", 2.0), Robin("BASE", 1.0)])
+        sol = solve(prob, load_steps=4)
+        assert sol.converged, sol.reason
+        out.append(lv_qois(LVGeometry.from_mesh(m), m.points + prob.vertex_displacement(sol.u)))
+    for k in LV_QOIS:
+        assert out[1][k] == pytest.approx(out[0][k], rel=1e-8)
+
+
+@pytest.mark.slow
+def test_nominal_lv_converges_on_every_mesh_and_under_refinement():
+    names = ["coarse", "medium", "fine"]
+    qois = []
+    for name in names:
+        res = LVForwardMap(MESHES / f"lv-{name}.msh").solve(model_a_means())
+        assert res.converged, (name, res.reason)
+        qois.append(res.qoi)
+    for k in LV_QOIS:
+        d1 = abs(qois[1][k] - qois[0][k])
+        d2 = abs(qois[2][k] - qois[1][k])
+        assert d2 < d1 or d2 < 1e-3 * abs(qois[2][k]), (k, d1, d2)
+
+
+def test_nominal_lv_converges_on_medium_mesh():
+    res = LVForwardMap(MESHES / "lv-medium.msh").solve(model_a_means())
+    assert res.converged, res.reason
