@@ -39,9 +39,7 @@ def ishigami_y(x: np.ndarray, a: float = 7.0, b: float = 0.1) -> np.ndarray:
 
 def cli_env() -> dict:
     """Environment for `python -m lvuq.cli` subprocesses."""
-    env = dict(os.environ, **ENV1)
-    env["LVUQ_DASHBOARD"] = ":0"
-    return env
+    return dict(os.environ, **ENV1)
 
 
 def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:

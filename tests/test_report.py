@@ -30,6 +30,7 @@ def test_write_report_has_both_tables_and_figures(store, tmp_path):
     assert path.name == "report.md"
     assert "| Quantity | mean | std (QMC) | cov | PI95 |" in text
     assert "| Input | y | wall volume |" in text and "| x3 |" in text
+    assert "| Quantity | skewness | kurtosis (excess) |" in text
     assert "## Model selection" in text and "| **y** |" in text
     assert "1 failed samples were masked" in text
     pngs = sorted((tmp_path / "rep").glob("*.png"))

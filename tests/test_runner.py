@@ -152,3 +152,81 @@ def test_analysis_runs_or_is_skipped_with_a_warning(tmp_path, cluster_address): 
         from pathlib import Path
 
         assert Path(out["report"]).exists()
+
+
+def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path):
+    """Model B plumbing with the real KL module: eta inputs, basis stored once, fiber angle on workers."""
+    from pathlib import Path
+
+    mesh = Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh"
+    kl = pytest.importorskip("lvuq.fibers.kl")
+    if not mesh.is_file():
+        pytest.skip("meshes/lv-coarse.msh missing")
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.sweep.models import fiber_angle, task_spec
+
+    p = write_study(tmp_path, name="mb", model="lv", model_opts=f'mesh = "{mesh}"',
+                    extra="[random_field]\nsigma = 0.1\nlength = 10.0",
+                    design="orders = [1]\noversampling = [1]\nvalidation = 1\nqmc = 2")
+    basis = kl.compute_kl(read_mesh(mesh), 0.1, 10.0)
+    store = tmp_path / "st.zarr"
+    dry = run_study(p, store=store, dry_run=True)
+    names = [f"eta_{k}" for k in range(1, basis.n_kl + 1)]
+    assert dry["n_samples"] == basis.n_kl + 1 + 1 + 2 and set(names) <= set(dry["rows"][0])
+    assert not store.exists()
+    from lvuq.sweep.runner import _with_kl
+
+    study, new_basis = _with_kl(load_study(p), store, write=True)
+    assert study.input_names == names and study.random_field["n_kl"] == basis.n_kl
+    st.prepare_study(store, study, kl=new_basis)
+    ev, modes, attrs = st.read_kl(str(store), "mb")
+    np.testing.assert_array_equal(ev, basis.eigenvalues)
+    np.testing.assert_array_equal(modes, basis.modes)
+    assert attrs["n_kl"] == basis.n_kl and attrs["sigma"] == 0.1
+    assert st.read_attrs(store, "mb")["inputs"][0] == {"name": "eta_1", "distribution": "normal",
+                                                       "mean": 0.0, "std": 1.0}
+    # a second run reads the basis from the store instead of recomputing it
+    again, none = _with_kl(load_study(p), store, write=True)
+    assert none is None and again.input_names == names and again.spec_hash() == study.spec_hash()
+    task = task_spec(study, store, 4 + basis.n_kl)
+    eta = np.linspace(-1.0, 1.0, basis.n_kl)
+    values = dict(zip(names, eta))
+    np.testing.assert_allclose(fiber_angle(task, values),
+                               basis.modes @ (np.sqrt(basis.eigenvalues[:basis.n_kl]) * eta), rtol=1e-12)
+
+
+LV_INPUTS_TOML = """
+[inputs.C]
+distribution = "lognormal"
+mean = 1.1
+std = 0.165
+[inputs.bff]
+distribution = "normal"
+mean = 6.6
+std = 0.99
+"""
+
+
+def test_lv_study_matches_direct_solves(tmp_path, cluster_address):  # noqa: F811
+    """The LV path: forward map per worker, QoIs equal to direct solves at the stored inputs."""
+    from pathlib import Path
+
+    lvm = pytest.importorskip("lvuq.lv.model")
+    mesh = Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh"
+    p = write_study(tmp_path, name="lvs", model="lv", model_opts=f'mesh = "{mesh}"', extra=LV_INPUTS_TOML,
+                    design="orders = [1]\noversampling = [1]\nvalidation = 0\nqmc = 1")
+    store = tmp_path / "st.zarr"
+    out = run_study(p, store=store, scheduler=cluster_address, analysis=False)
+    a = st.read_arrays(store, "lvs")
+    assert out["counts"]["ok"] == 4, out["failed"]  # the LV model converges on these inputs
+    fm = lvm.LVForwardMap(str(mesh))
+    study = load_study(p)
+    for i in (0, 3):
+        params = dict(study.fixed, **dict(zip(study.input_names, a["x"][i])))
+        res = fm.solve(params)
+        if a["status"][i] == st.OK:
+            assert res.converged
+            np.testing.assert_allclose(a["y"][i], [res.qoi[q] for q in a["qoi"]], rtol=1e-8)
+            assert a["newton_iterations"][i] > 0
+        else:
+            assert a["error"][i] and a["attempts"][i] == 2 and np.all(np.isnan(a["y"][i]))

@@ -122,7 +122,7 @@ def test_missing_store_and_study(tmp_path):
 def test_kl_roundtrip(tmp_path):
     store = tmp_path / "st.zarr"
     st.prepare_study(store, _study(tmp_path))
-    ev = np.array([3.0, 2.0, 0.5])
+    ev = np.array([3.0, 2.0, 0.5, 0.1])  # all computed eigenvalues; 3 modes kept
     modes = np.arange(30.0).reshape(10, 3)
     st.write_kl(store, "ish", ev, modes, {"sigma": 0.1, "length": 3.0})
     assert st.has_kl(store, "ish")

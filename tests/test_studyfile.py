@@ -20,6 +20,13 @@ def test_workflows_parse():
     for name in ("ishigami", "sobol-g"):
         s = load_study(ROOT / "workflows" / f"{name}.toml")
         assert s.model in ("ishigami", "sobol_g")
+    for path in sorted((ROOT / "workflows").glob("paper/*.toml")):
+        if (ROOT / "meshes" / "lv-medium.msh").is_file():
+            s = load_study(path)
+            assert s.random_field is not None and s.fixed == {k: v[1] for k, v in MODEL_A.items()}
+    if (ROOT / "meshes" / "lv-medium.msh").is_file():
+        a = load_study(ROOT / "workflows" / "model-a.toml")
+        assert a.n_collocation == 4 * n_terms(3, 9) and a.design.validation == 50 and a.design.qmc == 200
     if MESH.is_file():
         demo = load_study(ROOT / "workflows" / "demo.toml")
         assert demo.input_names == list(MODEL_A) and demo.fixed == {}

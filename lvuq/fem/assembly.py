@@ -164,7 +164,9 @@ class Pattern:
 
     def matrix(self, data: np.ndarray) -> sp.csr_matrix:
         """The full (n, n) CSR matrix with ``data``."""
-        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+        # Copies: scipy shares index arrays, and in-place operations on the
+        # returned matrix must not corrupt the cached pattern.
+        return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n, self.n))
 
     def restricted(self, data: np.ndarray, free: np.ndarray) -> sp.csr_matrix:
         """The block on the ``free`` dofs (sorted int array), structure cached per ``free``."""
@@ -181,7 +183,7 @@ class Pattern:
             self._sub = {key: (take, c.astype(np.int32), indptr)}
         take, indices, indptr = self._sub[key]
         m = free.size
-        return sp.csr_matrix((data[take], indices, indptr), shape=(m, m))
+        return sp.csr_matrix((data[take], indices.copy(), indptr.copy()), shape=(m, m))
 
 
 def assemble_vector(cell_dofs: np.ndarray, local: np.ndarray, n: int) -> np.ndarray:

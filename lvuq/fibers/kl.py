@@ -20,7 +20,11 @@ non-negative).  The factorisation therefore stops on this mass-weighted
 residual trace, relative to ``sigma^2 |D|``: ``tol`` bounds the absolute
 eigenvalue error by ``tol * sigma^2 * |D|``.  (The sum of all exact
 eigenvalues is ``trace(M Q) = sum_ij M_ij Q_ij``, a little below
-``sigma^2 |D|``; it is evaluated on the sparsity pattern of M.)
+``sigma^2 |D|``; it is evaluated on the sparsity pattern of M.)  The
+default ``tol = 1e-8`` costs a few hundred columns for l = 3 cm on the LV
+(the rank depends on l and the geometry, hardly on the mesh size) and
+bounds the error of the retained eigenvalues by a few 1e-6 relative (about
+1e-8 observed); ranks grow roughly like l^-2 on the LV wall (a thin shell).
 
 Truncation (Betz et al. 2014): ``eps(x) = 1 - sum_{k<=n_KL} lambda_k
 phi_k(x)^2 / sigma^2``; ``n_KL`` is the smallest number of modes with
@@ -71,8 +75,9 @@ def squared_exponential(x: np.ndarray, y: np.ndarray, sigma: float, length: floa
     >>> round(float(squared_exponential(np.zeros((1, 3)), np.ones((1, 3)), 2.0, 1.0)[0, 0]), 6)
     0.892521
     """
-    d2 = ((x[:, None, :] - y[None, :, :]) ** 2).sum(axis=-1)
-    return sigma**2 * np.exp(-0.5 * d2 / length**2)
+    from scipy.spatial.distance import cdist
+
+    return sigma**2 * np.exp(-0.5 * cdist(x, y, "sqeuclidean") / length**2)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,1 +1,30 @@
-"""lvuq.mechanics"""
+"""Hyperelastic mechanics: Guccione material, problem (residual, Jacobian), Newton, linear solvers.
+
+Imports only numpy and scipy (pyamg / pymetis lazily, when chosen / installed).
+"""
+
+from lvuq.mechanics.guccione import Guccione, first_piola, second_piola, strain_energy, tangent
+from lvuq.mechanics.linsolve import AMGKrylov, DirectLU, LinearSolver, ReusedLU, make_linear_solver
+from lvuq.mechanics.newton import NewtonHistory, Solution, newton, solve
+from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
+
+__all__ = [
+    "Guccione",
+    "strain_energy",
+    "second_piola",
+    "first_piola",
+    "tangent",
+    "MechanicsProblem",
+    "Dirichlet",
+    "Pressure",
+    "Robin",
+    "newton",
+    "solve",
+    "Solution",
+    "NewtonHistory",
+    "LinearSolver",
+    "DirectLU",
+    "ReusedLU",
+    "AMGKrylov",
+    "make_linear_solver",
+]

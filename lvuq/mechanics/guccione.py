@@ -119,10 +119,10 @@ class TangentTerms:
     """Low-rank form of the local tangent ``Al_iJkN = dPl_iJ / dFl_kN``::
 
         Al_iJkN = sum_r U1[r]_iJ V1[r]_kN + sum_r U2[r]_iN V2[r]_kJ
-                  + delta_ik D_JN + delta_JN E[J]_ik
+                  + delta_ik D_JN + delta_JN sum_I Z[J, I]_i Z[J, I]_k
 
     Arrays have leading shape ``Fl.shape[:-2]``; U1, V1: (..., r1, 3, 3),
-    U2, V2: (..., r2, 3, 3), D: (..., 3, 3), E: (..., 3, 3, 3) indexed [J, i, k].
+    U2, V2: (..., r2, 3, 3), D: (..., 3, 3), Z: (..., 3, 3, 3) indexed [J, I, i].
     """
 
     U1: np.ndarray
@@ -130,14 +130,14 @@ class TangentTerms:
     U2: np.ndarray
     V2: np.ndarray
     D: np.ndarray
-    E: np.ndarray
+    Z: np.ndarray
 
     def full(self) -> np.ndarray:
         """The tensor (..., 3, 3, 3, 3)."""
         A = np.einsum("...riJ,...rkN->...iJkN", self.U1, self.V1)
         A += np.einsum("...riN,...rkJ->...iJkN", self.U2, self.V2)
         A += np.einsum("ik,...JN->...iJkN", np.eye(3), self.D)
-        A += np.einsum("JN,...Jik->...iJkN", np.eye(3), self.E)
+        A += np.einsum("JN,...JIi,...JIk->...iJkN", np.eye(3), self.Z, self.Z)
         return A
 
 
@@ -185,9 +185,10 @@ def local_response(mat: Guccione, Fl: np.ndarray, det_frame: np.ndarray | float 
         U2 = np.concatenate([sc(0.5 * ew) * lam[:, None, None] * X, sc(-kj) * a[..., None, :, :]], axis=-3)
         V2 = np.concatenate([X, a[..., None, :, :]], axis=-3)
         D = S - kj[..., None, None] * Cinv
-        B = mat.b_matrix
-        E = np.stack([(Fl * B[:, j]) @ np.swapaxes(Fl, -1, -2) for j in range(3)], axis=-3) * sc(0.5 * ew)
-    return Pl, TangentTerms(U1, V1, U2, V2, D, E)
+        # delta_JN (ew / 2) sum_I F_iI B_IJ F_kI = delta_JN sum_I Z[J,I]_i Z[J,I]_k
+        root = np.sqrt(0.5 * mat.b_matrix)  # [I, J]
+        Z = np.swapaxes(Fl, -1, -2)[..., None, :, :] * root.T[:, :, None] * np.sqrt(ew)[..., None, None, None]
+    return Pl, TangentTerms(U1, V1, U2, V2, D, Z)
 
 
 def _frame_det(frame: np.ndarray) -> np.ndarray:

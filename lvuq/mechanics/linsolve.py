@@ -66,14 +66,17 @@ class LinearSolver:
     def reset(self) -> None:
         """Forget any factorisation or hierarchy."""
 
-    def solve(self, A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+    def solve(self, A: sp.csr_matrix, b: np.ndarray, rtol: float | None = None) -> np.ndarray:
+        """Solve ``A x = b``; ``rtol`` (iterative solvers) overrides the default relative tolerance."""
         t0 = time.perf_counter()
-        x = self._solve(A, b)
+        x = self._solve(A, b, self.rtol if rtol is None else max(rtol, self.rtol))
         self.stats["solves"] += 1
         self.stats["seconds"] += time.perf_counter() - t0
         return x
 
-    def _solve(self, A, b):  # pragma: no cover - abstract
+    rtol = 0.0
+
+    def _solve(self, A, b, rtol):  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -83,7 +86,7 @@ def nested_dissection(A: sp.csr_matrix) -> np.ndarray | None:
         import pymetis
     except ImportError:  # pragma: no cover - optional dependency
         return None
-    G = sp.csr_matrix((np.ones(A.nnz), A.indices, A.indptr), shape=A.shape)
+    G = sp.csr_matrix((np.ones(A.nnz), A.indices.copy(), A.indptr.copy()), shape=A.shape)
     G.setdiag(0.0)
     G.eliminate_zeros()
     adjacency = pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
@@ -140,7 +143,7 @@ class DirectLU(_Ordered):
         super().__init__()
         self.ordering = ordering
 
-    def _solve(self, A, b):
+    def _solve(self, A, b, rtol):
         return self._factor_of(A).solve(b)
 
 
@@ -158,7 +161,7 @@ class ReusedLU(_Ordered):
     Parameters
     ----------
     rtol
-        Relative residual tolerance of GMRES.
+        Smallest relative residual tolerance of GMRES (Newton passes its own, larger, forcing term).
     refactor_after
         Refactor before the next system when GMRES needed more iterations than this.
     max_krylov
@@ -170,7 +173,7 @@ class ReusedLU(_Ordered):
 
     name = "lu-reuse"
 
-    def __init__(self, rtol: float = 1e-10, refactor_after: int = 12, max_krylov: int = 30, ordering: str = "metis"):
+    def __init__(self, rtol: float = 1e-12, refactor_after: int = 15, max_krylov: int = 40, ordering: str = "metis"):
         super().__init__()
         self.rtol, self.refactor_after, self.max_krylov = rtol, refactor_after, max_krylov
         self.ordering = ordering
@@ -180,17 +183,17 @@ class ReusedLU(_Ordered):
         super().reset()
         self._lu = None
 
-    def _solve(self, A, b):
+    def _solve(self, A, b, rtol):
         if self._lu is None or self._lu.shape != A.shape:
             self._lu = self._factor_of(A)
             return self._lu.solve(b)
         M = spla.LinearOperator(A.shape, self._lu.solve)
         count = _Counter()
         x, info = spla.gmres(
-            A, b, M=M, rtol=self.rtol, atol=0.0, restart=self.max_krylov, maxiter=1, callback=count, callback_type="pr_norm"
+            A, b, M=M, rtol=rtol, atol=0.0, restart=self.max_krylov, maxiter=3, callback=count, callback_type="pr_norm"
         )
         self.stats["krylov_iterations"] += count.n
-        if info != 0:
+        if info != 0 or count.n > self.max_krylov:
             log.debug("reused LU: GMRES did not converge in %d iterations; refactoring", count.n)
             self._lu = self._factor_of(A)
             return self._lu.solve(b)
@@ -205,14 +208,14 @@ class AMGKrylov(LinearSolver):
     Parameters
     ----------
     rtol
-        Relative residual tolerance of GMRES.
+        Smallest relative residual tolerance of GMRES (Newton passes its own, larger, forcing term).
     rebuild_after
         Rebuild the hierarchy when GMRES needs more iterations than this.
     """
 
     name = "amg"
 
-    def __init__(self, rtol: float = 1e-10, rebuild_after: int = 40, maxiter: int = 300):
+    def __init__(self, rtol: float = 1e-12, rebuild_after: int = 25, maxiter: int = 200):
         super().__init__()
         self.rtol, self.rebuild_after, self.maxiter = rtol, rebuild_after, maxiter
         self._ml = None
@@ -224,35 +227,26 @@ class AMGKrylov(LinearSolver):
         import pyamg
 
         B = self.near_null if self.near_null is not None and self.near_null.shape[0] == A.shape[0] else None
-        self._ml = pyamg.smoothed_aggregation_solver(
-            A.tobsr(blocksize=(3, 3)) if A.shape[0] % 3 == 0 else A,
-            B=B,
-            symmetry="hermitian",
-            strength=("symmetric", {"theta": 0.0}),
-            smooth=("jacobi", {"omega": 4.0 / 3.0}),
-            presmoother=("block_gauss_seidel", {"sweep": "symmetric"}),
-            postsmoother=("block_gauss_seidel", {"sweep": "symmetric"}),
-            max_coarse=500,
-        )
+        self._ml = pyamg.smoothed_aggregation_solver(A, B=B, coarse_solver="splu", max_coarse=300)
+        self._M = self._ml.aspreconditioner(cycle="V")
         self.stats["factorizations"] += 1
 
-    def _solve(self, A, b):
+    def _solve(self, A, b, rtol):
         if self._ml is None or self._ml.levels[0].A.shape != A.shape:
             self._build(A)
-        M = self._ml.aspreconditioner(cycle="V")
         count = _Counter()
         x, info = spla.gmres(
-            A, b, M=M, rtol=self.rtol, atol=0.0, restart=self.maxiter, maxiter=1, callback=count, callback_type="pr_norm"
+            A, b, M=self._M, rtol=rtol, atol=0.0, restart=self.maxiter, maxiter=3, callback=count, callback_type="pr_norm"
         )
         self.stats["krylov_iterations"] += count.n
-        if info != 0 or count.n > self.rebuild_after:
+        if info != 0:
             self._build(A)
+            x, info = spla.gmres(A, b, M=self._M, rtol=rtol, atol=0.0, restart=self.maxiter, maxiter=3)
             if info != 0:
-                M = self._ml.aspreconditioner(cycle="V")
-                x, info = spla.gmres(A, b, M=M, rtol=self.rtol, atol=0.0, restart=self.maxiter, maxiter=1)
-                if info != 0:
-                    log.warning("AMG-GMRES did not converge; falling back to LU")
-                    return _Factor(A, nested_dissection(A)).solve(b)
+                log.warning("AMG-GMRES did not converge; falling back to LU")
+                return _Factor(A, nested_dissection(A)).solve(b)
+        elif count.n > self.rebuild_after:
+            self._ml = None  # rebuild for the next system
         return x
 
 

@@ -52,6 +52,7 @@ def newton(
     reference: float | None = None,
     max_iterations: int = 15,
     divergence: float = 1e4,
+    forcing: float = 1e-3,
 ) -> tuple[np.ndarray, NewtonHistory]:
     """Solve ``residual(u)[free] = 0`` by Newton's method.
 
@@ -66,7 +67,8 @@ def newton(
     free
         Free dof indices (k,).
     linear_solve
-        (A, b) -> x.
+        (A, b, rtol) -> x; ``rtol`` is the forcing term (relative residual
+        wanted of an iterative solve), direct solvers ignore it.
     rtol, atol
         Converged when ``|r| <= max(atol, rtol * reference)`` ...
     inc_tol
@@ -78,6 +80,9 @@ def newton(
         Updates allowed.
     divergence
         Give up when the residual exceeds this factor times the initial one.
+    forcing
+        Largest forcing term; later ones shrink with the square of the
+        residual reduction, keeping Newton's quadratic convergence.
 
     Returns
     -------
@@ -88,6 +93,11 @@ def newton(
     ConvergenceError
         With the :class:`NewtonHistory` as ``history``.
     """
+    with np.errstate(all="ignore"):  # non-finite values are detected and reported below
+        return _newton(residual, jacobian, u, free, linear_solve, rtol, atol, inc_tol, reference, max_iterations, divergence, forcing)
+
+
+def _newton(residual, jacobian, u, free, linear_solve, rtol, atol, inc_tol, reference, max_iterations, divergence, forcing):
     u = np.array(u, dtype=float, copy=True)
     hist = NewtonHistory()
     for it in range(max_iterations + 1):
@@ -107,7 +117,9 @@ def newton(
             break
         if it > 0 and rn > divergence * hist.residuals[0]:
             raise ConvergenceError(f"Newton: diverging, residual {rn:.3e} after {it} iterations (start {hist.residuals[0]:.3e})", hist)
-        du = linear_solve(jacobian(u), -r)
+        # Forcing term (Eisenstat-Walker type): loose far away, tight near the solution.
+        eta = forcing if it == 0 else min(forcing, max(0.5 * (rn / hist.residuals[-2]) ** 2, 0.1 * tol / rn))
+        du = linear_solve(jacobian(u), -r, eta)
         if not np.all(np.isfinite(du)):
             raise ConvergenceError(f"Newton: linear solve gave non-finite values at iteration {it}", hist)
         u[free] += du
@@ -160,11 +172,13 @@ def solve(
     linear_solver: LinearSolver | str | None = None,
     rtol: float = 1e-9,
     atol: float = 1e-12,
-    inc_tol: float = 1e-7,
-    step_rtol: float = 1e-6,
+    inc_tol: float = 1e-4,
+    step_rtol: float = 1e-3,
     max_iterations: int = 12,
     min_step: float = 1e-4,
     max_steps: int = 200,
+    predictor: bool = True,
+    forcing: float = 1e-3,
 ) -> Solution:
     """Solve ``problem`` at load factor 1 with adaptive load stepping.
 
@@ -188,13 +202,19 @@ def solve(
         Newton tolerances at full load (see :func:`newton`); the residual
         reference is the out-of-balance force of the full load at the start.
     step_rtol
-        Looser relative residual tolerance of intermediate steps.
+        Looser relative residual tolerance of intermediate steps (relative to
+        the load factor times the reference; no increment test there).
     max_iterations
         Newton updates per step before the step is cut.
     min_step
         Smallest load increment; below it the solve gives up.
     max_steps
         Most step attempts.
+    forcing
+        Largest relative tolerance of iterative linear solves (see :func:`newton`).
+    predictor
+        Extrapolate the start of each step from the two previous states
+        (secant); off in careful mode.
     """
     t_start = time.perf_counter()
     if linear_solver is None or isinstance(linear_solver, str):
@@ -213,7 +233,7 @@ def solve(
 
     state = {"total": 0, "failed": 0}
 
-    def attempt(u_start: np.ndarray, lam: float, tol: float):
+    def attempt(u_start: np.ndarray, lam: float, final: bool):
         try:
             u, hist = newton(
                 lambda v: problem.residual(v, lam),
@@ -221,10 +241,11 @@ def solve(
                 problem.apply_dirichlet(u_start, lam),
                 free,
                 linear_solver.solve,
-                rtol=tol,
+                rtol=rtol if final else step_rtol,
                 atol=atol,
-                inc_tol=inc_tol,
-                reference=reference * max(lam, 1e-12) if tol != rtol else reference,
+                inc_tol=inc_tol if final else np.inf,
+                forcing=forcing,
+                reference=reference * (1.0 if final else max(lam, 1e-12)),
                 max_iterations=max_it,
             )
         except ConvergenceError as exc:
@@ -246,7 +267,7 @@ def solve(
 
     warm = "none"
     if u0 is not None:
-        u, out = attempt(np.asarray(u0, dtype=float), 1.0, rtol)
+        u, out = attempt(np.asarray(u0, dtype=float), 1.0, True)
         if u is not None:
             return result(u, True, "", 1.0, [1.0], [out.iterations], [out.residuals], "used")
         warm = "failed"
@@ -263,11 +284,11 @@ def solve(
         if 1.0 - target < 0.1 * step:
             target = 1.0
         guess = u
-        if prev_u is not None and not careful:
+        if prev_u is not None and predictor and not careful:
             guess = u + (target - lam) / (lam - prev_lam) * (u - prev_u)  # secant predictor
-        new, out = attempt(guess, target, rtol if target == 1.0 else step_rtol)
+        new, out = attempt(guess, target, target == 1.0)
         if new is None and guess is not u:
-            new, out = attempt(u, target, rtol if target == 1.0 else step_rtol)
+            new, out = attempt(u, target, target == 1.0)
         if new is None:
             step *= 0.25 if careful else 0.5
             if step < min_step:

@@ -108,28 +108,31 @@ def _element_stiffness(t, G: np.ndarray, dx: np.ndarray) -> np.ndarray:
     ``K[a i, b k] = sum_q dx G_aJ Al_iJkN G_bN`` with G (m, q, nb, 3) the
     gradients in the fiber frame; each term of
     :class:`~lvuq.mechanics.guccione.TangentTerms` contracts to small
-    batched matrix products instead of a 4th-order tensor.
+    batched matrix products instead of a 4th-order tensor:
+    ``(a, i) x (b, k)`` outer products for U1 V1 and Z Z, ``(a, k) x (b, i)``
+    ones for U2 V2 (transposed once), and ``delta_ik G D G^T``.
     """
     m, q, nb, _ = G.shape
     Gr = G[:, :, None]  # (m, q, 1, nb, 3)
     w = dx[:, :, None, None, None]
-
-    def flat(x):  # (m, q, r, nb, 3) -> (m, q r, 3 nb)
-        return x.reshape(m, -1, 3 * nb)
-
-    Y1u = flat(w * (Gr @ np.swapaxes(t.U1, -1, -2)))
-    Y1v = flat(Gr @ np.swapaxes(t.V1, -1, -2))
+    Gt = G.transpose(0, 1, 3, 2)[:, :, :, None, :, None]  # [J, a] -> (m, q, J, 1, nb, 1)
+    # the weight goes on the small factors (U1, Z) of the left side only
+    Y1u = (Gr @ np.swapaxes(w * t.U1, -1, -2)).reshape(m, -1, 3 * nb)
+    Y1v = (Gr @ np.swapaxes(t.V1, -1, -2)).reshape(m, -1, 3 * nb)
+    # Z term: L[J, I][a, i] = G_aJ Z[J, I]_i
+    Lw = (Gt * (dx[:, :, None, None, None] * t.Z)[:, :, :, :, None, :]).reshape(m, -1, 3 * nb)
+    L = (Gt * t.Z[:, :, :, :, None, :]).reshape(m, -1, 3 * nb)
     K = np.swapaxes(Y1u, 1, 2) @ Y1v
-    Pu = flat(Gr @ np.swapaxes(t.U2, -1, -2))
-    Pv = flat(w * (Gr @ np.swapaxes(t.V2, -1, -2)))
+    K += np.swapaxes(Lw, 1, 2) @ L
+    Pu = (Gr @ np.swapaxes(t.U2, -1, -2)).reshape(m, -1, 3 * nb)
+    Pv = (w * (Gr @ np.swapaxes(t.V2, -1, -2))).reshape(m, -1, 3 * nb)
     K2 = (np.swapaxes(Pv, 1, 2) @ Pu).reshape(m, nb, 3, nb, 3)  # [a, k, b, i]
-    K = K.reshape(m, nb, 3, nb, 3) + K2.transpose(0, 1, 4, 3, 2)
-    Gd = np.einsum("cq,cqaJ,cqJN,cqbN->cab", dx, G, t.D, G, optimize=True)
+    K = K.reshape(m, nb, 3, nb, 3)
+    K += K2.transpose(0, 1, 4, 3, 2)
+    GD = (dx[:, :, None, None] * G) @ t.D  # (m, q, nb, 3)
+    Gd = np.einsum("cqaJ,cqbJ->cab", GD, G) if q > 1 else GD[:, 0] @ np.swapaxes(G[:, 0], 1, 2)
     for i in range(3):
         K[:, :, i, :, i] += Gd
-    GG = (G[:, :, :, None, :] * G[:, :, None, :, :]).reshape(m, q, nb * nb, 3)
-    K4 = (dx[:, :, None, None] * (GG @ t.E.reshape(m, q, 3, 9))).sum(axis=1)  # (m, nb nb, 9)
-    K += K4.reshape(m, nb, nb, 3, 3).transpose(0, 1, 3, 2, 4)
     return K.reshape(m, 3 * nb, 3 * nb)
 
 
@@ -243,6 +246,10 @@ class MechanicsProblem:
             rows.append(np.repeat(fs.dofs, 3 * nb, axis=1).ravel())
             cols.append(np.tile(fs.dofs, (1, 3 * nb)).ravel())
             data.append(local.ravel())
+        self._robin_data = None
+        for pos, local in zip(self._robin_pos, self._robin_local):
+            d = np.bincount(pos, weights=local.ravel(), minlength=space.pattern.nnz)
+            self._robin_data = d if self._robin_data is None else self._robin_data + d
         if rows:
             self._robin_matrix = sp.csr_matrix(
                 (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
@@ -300,15 +307,25 @@ class MechanicsProblem:
         space = self.space
         _, terms = local_response(self.material, self._local_F(u), self.frame_det, tangent=True)
         local = _element_stiffness(terms, self.local_grads, space.dx)
-        extra = [(pos, loc) for pos, loc in zip(self._robin_pos, self._robin_local)]
+        data = space.pattern.data(local)
+        if self._robin_data is not None:
+            data += self._robin_data
         for (fs, p), pos in zip(self.pressures, self._pressure_pos):
+            # d(cof F N)_i / dF_jK = eps_ijk eps_JKL F_kL N_J; contracted with grad v_b:
+            # H[i, j, b] = eps_ijk T[k, b],  T[k, b] = sum_K (eps_JKL F_kL N_J) g_bK
             F = self._facet_F(fs, u)
-            nx = np.einsum("JKL,fqJ->fqKL", _EPS, fs.normal_da)
-            Gk = np.einsum("fqkL,fqKL->fqkK", F, nx)
-            D = np.einsum("ijk,fqkK->fqijK", _EPS, Gk)
-            loc = (p * load_factor) * np.einsum("fqa,fqijK,fqbK->faibj", fs.values, D, fs.grads, optimize=True)
-            extra.append((pos, loc))
-        data = space.pattern.data(local, extra)
+            N = fs.normal_da
+            nx = np.zeros(N.shape[:-1] + (3, 3))  # nx[K, L] = eps_JKL N_J
+            nx[..., 1, 2], nx[..., 2, 1] = N[..., 0], -N[..., 0]
+            nx[..., 2, 0], nx[..., 0, 2] = N[..., 1], -N[..., 1]
+            nx[..., 0, 1], nx[..., 1, 0] = N[..., 2], -N[..., 2]
+            T = (F @ np.swapaxes(nx, -1, -2)) @ np.swapaxes(fs.grads, -1, -2)  # (f, q, k, nb)
+            H = np.zeros(T.shape[:2] + (3, 3, T.shape[-1]))
+            H[..., 0, 1, :], H[..., 1, 0, :] = T[..., 2, :], -T[..., 2, :]
+            H[..., 1, 2, :], H[..., 2, 1, :] = T[..., 0, :], -T[..., 0, :]
+            H[..., 2, 0, :], H[..., 0, 2, :] = T[..., 1, :], -T[..., 1, :]
+            loc = (p * load_factor) * np.einsum("fqa,fqijb->faibj", fs.values, H, optimize=True)
+            data += np.bincount(pos, weights=loc.ravel(), minlength=space.pattern.nnz)
         self.timers["assembly"] += time.perf_counter() - t0
         return data
 

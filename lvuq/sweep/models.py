@@ -39,8 +39,12 @@ log = logging.getLogger(__name__)
 
 _FORWARD_MAPS: dict[tuple, object] = {}
 _LAST_SOLUTION: dict[tuple, np.ndarray] = {}
-#: Warm starts for the LV model unless the study sets model.warm_start (see the runner benchmark).
-WARM_START_DEFAULT = False
+#: Warm starts for the LV model unless the study sets ``model.warm_start = false``. Measured
+#: (benchmarks/bench_runner.py --lv): 2.5-2.9x less time per solve on lv-coarse / lv-medium
+#: (7.5 instead of 17.7 Newton iterations); QoIs differ from cold solves by < 1e-10
+#: relative (the Newton tolerance), so results of resumed runs equal uninterrupted ones
+#: to that level, not bit for bit (``warm_start = false`` gives bitwise reproducibility).
+WARM_START_DEFAULT = True
 
 
 @dataclass
@@ -122,8 +126,9 @@ def fiber_angle(task: Mapping, values: Mapping[str, float]) -> np.ndarray | None
     if not task["random_field"]:
         return None
     eig, modes, _ = _store.read_kl(task["store"], task["study"])
-    eta = np.array([values[f"eta_{k}"] for k in range(1, eig.shape[0] + 1)])
-    return modes @ (np.sqrt(np.maximum(eig, 0.0)) * eta)
+    n_kl = modes.shape[1]
+    eta = np.array([values[f"eta_{k}"] for k in range(1, n_kl + 1)])
+    return modes @ (np.sqrt(np.maximum(eig[:n_kl], 0.0)) * eta)
 
 
 def _lv(task: Mapping, values: Mapping[str, float], careful: bool) -> Evaluation:

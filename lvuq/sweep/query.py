@@ -60,7 +60,7 @@ def open_dataset(store_path: str | Path, study: str):
     import xarray as xr
 
     st.open_study(store_path, study)  # a clear error for a missing store or study
-    return xr.open_zarr(str(store_path), group=study, consolidated=False)
+    return xr.open_zarr(str(store_path), group=study, consolidated=False, chunks=None)
 
 
 def _plain(v):

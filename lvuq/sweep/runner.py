@@ -27,17 +27,18 @@ from typing import Callable
 
 import numpy as np
 
-from lvuq.errors import InputError, StoreError
+from lvuq.errors import StoreError
 from lvuq.sweep import store as st
-from lvuq.sweep.design import ROLES, design_rows, role_counts
+from lvuq.sweep.design import ROLES, design_rows
 from lvuq.sweep.models import run_sample, task_spec
 from lvuq.sweep.studyfile import Study, load_study
 
-__all__ = ["WORKER_ENV", "run_study", "run_study_cli", "task_key", "default_store"]
+__all__ = ["WORKER_ENV", "analysis_task", "default_store", "run_study", "run_study_cli", "task_key"]
 
 log = logging.getLogger(__name__)
 
-#: Environment of local worker processes: one BLAS/OpenMP thread per worker.
+#: Environment of local worker processes: one BLAS/OpenMP thread per worker (set by
+#: :func:`lvuq.sweep.clusters.connect`).
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -63,8 +64,8 @@ def _with_kl(study: Study, store: Path, write: bool):
     if study.random_field is None:
         return study, None
     if st.has_kl(store, study.name):
-        _, _, attrs = st.read_kl(str(store), study.name)
-        return study.with_kl(int(attrs["n_kl"])), None
+        n_kl = int(st.open_study(store, study.name)["kl"].attrs["n_kl"])
+        return study.with_kl(n_kl), None
     from lvuq.fibers.kl import compute_kl
     from lvuq.fem.mesh import read_mesh
 
@@ -106,39 +107,20 @@ def _todo(status: np.ndarray, retry_failed: bool) -> np.ndarray:
 
 @contextlib.contextmanager
 def _client(workers: int, threads_per_worker: int, scheduler: str | None, scheduler_file: str | None,
-            cluster: str, cluster_config: str | None, dashboard_address: str | None):
-    from distributed import Client, LocalCluster
+            cluster: str, cluster_config: str | None):
+    """A client of the cluster the study runs on (:func:`lvuq.sweep.clusters.connect`), closed after."""
+    from lvuq.sweep.clusters import connect
 
-    if scheduler or scheduler_file:
-        with Client(address=scheduler, scheduler_file=scheduler_file) as client:
-            yield client
-        return
-    if cluster == "slurm":
-        import tomllib
-
-        from dask_jobqueue import SLURMCluster
-
-        cfg = {}
-        if cluster_config:
-            with open(cluster_config, "rb") as f:
-                cfg = tomllib.load(f)
-        cfg.setdefault("job_script_prologue", [f"export {k}={v}" for k, v in WORKER_ENV.items()])
-        with SLURMCluster(**cfg) as slurm, Client(slurm) as client:
-            slurm.scale(workers)
-            yield client
-        return
-    if cluster != "local":
-        raise InputError(f"--cluster {cluster!r}: allowed: local, slurm")
-    if workers < 1 or threads_per_worker < 1:
-        raise InputError(f"--workers {workers} / --threads-per-worker {threads_per_worker}: must be >= 1")
-    lc = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                      env=dict(WORKER_ENV), dashboard_address=dashboard_address, death_timeout=20)
-    with lc, Client(lc) as client:
-        yield client
+    handle = connect(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
+                     threads_per_worker=threads_per_worker, cluster_config=cluster_config)
+    try:
+        yield handle.client
+    finally:
+        handle.close()
 
 
 class _Progress:
-    def __init__(self, total: int, report: Callable[[str], None], every: float = 1.0):
+    def __init__(self, total: int, report: Callable[[str], None], every: float = 5.0):
         self.total, self.report, self.every = total, report, every
         self.ok = self.failed = self.skipped = self.lost = 0
         self.t0 = self.last = time.monotonic()
@@ -165,7 +147,7 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
               threads_per_worker: int = 1, scheduler: str | None = None, scheduler_file: str | None = None,
               retry_failed: bool = False, analysis: bool = True, report_dir: str | Path | None = None,
               dry_run: bool = False, cluster: str = "local", cluster_config: str | None = None,
-              progress: Callable[[str], None] | None = None, dashboard_address: str | None = ":0") -> dict:
+              progress: Callable[[str], None] | None = None) -> dict:
     """Run or resume one study; returns a summary dict.
 
     Parameters
@@ -185,6 +167,8 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
         and write the report (default folder ``report-<study>`` next to the store).
     dry_run
         Only list the samples that would run (``summary["todo"]``); writes nothing.
+    cluster, cluster_config
+        ``"local"`` or ``"slurm"`` (with a cluster file), see :mod:`lvuq.sweep.clusters`.
     progress
         Called with one line of progress text (default: the module logger).
 
@@ -193,6 +177,7 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     dict with ``study``, ``store``, ``spec_hash``, ``n_samples``, ``counts``
     (status -> n), ``submitted``, ``lost`` (sample indices left pending by
     KilledWorker), ``failed`` (sample -> reason of this run), ``wall_time`` (s),
+    ``sample_time`` (s, submission to last sample result),
     ``dashboard``, and ``analysis`` / ``report`` when run.
     """
     t_start = time.perf_counter()
@@ -222,17 +207,17 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     summary.update(n_samples=n, submitted=int(todo.size), lost=[], failed={})
     if todo.size:
         task = task_spec(study, store, n)
-        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config,
-                     dashboard_address) as client:
+        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config) as client:
             summary["dashboard"] = client.dashboard_link
             report(f"study {study.name!r}: {todo.size} of {n} samples to run; dashboard {client.dashboard_link}")
+            t0 = time.perf_counter()
             _run_samples(client, study, spec_hash, task, todo, arrays["x"], summary, report)
+            summary["sample_time"] = time.perf_counter() - t0
             if analysis:
                 _analysis(client, study, store, report_dir, summary, report)
     elif analysis:
         report(f"study {study.name!r}: all {n} samples already recorded; nothing to run")
-        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config,
-                     dashboard_address) as client:
+        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config) as client:
             _analysis(client, study, store, report_dir, summary, report)
     final = st.read_status(store, study.name)
     summary["counts"] = {name: int(np.sum(final == code)) for code, name in enumerate(st.STATUS)}
@@ -244,29 +229,28 @@ def _run_samples(client, study, spec_hash, task, todo, x, summary, report) -> No
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
-    futures = [client.submit(run_sample, task, int(i), x[i].tolist(), key=task_key(study, spec_hash, int(i), task["store"]))
-               for i in todo]
+    keys = [task_key(study, spec_hash, int(i), task["store"]) for i in todo]
+    futures = client.map(run_sample, [task] * len(todo), [int(i) for i in todo], [x[i].tolist() for i in todo],
+                         key=keys, pure=False)
     prog = _Progress(len(futures), report)
-    for fut in as_completed(futures):
-        try:
-            res = fut.result()
-        except KilledWorker as exc:
+    for fut, res in as_completed(futures, with_results=True, raise_errors=False):
+        if fut.status == "error" or isinstance(res, BaseException):
+            res = fut.exception()
             prog.lost += 1
             summary["lost"].append(int(fut.key.rsplit("-", 1)[1]))
-            log.warning("sample task %s lost with its worker (%s); left pending, not a model failure", fut.key, exc)
-        except Exception as exc:  # noqa: BLE001 - an infrastructure error of one task
-            prog.lost += 1
-            summary["lost"].append(int(fut.key.rsplit("-", 1)[1]))
-            log.warning("sample task %s raised %s: %s; left as recorded in the store", fut.key,
-                        type(exc).__name__, exc)
+            if isinstance(res, KilledWorker):
+                log.warning("sample task %s lost with its worker (%s); left pending, not a model failure",
+                            fut.key, res)
+            else:  # an infrastructure error of one task (e.g. the store): not a model failure either
+                log.warning("sample task %s raised %s: %s; left as recorded in the store", fut.key,
+                            type(res).__name__, res)
+        elif res["status"] == "ok":
+            prog.ok += 1
+        elif res["status"] == "skipped":
+            prog.skipped += 1
         else:
-            if res["status"] == "ok":
-                prog.ok += 1
-            elif res["status"] == "skipped":
-                prog.skipped += 1
-            else:
-                prog.failed += 1
-                summary["failed"][res["i"]] = res.get("error", "")
+            prog.failed += 1
+            summary["failed"][res["i"]] = res.get("error", "")
         fut.release()
         prog.update()
     prog.update(force=True)
@@ -278,6 +262,22 @@ def _run_samples(client, study, spec_hash, task, todo, x, summary, report) -> No
                f"--status failed`); rerun with --retry-failed to try them again")
 
 
+def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict | None]:
+    """The analysis as a Dask task: ``(analysis dict, surrogates or None)``; writes nothing.
+
+    The surrogates are written by the driver (:func:`_analysis`), which keeps
+    the rule that only the driver changes the store's metadata.
+    """
+    from lvuq.uq import analysis as an
+
+    if all(hasattr(an, f) for f in ("load_study_data", "analyze_data", "write_surrogates")):
+        data, attrs = an.load_study_data(store_path, study_name)
+        out, surrogates = an.analyze_data(data)
+        out.setdefault("_study", {})["model"] = attrs.get("model")
+        return out, surrogates
+    return an.analyze_study(store_path, study_name, write=False), None
+
+
 def _analysis(client, study, store, report_dir, summary, report) -> None:
     status = st.read_status(store, study.name)
     pending = int(np.sum((status == st.PENDING) | (status == st.RUNNING)))
@@ -285,16 +285,21 @@ def _analysis(client, study, store, report_dir, summary, report) -> None:
         report(f"analysis skipped: {pending} samples are not done yet")
         return
     try:
-        from lvuq.uq.analysis import analyze_study
+        from lvuq.uq import analysis as an
         from lvuq.uq.report import write_report
     except ImportError as exc:
         log.warning("analysis skipped: lvuq.uq is not available (%s)", exc)
         report(f"analysis skipped: lvuq.uq is not available ({exc})")
         return
-    fut = client.submit(analyze_study, str(store), study.name, pure=False)
-    summary["analysis"] = fut.result()
-    out = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
-    summary["report"] = str(write_report(str(store), study.name, out))
+    t0 = time.perf_counter()
+    out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
+    if surrogates is not None:
+        an.write_surrogates(store, study.name, surrogates,
+                            {q: {"oversampling": out[q].get("oversampling")} for q in surrogates})
+    summary["analysis"] = out
+    dest = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
+    summary["report"] = str(write_report(str(store), study.name, dest, analysis=out))
+    report(f"analysis and report in {time.perf_counter() - t0:.1f} s: {summary['report']}")
 
 
 def run_study_cli(args) -> int:
@@ -311,8 +316,7 @@ def run_study_cli(args) -> int:
                         threads_per_worker=args.threads_per_worker, scheduler=args.scheduler,
                         scheduler_file=args.scheduler_file, retry_failed=args.retry_failed,
                         analysis=not args.no_analysis, report_dir=args.report_dir, dry_run=args.dry_run,
-                        cluster=args.cluster, cluster_config=args.cluster_config, progress=err,
-                        dashboard_address=os.environ.get("LVUQ_DASHBOARD", ":8787"))
+                        cluster=args.cluster, cluster_config=args.cluster_config, progress=err)
     if args.dry_run:
         err(f"dry run: {len(summary['todo'])} of {summary['n_samples']} samples would run "
             f"(store {summary['store']})")

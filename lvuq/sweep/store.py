@@ -239,10 +239,11 @@ def prepare_study(store_path: str | Path, study, spec_hash: str | None = None, k
 
 def _kl_attrs(study, kl) -> dict:
     out = {k: v for k, v in (study.random_field or {}).items()}
-    for k in ("fraction_below", "tol", "rank", "timings"):
+    for k in ("fraction_below", "threshold", "fraction", "tol", "rank", "total_variance", "residual",
+              "volume", "method", "timings"):
         v = getattr(kl, k, None)
-        if isinstance(v, (int, float, str, dict, list)):
-            out[k] = v
+        if isinstance(v, (int, float, str, dict, list, np.floating, np.integer)):
+            out[k] = v.item() if isinstance(v, np.generic) else v
     return out
 
 
@@ -260,17 +261,22 @@ def _unhashed(spec: dict) -> dict:
 
 def write_kl(store_path: str | Path, study_name: str, eigenvalues: np.ndarray, modes: np.ndarray,
              attrs: Mapping | None = None) -> None:
-    """Store a KL basis in ``<study>/kl`` (driver only): eigenvalues (n_kl,), modes (n_vertices, n_kl)."""
+    """Store a KL basis in ``<study>/kl`` (driver only).
+
+    ``eigenvalues (rank,)``: all computed, decreasing (rad^2 cm^3); ``modes
+    (n_vertices, n_kl)``: the retained eigenfunctions at the vertices; ``n_kl`` in
+    the attributes. No pickles.
+    """
     root = open_store(store_path, "a")
     g = root.require_group(study_name).require_group("kl")
     ev = np.asarray(eigenvalues, dtype=float)
     md = np.asarray(modes, dtype=float)
-    g.create_array("eigenvalues", shape=ev.shape, dtype="float64", dimension_names=["kl"], overwrite=True)
+    g.create_array("eigenvalues", shape=ev.shape, dtype="float64", dimension_names=["eigen"], overwrite=True)
     g.create_array("modes", shape=md.shape, dtype="float64", dimension_names=["vertex", "kl"],
                    chunks=(min(md.shape[0], 65536), md.shape[1]), overwrite=True)
     g["eigenvalues"][:] = ev
     g["modes"][:] = md
-    g.attrs.update(dict(attrs or {}, n_kl=int(ev.shape[0])))
+    g.attrs.update(dict(attrs or {}, n_kl=int(md.shape[1])))
 
 
 def has_kl(store_path: str | Path, study_name: str) -> bool:
@@ -283,7 +289,7 @@ def has_kl(store_path: str | Path, study_name: str) -> bool:
 
 @functools.lru_cache(maxsize=8)
 def read_kl(store_path: str, study_name: str) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(eigenvalues (n_kl,), modes (n_vertices, n_kl), attrs) of a stored KL basis; cached per process."""
+    """(eigenvalues (rank,), modes (n_vertices, n_kl), attrs) of a stored KL basis; cached per process."""
     g = open_study(store_path, study_name)["kl"]
     return np.asarray(g["eigenvalues"][:]), np.asarray(g["modes"][:]), dict(g.attrs)
 

@@ -11,6 +11,10 @@ are held at their Model A means (:data:`MODEL_A`, SPEC 2.1). For the analytic
 models, inputs not listed keep their standard distributions (U(-pi, pi) for
 Ishigami, U(0, 1) for Sobol' G).
 
+For model ``"lv"``, ``[model] warm_start`` (default true) starts each solve
+of a worker from its previous converged displacement (see
+:data:`lvuq.sweep.models.WARM_START_DEFAULT`).
+
 Testing aids (analytic models only, ``[model]``): ``delay`` (seconds slept per
 evaluation), ``fail_if`` (``{x1 = 2.0}``: the evaluation fails whenever
 ``x1 > 2.0``, on every attempt), ``fail_if_not_careful`` (same, but only on the

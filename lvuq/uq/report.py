@@ -15,7 +15,7 @@ import re
 import sys
 from pathlib import Path
 
-__all__ = ["format_selection", "format_tables", "report_cli", "write_report"]
+__all__ = ["format_moments", "format_selection", "format_tables", "report_cli", "write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +52,18 @@ def format_tables(analysis: dict) -> str:
         cells = [f"{_g(analysis[q]['sobol_main'].get(i), '.3f')} / "
                  f"{_g(analysis[q]['sobol_total'].get(i), '.3f')}" for q in qois]
         lines.append(f"| {i} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_moments(analysis: dict) -> str:
+    """Skewness, excess kurtosis and the QMC comparison per QoI (Markdown)."""
+    lines = ["| Quantity | skewness | kurtosis (excess) | QMC samples | std rel. diff (pce - qmc) / qmc |",
+             "|---|---|---|---|---|"]
+    for q in _qois(analysis):
+        e = analysis[q]
+        diff = e.get("qmc_rel_diff")
+        lines.append(f"| {q} | {_g(e.get('skewness'), '.3f')} | {_g(e.get('kurtosis'), '.3f')} | "
+                     f"{e.get('n_qmc', 0)} | {'-' if diff is None else format(diff, '+.2%')} |")
     return "\n".join(lines)
 
 
@@ -121,7 +133,7 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
     parts += ["## Statistics and Sobol indices", "",
               "Mean and std from the PCE coefficients, std of the direct QMC samples in "
               "parentheses; cov = std / |mean|; PI95 from surrogate samples.", "",
-              format_tables(analysis), "", "## Model selection", "",
+              format_tables(analysis), "", format_moments(analysis), "", "## Model selection", "",
               "Chosen per QoI by the smallest validation error (LOO without validation "
               "samples); errors are mean squared errors relative to the sample variance.", "",
               format_selection(analysis), "", "## Figures", ""]

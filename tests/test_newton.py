@@ -1,0 +1,90 @@
+"""Newton and load stepping: quadratic convergence, failure reporting, warm starts."""
+
+import numpy as np
+import pytest
+
+from lvuq.errors import ConvergenceError
+from lvuq.fem.generate import box, sphere_octant
+from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, Robin, newton, solve
+
+SYM = [Dirichlet("X0", (0,)), Dirichlet("Y0", (1,)), Dirichlet("Z0", (2,))]
+
+
+def sphere_problem(material=None, pressure=2.0):
+    mesh = sphere_octant(6, 3, 1.0, 1.5)
+    fibers = ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    mat = material or Guccione.model_a_mean()
+    return MechanicsProblem(mesh, mat, fibers, "P1", SYM + [Pressure("INNER", pressure), Robin("OUTER", 1.0)])
+
+
+@pytest.mark.parametrize("linear_solver", ["lu", "lu-reuse", "amg"])
+def test_quadratic_convergence_near_solution(linear_solver):
+    pb = sphere_problem()
+    sol = solve(pb, load_steps=1, linear_solver=linear_solver, rtol=1e-13)
+    assert sol.converged, sol.reason
+    r = np.array(sol.residual_histories[-1]) / sol.residual_histories[-1][0]
+    # pairs in the region of quadratic convergence
+    pairs = [(r[k], r[k + 1]) for k in range(len(r) - 1) if 1e-12 < r[k] < 1e-2]
+    assert pairs, r
+    for rk, rk1 in pairs:
+        # order estimate log r_k+1 / log r_k (1 = linear, 2 = quadratic)
+        assert rk1 < 1e-13 or np.log(rk1) / np.log(rk) > 1.6, r
+    # and well before, the contraction improves step by step
+    assert np.all(np.diff(np.log(r[r > 1e-12])) < 0)
+
+
+def test_newton_raises_with_history():
+    pb = sphere_problem()
+    u0 = pb.apply_dirichlet(np.zeros(pb.n_dofs), 1.0)
+    with pytest.raises(ConvergenceError) as info:
+        newton(
+            lambda u: pb.residual(u, 1.0),
+            lambda u: pb.jacobian(u, 1.0, pb.free),
+            u0,
+            pb.free,
+            lambda A, b, rtol: __import__("scipy.sparse.linalg").sparse.linalg.spsolve(A.tocsc(), b),
+            max_iterations=1,
+        )
+    hist = info.value.history
+    assert len(hist.residuals) == 2 and hist.iterations == 1
+
+
+def test_absurd_load_reports_failure_not_exception():
+    mesh = box(2, 2, 2)
+    pb = MechanicsProblem(
+        mesh,
+        Guccione.model_a_mean(),
+        ([1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]),
+        "P1",
+        [Dirichlet("LEFT"), Pressure("RIGHT", -1e7)],
+    )
+    sol = solve(pb, load_steps=2, min_step=1e-2, max_iterations=8)
+    assert not sol.converged
+    assert "load" in sol.reason and sol.load_factor < 1.0
+    assert np.all(np.isfinite(sol.u))
+    assert sol.failed_steps >= 1
+
+
+def test_warm_start_from_neighbouring_sample():
+    base = Guccione.model_a_mean()
+    sol0 = solve(sphere_problem(base))
+    assert sol0.converged
+    near = Guccione(C=base.C * 1.05, K=base.K * 0.95, bff=base.bff * 1.05, bxx=base.bxx, bfx=base.bfx * 0.95)
+    pb = sphere_problem(near)
+    warm = solve(pb, u0=sol0.u)
+    cold = solve(pb)
+    assert warm.converged and cold.converged
+    assert warm.warm_start == "used" and warm.load_factors == [1.0]
+    assert warm.total_iterations <= 4 < cold.total_iterations
+    assert np.abs(warm.u - cold.u).max() < 1e-6 * np.abs(cold.u).max()
+
+
+def test_failed_warm_start_falls_back_and_careful_mode():
+    pb = sphere_problem()
+    bad = np.full(pb.n_dofs, -5.0)  # inverts every cell
+    sol = solve(pb, u0=bad)
+    assert sol.converged and sol.warm_start == "failed"
+    careful = solve(pb, careful=True)
+    assert careful.converged
+    assert careful.load_factors[0] < sol.load_factors[0]
+    assert np.abs(careful.u - sol.u).max() < 1e-6 * np.abs(sol.u).max()
