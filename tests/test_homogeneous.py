@@ -12,6 +12,7 @@ for a constant F and the frame R = [f s n],
 import numpy as np
 import pytest
 
+from lvuq.errors import InputError
 from lvuq.fem.generate import box
 from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, solve
 
@@ -66,6 +67,11 @@ def test_imposed_homogeneous_deformation(element, state):
     assert np.allclose(pb.cell_J(sol.u), np.linalg.det(F))
     f_cur = F @ R[:, 0] / np.linalg.norm(F @ R[:, 0])
     assert np.allclose(pb.fiber_stress(sol.u), f_cur @ expected @ f_cur)
+    # probes at arbitrary reference points (and at a corner) move with F
+    X = np.vstack([np.random.default_rng(4).uniform(0.0, 1.0, (20, 3)) * [1.0, 1.0, 1.2], [1.0, 1.0, 1.2]])
+    assert np.allclose(pb.deformed_points(sol.u, X), X @ F.T, atol=1e-9)
+    with pytest.raises(InputError):
+        pb.probe(sol.u, [[2.0, 0.5, 0.5]])
 
 
 @pytest.mark.parametrize("element", ["P1", "P2"])

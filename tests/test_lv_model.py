@@ -56,14 +56,19 @@ def test_warm_start_equals_cold_start_with_fewer_iterations(coarse_map):
 
 def test_fiber_perturbation_zero_is_identity(coarse_map):
     p = model_a_means()
+    zero = np.zeros(coarse_map.n_vertices)
+    f0, f1 = coarse_map.fibers(p), coarse_map.fibers(p, zero)
+    for name in ("f", "s", "n"):
+        assert np.array_equal(getattr(f0, name), getattr(f1, name))
     a = coarse_map.solve(p).qoi
-    b = coarse_map.solve(p, fiber_angle=np.zeros(coarse_map.n_vertices)).qoi
-    assert a == b
+    b = coarse_map.solve(p, fiber_angle=zero).qoi
+    for k in LV_QOIS:  # equal up to the Newton tolerance (the linear solver keeps state)
+        assert b[k] == pytest.approx(a[k], rel=1e-8)
 
 
 def test_failed_solve_reports_reason(coarse_map):
-    fm = LVForwardMap(coarse_map.mesh, pressure=2000.0, load_steps=1)
-    res = fm.solve(model_a_means())
+    # a wall a million times too soft: elements invert at the first increments
+    res = coarse_map.solve(dict(model_a_means(), C=1e-5, K=1e-3))
     assert not res.converged and res.reason
     assert all(np.isnan(v) for v in res.qoi.values())
 

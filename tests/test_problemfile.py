@@ -17,7 +17,7 @@ LV = ROOT / "meshes" / "lv-coarse.msh"
 
 GOOD = f"""
 mesh = "{BEAM}"
-element = "P1"
+element = "P2"
 [material]
 C = 2.0
 K = 100.0
@@ -48,7 +48,7 @@ def _run(tmp_path: Path, text: str, capsys) -> tuple[int, str, str]:
 
 
 @pytest.mark.parametrize("old, new, needle", [
-    ('element = "P1"', 'element = "P3"', "'element' = 'P3'"),
+    ('element = "P2"', 'element = "P3"', "'element' = 'P3'"),
     ("K = 100.0", "K = -100.0", "'material.K' must be > 0, got -100.0"),
     ("bfx = 4.0", "bfx = 4.0\nbfz = 1.0", "unknown key 'material.bfz'"),
     ("components = [0, 1, 2]", "components = [0, 3]", "'dirichlet[0].components' = [0, 3]"),
@@ -82,9 +82,10 @@ def test_summary_probes_and_vtu(tmp_path, capsys):
     summary = json.loads(out)
     assert summary["converged"] is True and summary["reason"] == ""
     tip, clamped = summary["probes"]
-    # the clamped point does not move; the tip bends upwards (pressure on the bottom face)
+    # the clamped point does not move; the tip bends upwards (pressure on the bottom face),
+    # by about the published 4.17 of Land et al. (2015), problem 1
     assert np.allclose(clamped, [0.0, 0.5, 0.5], atol=1e-12)
-    assert tip[2] > 2.0
+    assert 3.9 < tip[2] < 4.3
     assert len(summary["newton_iterations"]) == len(summary["load_factors"]) >= 1
     assert summary["wall_time"] > 0
     assert "qoi" not in summary  # not an LV mesh

@@ -154,7 +154,7 @@ def test_analysis_runs_or_is_skipped_with_a_warning(tmp_path, cluster_address): 
         assert Path(out["report"]).exists()
 
 
-def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path):
+def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address):  # noqa: F811
     """Model B plumbing with the real KL module: eta inputs, basis stored once, fiber angle on workers."""
     from pathlib import Path
 
@@ -176,7 +176,7 @@ def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path):
     assert not store.exists()
     from lvuq.sweep.runner import _with_kl
 
-    study, new_basis = _with_kl(load_study(p), store, write=True)
+    study, new_basis = _with_kl(load_study(p), store)
     assert study.input_names == names and study.random_field["n_kl"] == basis.n_kl
     st.prepare_study(store, study, kl=new_basis)
     ev, modes, attrs = st.read_kl(str(store), "mb")
@@ -186,13 +186,22 @@ def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path):
     assert st.read_attrs(store, "mb")["inputs"][0] == {"name": "eta_1", "distribution": "normal",
                                                        "mean": 0.0, "std": 1.0}
     # a second run reads the basis from the store instead of recomputing it
-    again, none = _with_kl(load_study(p), store, write=True)
+    again, none = _with_kl(load_study(p), store)
     assert none is None and again.input_names == names and again.spec_hash() == study.spec_hash()
     task = task_spec(study, store, 4 + basis.n_kl)
     eta = np.linspace(-1.0, 1.0, basis.n_kl)
     values = dict(zip(names, eta))
     np.testing.assert_allclose(fiber_angle(task, values),
                                basis.modes @ (np.sqrt(basis.eigenvalues[:basis.n_kl]) * eta), rtol=1e-12)
+    # the whole Model B path on workers: QoIs equal a direct solve with the perturbed fibers
+    lvm = pytest.importorskip("lvuq.lv.model")
+    out = run_study(p, store=store, scheduler=cluster_address, analysis=False)
+    assert out["counts"]["ok"] == out["n_samples"], out["failed"]
+    a = st.read_arrays(store, "mb")
+    i = out["n_samples"] - 1
+    angle = basis.modes @ (np.sqrt(basis.eigenvalues[:basis.n_kl]) * a["x"][i])
+    res = lvm.LVForwardMap(str(mesh)).solve(dict(study.fixed), fiber_angle=angle)
+    np.testing.assert_allclose(a["y"][i], [res.qoi[q] for q in a["qoi"]], rtol=1e-8)
 
 
 LV_INPUTS_TOML = """

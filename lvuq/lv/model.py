@@ -97,11 +97,14 @@ class LVForwardMap:
     load_steps
         Initial number of pressure increments of a cold solve.
     linear_solver
-        Name of the linear solver (see :mod:`lvuq.mechanics.linsolve`).
+        Name of the linear solver (see :mod:`lvuq.mechanics.linsolve`); default
+        ``"amg"`` for P1 and ``"lu-reuse"`` for P2, chosen by
+        ``benchmarks/bench_linear_solvers.py``. One solver object serves all
+        samples, so its AMG hierarchy or factorisation is reused.
     """
 
     def __init__(self, mesh, element: str = "P1", pressure: float = 2.0, base_spring: float = 1.0,
-                 load_steps: int = 4, linear_solver: str = "lu-reuse"):
+                 load_steps: int = 4, linear_solver: str | None = None):
         from lvuq.fem.assembly import Space
         from lvuq.fem.mesh import Mesh, read_mesh
         from lvuq.lv.qoi import LVGeometry, lv_qois
@@ -119,7 +122,7 @@ class LVForwardMap:
         self.element, self.pressure, self.base_spring = element, float(pressure), float(base_spring)
         self.load_steps = int(load_steps)
         self.space = Space(self.mesh, element)
-        self.linear_solver = make_linear_solver(linear_solver)
+        self.linear_solver = make_linear_solver(linear_solver or ("amg" if element == "P1" else "lu-reuse"))
         self.reference_qoi = lv_qois(self.geometry, self.mesh.points)
         self._axes = None
 

@@ -89,6 +89,11 @@ class Guccione:
         """Land et al. 2015 (Proc R Soc A 471:20150641) problem 2/3: C = 10 kPa, bf = bt = bfs = 1; K = 1000 kPa (penalty chosen here)."""
         return cls(C=10.0, K=1000.0, bff=1.0, bxx=1.0, bfx=1.0)
 
+    @classmethod
+    def land_beam(cls) -> "Guccione":
+        """Land et al. 2015 (Proc R Soc A 471:20150641) problem 1 (beam): C = 2 kPa, bf = 8, bt = 2, bfs = 4; K = 100 kPa (penalty chosen here)."""
+        return cls(C=2.0, K=100.0, bff=8.0, bxx=2.0, bfx=4.0)
+
     @property
     def b_matrix(self) -> np.ndarray:
         """The 3x3 matrix of exponents in the (f, s, n) frame."""

@@ -5,12 +5,13 @@ dof coordinates for the near-null space), ``solve(A, b) -> x`` and a
 ``stats`` dict (solves, factorizations, krylov iterations, seconds).
 
 - :class:`DirectLU` ("lu"): SuperLU on every system.
-- :class:`ReusedLU` ("lu-reuse", the default): an LU factorisation of an
+- :class:`ReusedLU` ("lu-reuse"): an LU factorisation of an
   earlier tangent preconditions GMRES on the current one; the matrix is
   refactored only when GMRES needs more than ``max_krylov`` iterations. The
   factorisation survives across Newton iterations, load steps and solves of
   neighbouring problems (a worker can keep one solver for many samples).
-- :class:`AMGKrylov` ("amg"): pyamg smoothed aggregation with the rigid-body
+- :class:`AMGKrylov` ("amg", the default of :func:`~lvuq.mechanics.newton.solve`
+  for P1; "lu-reuse" is its default for P2): pyamg smoothed aggregation with the rigid-body
   near-null space as a GMRES preconditioner, its hierarchy likewise reused
   until the iteration count grows.
 
@@ -253,8 +254,8 @@ class AMGKrylov(LinearSolver):
 _SOLVERS = {"lu": DirectLU, "lu-reuse": ReusedLU, "amg": AMGKrylov}
 
 
-def make_linear_solver(name: str = "lu-reuse", **options) -> LinearSolver:
-    """A linear solver by name: ``"lu"``, ``"lu-reuse"`` (default) or ``"amg"``."""
+def make_linear_solver(name: str = "amg", **options) -> LinearSolver:
+    """A linear solver by name: ``"amg"`` (default), ``"lu-reuse"`` or ``"lu"``."""
     if name not in _SOLVERS:
         raise InputError(f"linear solver {name!r} not known; allowed: {', '.join(_SOLVERS)}")
     return _SOLVERS[name](**options)

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from lvuq.errors import ConvergenceError
+from lvuq.errors import ConvergenceError, InputError
 from lvuq.mechanics.linsolve import LinearSolver, make_linear_solver
 
 __all__ = ["newton", "solve", "Solution", "NewtonHistory"]
@@ -178,7 +178,7 @@ def solve(
     min_step: float = 1e-4,
     max_steps: int = 200,
     predictor: bool = True,
-    forcing: float = 1e-3,
+    forcing: float = 0.1,
 ) -> Solution:
     """Solve ``problem`` at load factor 1 with adaptive load stepping.
 
@@ -196,8 +196,10 @@ def solve(
         Retry mode: first step four times smaller, growth 1.25 instead of 2,
         more iterations allowed, no extrapolated predictor.
     linear_solver
-        A :class:`LinearSolver`, a name, or None for ``"lu-reuse"``. Passing
-        the same object to neighbouring solves keeps its factorisation.
+        A :class:`LinearSolver`, a name, or None for the measured fastest
+        (``benchmarks/bench_linear_solvers.py``): ``"amg"`` for P1,
+        ``"lu-reuse"`` for P2. Passing the same object to neighbouring
+        solves keeps its factorisation / hierarchy.
     rtol, atol, inc_tol
         Newton tolerances at full load (see :func:`newton`); the residual
         reference is the out-of-balance force of the full load at the start.
@@ -218,7 +220,8 @@ def solve(
     """
     t_start = time.perf_counter()
     if linear_solver is None or isinstance(linear_solver, str):
-        linear_solver = make_linear_solver(linear_solver or "lu-reuse")
+        default = "amg" if getattr(problem, "element", "P1") == "P1" else "lu-reuse"
+        linear_solver = make_linear_solver(linear_solver or default)
     linear_solver.bind(problem)
     lin0 = dict(linear_solver.stats)
     asm0 = problem.timers["assembly"]
@@ -248,8 +251,10 @@ def solve(
                 reference=reference * (1.0 if final else max(lam, 1e-12)),
                 max_iterations=max_it,
             )
-        except ConvergenceError as exc:
-            state["total"] += exc.history.iterations
+        except (RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            # ConvergenceError, or a singular factorisation: the step failed
+            hist = getattr(exc, "history", None)
+            state["total"] += hist.iterations if isinstance(hist, NewtonHistory) else 0
             state["failed"] += 1
             log.debug("load factor %.4g: %s", lam, exc)
             return None, exc
@@ -267,7 +272,10 @@ def solve(
 
     warm = "none"
     if u0 is not None:
-        u, out = attempt(np.asarray(u0, dtype=float), 1.0, True)
+        u0 = np.asarray(u0, dtype=float)
+        if u0.shape != (n,):
+            raise InputError(f"solve: warm start u0 has shape {u0.shape}; expected ({n},)")
+        u, out = attempt(u0, 1.0, True)
         if u is not None:
             return result(u, True, "", 1.0, [1.0], [out.iterations], [out.residuals], "used")
         warm = "failed"

@@ -97,11 +97,6 @@ def _cofactor(F: np.ndarray) -> np.ndarray:
     )
 
 
-_EPS = np.zeros((3, 3, 3))
-for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _EPS[_i, _j, _k], _EPS[_i, _k, _j] = 1.0, -1.0
-
-
 def _element_stiffness(t, G: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """Cell tangent matrices (m, 3 nb, 3 nb) from the low-rank tangent terms.
 
@@ -196,7 +191,6 @@ class MechanicsProblem:
     # ------------------------------------------------------------------ setup
     def _setup_bcs(self, bcs: list) -> None:
         space, mesh = self.space, self.mesh
-        fixed_values: dict[int, tuple[float | Callable, int]] = {}
         self.pressures: list[tuple[FacetSpace, float]] = []
         self.robins: list[tuple[FacetSpace, float]] = []
         self.dirichlet: list[Dirichlet] = []

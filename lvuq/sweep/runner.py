@@ -59,7 +59,7 @@ def task_key(study: Study, spec_hash: str, i: int, store: str | Path = "") -> st
     return f"lvuq-{study.name}-{spec_hash[:8]}-{sh}-{i}"
 
 
-def _with_kl(study: Study, store: Path, write: bool):
+def _with_kl(study: Study, store: Path):
     """The study with its KL inputs (and the basis to store, if newly computed)."""
     if study.random_field is None:
         return study, None
@@ -184,7 +184,7 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     report = progress or log.info
     study = load_study(study_path)  # a bad study file raises before anything is written
     store = Path(store).resolve() if store else default_store(study.path)
-    study, basis = _with_kl(study, store, write=not dry_run)
+    study, basis = _with_kl(study, store)
     spec_hash = study.spec_hash()
     summary = {"study": study.name, "store": str(store), "spec_hash": spec_hash}
     if dry_run:
