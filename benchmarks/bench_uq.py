@@ -25,7 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from lvuq.sweep.distributions import to_inputs  # noqa: E402
 from lvuq.sweep.studyfile import MODEL_A  # noqa: E402
-from lvuq.uq.pce import (basis_matrix, fit_ols, fit_sparse, multi_indices, n_terms,  # noqa: E402
+from lvuq.uq.sparse import fit_sparse
+from lvuq.uq.pce import (basis_matrix, fit_ols, multi_indices, n_terms,  # noqa: E402
                          recurrence_coefficients, Surrogate)
 from lvuq.uq.sobol import sobol_indices  # noqa: E402
 from lvuq.uq.statistics import surrogate_statistics  # noqa: E402

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from lvuq.sweep.distributions import make_distribution, make_joint, to_inputs
-from lvuq.uq.pce import (Surrogate, basis_matrix, fit_ols, fit_sparse, fit_surrogate, loo_error,
+from lvuq.uq.sparse import fit_sparse
+from lvuq.uq.pce import (Surrogate, basis_matrix, fit_ols, fit_surrogate, loo_error,
                          multi_indices, n_terms, recurrence_coefficients, relative_error)
 
 MIXED = [
@@ -128,7 +129,7 @@ def test_sparse_regression_recovers_a_sparse_polynomial_exactly(method):
 
 
 def test_lar_order_on_an_orthogonal_design_is_by_coefficient_size():
-    from lvuq.uq.pce import _lar_order
+    from lvuq.uq.sparse import _lar_order
 
     rng = np.random.default_rng(8)
     z = rng.standard_normal((50, 11))

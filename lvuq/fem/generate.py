@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from lvuq.errors import InputError
-from lvuq.fem.mesh import Mesh
+from lvuq.fem.mesh import Mesh, boundary_faces
 
-__all__ = ["box", "sphere_octant", "boundary_faces"]
+__all__ = ["box", "sphere_octant"]
 
 # Kuhn split of the unit cube into 6 tetrahedra along the main diagonal 0-7;
 # corners numbered i + 2 j + 4 k.
@@ -30,14 +30,6 @@ def _orient(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     neg = det < 0
     cells[neg, 2], cells[neg, 3] = cells[neg, 3].copy(), cells[neg, 2].copy()
     return cells
-
-
-def boundary_faces(cells: np.ndarray) -> np.ndarray:
-    """Triangles that belong to exactly one tetrahedron, (k, 3), oriented outward."""
-    faces = cells[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]].reshape(-1, 3)
-    key = np.sort(faces, axis=1)
-    _, idx, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-    return faces[idx[counts == 1]]
 
 
 def _groups(points: np.ndarray, faces: np.ndarray, tests: dict) -> dict[str, np.ndarray]:
@@ -90,7 +82,7 @@ def box(
         points[interior] += distort * h * gen.uniform(-1.0, 1.0, (int(interior.sum()), 3))
     cells = _orient(points, cells)
     tol = 1e-9 * max(lengths)
-    faces = boundary_faces(cells)
+    faces, _ = boundary_faces(cells, points.shape[0])
     facets = _groups(
         points,
         faces,
@@ -147,7 +139,7 @@ def sphere_octant(n_angle: int, n_radial: int, inner: float = 1.0, outer: float 
         at, bt, ct = a + m, b + m, c + m
         cells += [np.column_stack(t) for t in ((a, b, c, at), (b, c, at, bt), (c, at, bt, ct))]
     cells = _orient(points, np.vstack(cells))
-    faces = boundary_faces(cells)
+    faces, _ = boundary_faces(cells, points.shape[0])
     tol = 1e-9 * outer
     r = lambda p: np.linalg.norm(p, axis=1)  # noqa: E731
     facets = _groups(

@@ -6,7 +6,8 @@ matplotlib are imported inside the functions that use them.
 """
 
 from lvuq.uq.analysis import analyze_study, load_surrogate
-from lvuq.uq.pce import Surrogate, fit_ols, fit_sparse, fit_surrogate, multi_indices, n_terms
+from lvuq.uq.pce import Surrogate, fit_ols, fit_surrogate, multi_indices, n_terms
+from lvuq.uq.sparse import fit_sparse
 from lvuq.uq.qmc import qmc_check
 from lvuq.uq.report import format_tables, write_report
 from lvuq.uq.selection import StudyData, select_surrogates

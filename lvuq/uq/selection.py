@@ -24,7 +24,8 @@ from typing import Sequence
 import numpy as np
 
 from lvuq.errors import StoreError
-from lvuq.uq.pce import (Surrogate, basis_matrix, fit_ols, fit_sparse, multi_indices,
+from lvuq.uq.sparse import fit_sparse
+from lvuq.uq.pce import (Surrogate, basis_matrix, fit_ols, multi_indices,
                          n_terms, recurrence_coefficients, relative_error)
 
 __all__ = ["StudyData", "select_surrogates"]
