@@ -88,9 +88,12 @@ def test_resume_after_driver_sigkill(tmp_path, cluster_address):  # noqa: F811
         assert not alive, [c.pid for c in alive]
         assert 0 < moments[-1] < N, moments
     # resume on the module's cluster with the same command line otherwise
+    left = st.read_status(store, "kill")
+    n_running = int(np.sum(left == st.RUNNING))
     res = run_cli("run", str(p), "--store", str(store), "--no-analysis", "--scheduler", cluster_address)
     assert res.returncode == 0, res.stderr
-    assert "submitting them again" in res.stderr or "running" not in res.stderr
+    assert (f"{n_running} samples left 'running'" in res.stderr) == (n_running > 0), res.stderr
+    assert f"{N - int(np.sum(left == st.OK))} of {N} samples to run" in res.stderr
     _compare(store, ref, "kill")
     status = run_cli("status", "--store", str(store), "--format", "json")
     assert json.loads(status.stdout)["kill"]["counts"] == {"pending": 0, "running": 0, "ok": N, "failed": 0}

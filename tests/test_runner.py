@@ -137,11 +137,14 @@ def test_cli_run_and_refusal(tmp_path, cluster_address, capsys):  # noqa: F811
     assert after["role_index"][30:].tolist() == [6, 7, 8, 9]
 
 
-def test_analysis_runs_or_is_skipped_with_a_warning(tmp_path, cluster_address):  # noqa: F811
+def test_analysis_runs_or_is_skipped_with_a_warning(tmp_path, cluster_address, capsys):  # noqa: F811
     p = write_study(tmp_path, name="ana", design="orders = [1, 2]\noversampling = [2]\nvalidation = 5\nqmc = 20")
     store = tmp_path / "st.zarr"
     lines = []
     out = run_study(p, store=store, scheduler=cluster_address, progress=lines.append)
+    # the CLI on the finished study: nothing to run, analysis tables and the report path on stdout
+    assert main(["run", str(p), "--store", str(store), "--scheduler", cluster_address]) == 0
+    cli_out = capsys.readouterr().out
     try:
         import lvuq.uq.analysis  # noqa: F401
         import lvuq.uq.report  # noqa: F401
@@ -152,6 +155,8 @@ def test_analysis_runs_or_is_skipped_with_a_warning(tmp_path, cluster_address): 
         from pathlib import Path
 
         assert Path(out["report"]).exists()
+        assert f"report: {out['report']}" in cli_out and "x2" in cli_out
+        assert "surrogates" in st.open_study(store, "ana")  # written by the driver
 
 
 def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address):  # noqa: F811
@@ -239,3 +244,15 @@ def test_lv_study_matches_direct_solves(tmp_path, cluster_address):  # noqa: F81
             assert a["newton_iterations"][i] > 0
         else:
             assert a["error"][i] and a["attempts"][i] == 2 and np.all(np.isnan(a["y"][i]))
+    # each worker process built the forward map of this mesh once and kept it
+    from distributed import Client
+
+    with Client(cluster_address) as c:
+        built = c.run(_forward_maps_of, str(mesh))
+    assert sorted(built.values()) in ([1, 1], [0, 1]), built
+
+
+def _forward_maps_of(mesh: str) -> int:
+    from lvuq.sweep import models
+
+    return sum(1 for key in models._FORWARD_MAPS if key[0] == mesh)
