@@ -137,7 +137,7 @@ def test_cli_run_and_refusal(tmp_path, cluster_address, capsys):  # noqa: F811
     assert after["role_index"][30:].tolist() == [6, 7, 8, 9]
 
 
-def test_analysis_runs_or_is_skipped_with_a_warning(tmp_path, cluster_address, capsys):  # noqa: F811
+def test_analysis_runs_after_the_samples(tmp_path, cluster_address, capsys):  # noqa: F811
     p = write_study(tmp_path, name="ana", design="orders = [1, 2]\noversampling = [2]\nvalidation = 5\nqmc = 20")
     store = tmp_path / "st.zarr"
     lines = []
@@ -145,18 +145,13 @@ def test_analysis_runs_or_is_skipped_with_a_warning(tmp_path, cluster_address, c
     # the CLI on the finished study: nothing to run, analysis tables and the report path on stdout
     assert main(["run", str(p), "--store", str(store), "--scheduler", cluster_address]) == 0
     cli_out = capsys.readouterr().out
-    try:
-        import lvuq.uq.analysis  # noqa: F401
-        import lvuq.uq.report  # noqa: F401
-    except ImportError:
-        assert any("analysis skipped" in x for x in lines) and "analysis" not in out
-    else:
-        assert isinstance(out["analysis"], dict) and "y" in out["analysis"]
-        from pathlib import Path
+    # the analysis ran as a Dask task after the samples; the driver wrote the surrogates
+    from pathlib import Path
 
-        assert Path(out["report"]).exists()
-        assert f"report: {out['report']}" in cli_out and "x2" in cli_out
-        assert "surrogates" in st.open_study(store, "ana")  # written by the driver
+    assert isinstance(out["analysis"], dict) and "y" in out["analysis"]
+    assert Path(out["report"]).exists()
+    assert f"report: {out['report']}" in cli_out and "x2" in cli_out
+    assert "surrogates" in st.open_study(store, "ana")
 
 
 def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address):  # noqa: F811
@@ -164,9 +159,7 @@ def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address
     from pathlib import Path
 
     mesh = Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh"
-    kl = pytest.importorskip("lvuq.fibers.kl")
-    if not mesh.is_file():
-        pytest.skip("meshes/lv-coarse.msh missing")
+    import lvuq.fibers.kl as kl
     from lvuq.fem.mesh import read_mesh
     from lvuq.sweep.models import fiber_angle, task_spec
 
@@ -199,7 +192,7 @@ def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address
     np.testing.assert_allclose(fiber_angle(task, values),
                                basis.modes @ (np.sqrt(basis.eigenvalues[:basis.n_kl]) * eta), rtol=1e-12)
     # the whole Model B path on workers: QoIs equal a direct solve with the perturbed fibers
-    lvm = pytest.importorskip("lvuq.lv.model")
+    import lvuq.lv.model as lvm
     out = run_study(p, store=store, scheduler=cluster_address, analysis=False)
     assert out["counts"]["ok"] == out["n_samples"], out["failed"]
     a = st.read_arrays(store, "mb")
@@ -225,7 +218,7 @@ def test_lv_study_matches_direct_solves(tmp_path, cluster_address):  # noqa: F81
     """The LV path: forward map per worker, QoIs equal to direct solves at the stored inputs."""
     from pathlib import Path
 
-    lvm = pytest.importorskip("lvuq.lv.model")
+    import lvuq.lv.model as lvm
     mesh = Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh"
     p = write_study(tmp_path, name="lvs", model="lv", model_opts=f'mesh = "{mesh}"', extra=LV_INPUTS_TOML,
                     design="orders = [1]\noversampling = [1]\nvalidation = 0\nqmc = 1")

@@ -20,13 +20,11 @@ def test_workflows_parse():
     for name in ("ishigami", "sobol-g"):
         s = load_study(ROOT / "workflows" / f"{name}.toml")
         assert s.model in ("ishigami", "sobol_g")
-    for path in sorted((ROOT / "workflows").glob("paper/*.toml")):
-        if (ROOT / "meshes" / "lv-medium.msh").is_file():
-            s = load_study(path)
-            assert s.random_field is not None and s.fixed == {k: v[1] for k, v in MODEL_A.items()}
-    if (ROOT / "meshes" / "lv-medium.msh").is_file():
-        a = load_study(ROOT / "workflows" / "model-a.toml")
-        assert a.n_collocation == 4 * n_terms(3, 9) and a.design.validation == 50 and a.design.qmc == 200
+    for path in sorted((ROOT / "workflows").glob("paper/model-b-*.toml")):
+        s = load_study(path)
+        assert s.random_field is not None and s.fixed == {k: v[1] for k, v in MODEL_A.items()}
+    a = load_study(ROOT / "workflows" / "paper" / "model-a.toml")
+    assert a.n_collocation == 4 * n_terms(3, 9) and a.design.validation == 50 and a.design.qmc == 200
     if MESH.is_file():
         demo = load_study(ROOT / "workflows" / "demo.toml")
         assert demo.input_names == list(MODEL_A) and demo.fixed == {}
@@ -36,8 +34,6 @@ def test_workflows_parse():
 
 
 def test_lv_defaults_are_model_a_means(tmp_path):
-    if not MESH.is_file():
-        pytest.skip("meshes/lv-coarse.msh not generated yet")
     p = write_study(tmp_path / "sub", name="a", model="lv", model_opts=f'mesh = "{MESH}"',
                     extra='[fixed]\nK = 12.0\n[inputs.C]\ndistribution = "lognormal"\nmean = 1.1\nstd = 0.165')
     s = load_study(p)
@@ -51,8 +47,6 @@ def test_lv_defaults_are_model_a_means(tmp_path):
 
 
 def test_relative_mesh_path(tmp_path):
-    if not MESH.is_file():
-        pytest.skip("mesh missing")
     (tmp_path / "m").mkdir()
     (tmp_path / "m" / "x.msh").write_bytes(MESH.read_bytes())
     p = write_study(tmp_path / "s", name="r", model="lv", model_opts='mesh = "../m/x.msh"',
@@ -61,7 +55,7 @@ def test_relative_mesh_path(tmp_path):
 
 
 def test_model_inputs_match_the_lv_model():
-    lv = pytest.importorskip("lvuq.lv.model")
+    import lvuq.lv.model as lv
     assert tuple(MODEL_A) == tuple(lv.LV_INPUTS) or set(MODEL_A) == set(lv.LV_INPUTS)
     assert tuple(LV_QOIS) == tuple(lv.LV_QOIS)
 
@@ -87,8 +81,6 @@ def test_spec_hash_ignores_sample_counts_and_follows_the_model(tmp_path):
 
 
 def test_mesh_is_hashed_by_content(tmp_path):
-    if not MESH.is_file():
-        pytest.skip("mesh missing")
     for sub in ("one", "two"):
         (tmp_path / sub).mkdir()
         (tmp_path / sub / "m.msh").write_bytes(MESH.read_bytes())
@@ -148,8 +140,6 @@ LV_BAD = [
 
 @pytest.mark.parametrize("opts,extra,key,value,allowed", LV_BAD, ids=[b[2] for b in LV_BAD])
 def test_bad_lv_study_files(tmp_path, opts, extra, key, value, allowed):
-    if "{mesh}" in opts and not MESH.is_file():
-        pytest.skip("mesh missing")
     p = write_study(tmp_path, name="lvbad", model="lv", model_opts=opts.format(mesh=MESH), extra=extra)
     with pytest.raises(StudyFileError) as exc:
         load_study(p)

@@ -32,17 +32,18 @@ __all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "
 
 log = logging.getLogger(__name__)
 
-#: The nine Model A inputs (SPEC 2.1): name -> (unit, distribution, mean, std).
-MODEL_A: dict[str, tuple[str, str, float, float]] = {
-    "bff": ("-", "normal", 6.6, 0.99),
-    "bxx": ("-", "normal", 4.0, 0.6),
-    "bfx": ("-", "normal", 2.6, 0.39),
-    "K": ("kPa", "lognormal", 10.0, 1.5),
-    "C": ("kPa", "lognormal", 1.1, 0.165),
-    "alpha_endo": ("degree", "normal", 50.0, 7.5),
-    "alpha_epi": ("degree", "normal", -40.0, 6.0),
-    "beta_endo": ("degree", "normal", -65.0, 9.75),
-    "beta_epi": ("degree", "normal", 25.0, 3.75),
+#: SPEC 2.1, Model A: name -> (distribution, mean, std, unit). LogNormal mean and
+#: std are those of the variable itself.
+MODEL_A: dict[str, tuple[str, float, float, str]] = {
+    "bff": ("normal", 6.6, 0.99, "-"),
+    "bxx": ("normal", 4.0, 0.6, "-"),
+    "bfx": ("normal", 2.6, 0.39, "-"),
+    "K": ("lognormal", 10.0, 1.5, "kPa"),
+    "C": ("lognormal", 1.1, 0.165, "kPa"),
+    "alpha_endo": ("normal", 50.0, 7.5, "degree"),
+    "alpha_epi": ("normal", -40.0, 6.0, "degree"),
+    "beta_endo": ("normal", -65.0, 9.75, "degree"),
+    "beta_epi": ("normal", 25.0, 3.75, "degree"),
 }
 LV_INPUTS: tuple[str, ...] = tuple(MODEL_A)
 LV_QOIS: tuple[str, ...] = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
@@ -52,7 +53,7 @@ ANGLE_INPUTS = ("alpha_endo", "alpha_epi", "beta_endo", "beta_epi")
 
 def model_a_means() -> dict[str, float]:
     """The Model A means (SPEC 2.1) as a parameter mapping."""
-    return {k: v[2] for k, v in MODEL_A.items()}
+    return {k: v[1] for k, v in MODEL_A.items()}
 
 
 @dataclass

@@ -107,10 +107,16 @@ def _todo(status: np.ndarray, retry_failed: bool) -> np.ndarray:
 
 @contextlib.contextmanager
 def _client(workers: int, threads_per_worker: int, scheduler: str | None, scheduler_file: str | None,
-            cluster: str, cluster_config: str | None):
-    """A client of the cluster the study runs on (:func:`lvuq.sweep.clusters.connect`), closed after."""
+            cluster: str, cluster_config: str | None, client=None):
+    """A client of the cluster the study runs on (:func:`lvuq.sweep.clusters.connect`), closed after.
+
+    A given ``client`` (shared by the studies of a collection) is used as it is and left open.
+    """
     from lvuq.sweep.clusters import connect
 
+    if client is not None:
+        yield client
+        return
     handle = connect(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
                      threads_per_worker=threads_per_worker, cluster_config=cluster_config)
     try:
@@ -147,7 +153,7 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
               threads_per_worker: int = 1, scheduler: str | None = None, scheduler_file: str | None = None,
               retry_failed: bool = False, analysis: bool = True, report_dir: str | Path | None = None,
               dry_run: bool = False, cluster: str = "local", cluster_config: str | None = None,
-              progress: Callable[[str], None] | None = None) -> dict:
+              progress: Callable[[str], None] | None = None, client=None) -> dict:
     """Run or resume one study; returns a summary dict.
 
     Parameters
@@ -171,6 +177,9 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
         ``"local"`` or ``"slurm"`` (with a cluster file), see :mod:`lvuq.sweep.clusters`.
     progress
         Called with one line of progress text (default: the module logger).
+    client
+        A connected :class:`distributed.Client` to use (and leave open) instead
+        of connecting; the cluster options are then ignored.
 
     Returns
     -------
@@ -207,7 +216,8 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     summary.update(n_samples=n, submitted=int(todo.size), lost=[], failed={})
     if todo.size:
         task = task_spec(study, store, n)
-        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config) as client:
+        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config,
+                     client) as client:
             summary["dashboard"] = client.dashboard_link
             report(f"study {study.name!r}: {todo.size} of {n} samples to run; dashboard {client.dashboard_link}")
             t0 = time.perf_counter()
@@ -217,7 +227,8 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
                 _analysis(client, study, store, report_dir, summary, report)
     elif analysis:
         report(f"study {study.name!r}: all {n} samples already recorded; nothing to run")
-        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config) as client:
+        with _client(workers, threads_per_worker, scheduler, scheduler_file, cluster, cluster_config,
+                     client) as client:
             _analysis(client, study, store, report_dir, summary, report)
     final = st.read_status(store, study.name)
     summary["counts"] = {name: int(np.sum(final == code)) for code, name in enumerate(st.STATUS)}
@@ -262,20 +273,15 @@ def _run_samples(client, study, spec_hash, task, todo, x, summary, report) -> No
                f"--status failed`); rerun with --retry-failed to try them again")
 
 
-def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict | None]:
-    """The analysis as a Dask task: ``(analysis dict, surrogates or None)``; writes nothing.
+def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict]:
+    """The analysis as a Dask task: ``(analysis dict, surrogates)``; writes nothing.
 
     The surrogates are written by the driver (:func:`_analysis`), which keeps
     the rule that only the driver changes the store's metadata.
     """
-    from lvuq.uq import analysis as an
+    from lvuq.uq.analysis import fit_study
 
-    if all(hasattr(an, f) for f in ("load_study_data", "analyze_data", "write_surrogates")):
-        data, attrs = an.load_study_data(store_path, study_name)
-        out, surrogates = an.analyze_data(data)
-        out.setdefault("_study", {})["model"] = attrs.get("model")
-        return out, surrogates
-    return an.analyze_study(store_path, study_name, write=False), None
+    return fit_study(store_path, study_name)
 
 
 def _analysis(client, study, store, report_dir, summary, report) -> None:
@@ -284,18 +290,12 @@ def _analysis(client, study, store, report_dir, summary, report) -> None:
     if pending:
         report(f"analysis skipped: {pending} samples are not done yet")
         return
-    try:
-        from lvuq.uq import analysis as an
-        from lvuq.uq.report import write_report
-    except ImportError as exc:
-        log.warning("analysis skipped: lvuq.uq is not available (%s)", exc)
-        report(f"analysis skipped: lvuq.uq is not available ({exc})")
-        return
+    from lvuq.uq import analysis as an
+    from lvuq.uq.report import write_report
+
     t0 = time.perf_counter()
     out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
-    if surrogates is not None:
-        an.write_surrogates(store, study.name, surrogates,
-                            {q: {"oversampling": out[q].get("oversampling")} for q in surrogates})
+    an.store_surrogates(store, study.name, out, surrogates)
     summary["analysis"] = out
     dest = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
     summary["report"] = str(write_report(str(store), study.name, dest, analysis=out))
@@ -312,6 +312,10 @@ def run_study_cli(args) -> int:
     def err(line: str) -> None:
         print(f"[lvuq run] {line}", file=sys.stderr, flush=True)
 
+    if Path(args.study).is_dir():
+        from lvuq.sweep.collection import run_collection_cli
+
+        return run_collection_cli(args, err)
     summary = run_study(args.study, store=args.store, workers=args.workers,
                         threads_per_worker=args.threads_per_worker, scheduler=args.scheduler,
                         scheduler_file=args.scheduler_file, retry_failed=args.retry_failed,
@@ -327,11 +331,8 @@ def run_study_cli(args) -> int:
     err(f"study {summary['study']!r}: {c['ok']} ok, {c['failed']} failed, {c['pending'] + c['running']} "
         f"not done, {summary['wall_time']:.1f} s; store {summary['store']}")
     if "analysis" in summary:
-        try:
-            from lvuq.uq.report import format_tables
+        from lvuq.uq.report import format_tables
 
-            print(format_tables(summary["analysis"]))
-        except ImportError as exc:
-            err(f"no tables: {exc}")
+        print(format_tables(summary["analysis"]))
         print(f"report: {summary['report']}")
     return 1 if summary["lost"] else 0

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from lvuq.errors import StudyFileError
+from lvuq.lv.model import LV_QOIS, MODEL_A
 from lvuq.sweep.distributions import DISTRIBUTIONS
 
 __all__ = [
@@ -51,21 +52,6 @@ __all__ = [
     "n_terms",
 ]
 
-#: SPEC 2.1, Model A: name -> (distribution, mean, std, unit). LogNormal mean and
-#: std are those of the variable itself.
-MODEL_A: dict[str, tuple[str, float, float, str]] = {
-    "bff": ("normal", 6.6, 0.99, "-"),
-    "bxx": ("normal", 4.0, 0.6, "-"),
-    "bfx": ("normal", 2.6, 0.39, "-"),
-    "K": ("lognormal", 10.0, 1.5, "kPa"),
-    "C": ("lognormal", 1.1, 0.165, "kPa"),
-    "alpha_endo": ("normal", 50.0, 7.5, "degree"),
-    "alpha_epi": ("normal", -40.0, 6.0, "degree"),
-    "beta_endo": ("normal", -65.0, 9.75, "degree"),
-    "beta_epi": ("normal", 25.0, 3.75, "degree"),
-}
-#: The four QoIs of the LV model (SPEC 4.9), in column order.
-LV_QOIS = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
 MODELS = ("lv", "ishigami", "sobol_g")
 RULES = ("halton", "sobol", "random")
 ELEMENTS = ("P1", "P2")

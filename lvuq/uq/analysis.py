@@ -30,7 +30,7 @@ from lvuq.uq.selection import QMC, StudyData, select_surrogates
 from lvuq.uq.sobol import sobol_mapping
 from lvuq.uq.statistics import surrogate_statistics
 
-__all__ = ["analyze_cli", "analyze_study", "load_study_data", "load_surrogate",
+__all__ = ["analyze_cli", "analyze_study", "fit_study", "load_study_data", "load_surrogate", "store_surrogates",
            "write_surrogates", "clean_json"]
 
 log = logging.getLogger(__name__)
@@ -210,13 +210,28 @@ def analyze_study(store_path: str | Path, study: str, sparse: str = "none", writ
     rng
         Seed of the surrogate samples.
     """
+    out, surrogates = fit_study(store_path, study, sparse=sparse, rng=rng)
+    if write:
+        store_surrogates(store_path, study, out, surrogates)
+    return out
+
+
+def fit_study(store_path: str | Path, study: str, sparse: str = "none", rng=0) -> tuple[dict, dict]:
+    """The analysis document and the chosen surrogates of a study; writes nothing.
+
+    Safe to run as a Dask task: the driver then writes the surrogates with
+    :func:`store_surrogates` (only the driver changes the store's metadata).
+    """
     data, attrs = load_study_data(store_path, study)
     out, surrogates = analyze_data(data, sparse=sparse, rng=rng)
     out["_study"]["model"] = attrs.get("model")
-    if write:
-        write_surrogates(store_path, study, surrogates,
-                         {n: {"oversampling": out[n]["oversampling"]} for n in surrogates})
-    return out
+    return out, surrogates
+
+
+def store_surrogates(store_path: str | Path, study: str, analysis: dict, surrogates: dict) -> None:
+    """Write the surrogates of :func:`fit_study` into the study group (driver side)."""
+    write_surrogates(store_path, study, surrogates,
+                     {n: {"oversampling": analysis[n].get("oversampling")} for n in surrogates})
 
 
 def analyze_cli(args) -> int:
