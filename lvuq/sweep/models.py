@@ -114,6 +114,9 @@ def _forward_map(opts: Mapping):
            threading.get_ident())
     fm = _FORWARD_MAPS.get(key)
     if fm is None:
+        from lvuq.sweep.workerenv import tune_malloc
+
+        tune_malloc()  # undo the nanny's aggressive trimming for the solver's big buffers
         log.info("building the LV forward map for %s (%s)", opts["mesh"], opts["element"])
         fm = LVForwardMap(opts["mesh"], element=opts["element"], pressure=opts["pressure"],
                           base_spring=opts["base_spring"])
