@@ -88,3 +88,16 @@ def test_failed_warm_start_falls_back_and_careful_mode():
     assert careful.converged
     assert careful.load_factors[0] < sol.load_factors[0]
     assert np.abs(careful.u - sol.u).max() < 1e-6 * np.abs(sol.u).max()
+
+
+def test_singular_tangent_is_a_convergence_failure_not_a_traceback():
+    """A problem without any support has a singular tangent: solve reports it."""
+    from lvuq.fem.generate import box
+    from lvuq.mechanics import Guccione, MechanicsProblem, Pressure, solve
+
+    mesh = box(2, 2, 2)
+    axes = ([1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0])
+    problem = MechanicsProblem(mesh, Guccione.model_a_mean(), axes, "P1", [Pressure("TOP", 0.1)])
+    sol = solve(problem, load_steps=1, linear_solver="lu", max_iterations=3)
+    assert not sol.converged
+    assert sol.reason

@@ -97,3 +97,18 @@ def test_python_api(finished):
     assert ds["x"].dims == ("sample", "input") and ds["y"].dims == ("sample", "qoi")
     assert list(ds["qoi"].values) == ["y"] and ds.sizes["sample"] == 32
     np.testing.assert_array_equal(ds["y"].values[:, 0], df["y"].to_numpy())
+
+
+def test_xarray_open_zarr_labelled_and_consolidated(finished):
+    """The README's ``xarray.open_zarr(store, group=study)``: labelled, and no consolidation warning."""
+    import warnings
+
+    import xarray as xr
+
+    store, _ = finished
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a stale or missing consolidation would warn
+        ds = xr.open_zarr(store, group="q")
+    assert ds["y"].dims == ("sample", "qoi") and list(ds["input"].values) == ["x1", "x2", "x3"]
+    ok = ds["y"].sel(qoi="y").where(ds["status"] == 2).dropna("sample")
+    np.testing.assert_allclose(ok.values, ishigami_y(ds["x"].sel(sample=ok["sample"]).values), rtol=1e-14)

@@ -119,7 +119,10 @@ def _newton(residual, jacobian, u, free, linear_solve, rtol, atol, inc_tol, refe
             raise ConvergenceError(f"Newton: diverging, residual {rn:.3e} after {it} iterations (start {hist.residuals[0]:.3e})", hist)
         # Forcing term (Eisenstat-Walker type): loose far away, tight near the solution.
         eta = forcing if it == 0 else min(forcing, max(0.5 * (rn / hist.residuals[-2]) ** 2, 0.1 * tol / rn))
-        du = linear_solve(jacobian(u), -r, eta)
+        try:
+            du = linear_solve(jacobian(u), -r, eta)
+        except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. an exactly singular factor
+            raise ConvergenceError(f"Newton: linear solve failed at iteration {it}: {exc}", hist) from None
         if not np.all(np.isfinite(du)):
             raise ConvergenceError(f"Newton: linear solve gave non-finite values at iteration {it}", hist)
         u[free] += du

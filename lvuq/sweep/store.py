@@ -23,6 +23,7 @@ from lvuq.errors import StoreError
 from lvuq.sweep.design import ROLES, design_rows, role_counts
 
 __all__ = [
+    "consolidate",
     "FORMAT",
     "STATUS",
     "PENDING",
@@ -75,7 +76,9 @@ def open_store(store_path: str | Path, mode: str = "r"):
     if mode in ("r", "r+") and not (path / "zarr.json").is_file():
         raise StoreError(f"{path}: not a lvuq store (no zarr.json); run `lvuq run STUDY.toml --store {path}` first")
     try:
-        return zarr.open_group(store=LocalStore(path, read_only=(mode == "r")), mode=mode, zarr_format=3)
+        # never trust consolidated metadata here: it is a read-only convenience for xarray
+        return zarr.open_group(store=LocalStore(path, read_only=(mode == "r")), mode=mode, zarr_format=3,
+                               use_consolidated=False)
     except Exception as exc:  # noqa: BLE001 - any zarr failure is a bad store for the user
         raise StoreError(f"{path}: cannot open as a Zarr v3 store: {exc}") from exc
 
@@ -180,7 +183,36 @@ def _spec_diff(old: Any, new: Any, prefix: str = "") -> list[str]:
     return [] if json.dumps(old, sort_keys=True) == json.dumps(new, sort_keys=True) else [prefix]
 
 
+def consolidate(store_path: str | Path, study: str) -> None:
+    """Consolidate the store's metadata (driver only, after every metadata change of ``study``).
+
+    Only ``xarray.open_zarr(store, group=study)`` reads it (from the root,
+    fast and without a warning); lvuq itself always reads the arrays' own
+    metadata, so stale consolidated metadata can never mislead a run.
+    Workers change no metadata, so their writes never make it stale.
+    """
+    import zarr
+    from zarr.storage import LocalStore
+
+    import warnings
+
+    log.debug("consolidating the metadata of %s after changes to %s", store_path, study)
+    with warnings.catch_warnings():  # "not part of the Zarr v3 spec": known, xarray relies on it
+        warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
+        zarr.consolidate_metadata(LocalStore(Path(store_path)), zarr_format=3)
+
+
 def prepare_study(store_path: str | Path, study, spec_hash: str | None = None, kl=None) -> dict:
+    """Create the study group, or check and extend an existing one (driver only); see :func:`_prepare`.
+
+    The group's metadata is consolidated afterwards (:func:`consolidate`).
+    """
+    attrs = _prepare(store_path, study, spec_hash, kl)
+    consolidate(store_path, study.name)
+    return attrs
+
+
+def _prepare(store_path: str | Path, study, spec_hash: str | None = None, kl=None) -> dict:
     """Create the study group, or check and extend an existing one (driver only).
 
     Returns the group attributes after the call. Raises StoreError (one line)

@@ -174,6 +174,7 @@ def write_surrogates(store_path: str | Path, study: str, surrogates: dict[str, S
         attrs.update(s.errors)
         attrs.update((qoi_attrs or {}).get(name, {}))
         q.attrs.update(clean_json(attrs))
+    st.consolidate(store_path, study)
 
 
 def load_surrogate(store_path: str | Path, study: str, qoi: str) -> Surrogate:
