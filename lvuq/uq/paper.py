@@ -80,12 +80,17 @@ def plot_model_b_densities(cases: list[tuple[Mapping, dict]], path: Path, qois=D
             ax = axes[r, c]
             rows = sorted(((float(_field(a)["length"]), an) for a, an in cases
                            if float(_field(a)["sigma"]) == sigma), key=lambda t: -t[0])
+            lo, hi = np.inf, -np.inf
             for k, (length, an) in enumerate(rows):
                 dens = (an.get(q) or {}).get("density") or {}
                 x = np.asarray(dens.get("x") or [], dtype=float)
                 pdf = np.asarray([np.nan if v is None else v for v in dens.get("pdf") or []], dtype=float)
                 if x.size > 1:
                     ax.plot(x, pdf, color=f"C{k}", label=f"l = {length:g} cm")
+                    seen = x[pdf > 1e-3 * np.nanmax(pdf)]  # the visible body, not the far KDE tails
+                    lo, hi = min(lo, seen.min()), max(hi, seen.max())
+            if np.isfinite(lo) and hi > lo:
+                ax.set_xlim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
             ax.set_title(f"{q}, sigma = {sigma:g} rad", fontsize=9)
             ax.set_xlabel(q)
             ax.set_ylabel("probability density")
