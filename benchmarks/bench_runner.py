@@ -35,11 +35,12 @@ qmc = 248
 def bench_overhead(folder: Path) -> dict:
     from distributed import LocalCluster
 
-    from lvuq.sweep.runner import WORKER_ENV, run_study
+    from lvuq.sweep.clusters import BLAS_ENV
+    from lvuq.sweep.runner import run_study
 
     study = folder / "ish.toml"
     study.write_text(ISHIGAMI)
-    with LocalCluster(n_workers=2, threads_per_worker=1, env=dict(WORKER_ENV), dashboard_address=":0") as lc:
+    with LocalCluster(n_workers=2, threads_per_worker=1, env=dict(BLAS_ENV), dashboard_address=":0") as lc:
         out = run_study(study, store=folder / "a.zarr", scheduler=lc.scheduler_address, analysis=False)
         again = run_study(study, store=folder / "a.zarr", scheduler=lc.scheduler_address, analysis=False)
     t0 = time.perf_counter()

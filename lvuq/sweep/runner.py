@@ -33,13 +33,9 @@ from lvuq.sweep.design import ROLES, design_rows
 from lvuq.sweep.models import run_sample, task_spec
 from lvuq.sweep.studyfile import Study, load_study
 
-__all__ = ["WORKER_ENV", "analysis_task", "default_store", "run_study", "run_study_cli", "task_key"]
+__all__ = ["analysis_task", "default_store", "run_study", "run_study_cli", "task_key"]
 
 log = logging.getLogger(__name__)
-
-#: Environment of local worker processes: one BLAS/OpenMP thread per worker (set by
-#: :func:`lvuq.sweep.clusters.connect`).
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 def default_store(study_path: str | Path) -> Path:
