@@ -188,8 +188,8 @@ def _fibers(fib: dict, base: Path, path: Path) -> dict:
         defaults = {"alpha_endo": 50.0, "alpha_epi": -40.0, "beta_endo": -65.0, "beta_epi": 25.0}
         angles = {k: float(get_number(c, k, "fibers.ldrb", path, E, default=defaults[k])) for k in LDRB_KEYS}
         for k, v in angles.items():
-            if abs(v) > 90:
-                raise E(f"{path}: key 'fibers.ldrb.{k}' = {v!r}: angles are degrees in [-90, 90]")
+            if abs(v) > 180:
+                raise E(f"{path}: key 'fibers.ldrb.{k}' = {v!r}: angles are degrees in [-180, 180]")
         return {"ldrb": angles}
     f = fib["file"]
     if not isinstance(f, str):
@@ -273,7 +273,9 @@ def solve_problem(spec: ProblemSpec) -> dict:
 
         geometry = LVGeometry.from_mesh(mesh)
         summary["reference_qoi"] = lv_qois(geometry, mesh.points)
-        summary["qoi"] = lv_qois(geometry, mesh.points + problem.vertex_displacement(sol.u))
+        # a failed solve is never reported as numbers (its last state is at a partial load)
+        summary["qoi"] = (lv_qois(geometry, mesh.points + problem.vertex_displacement(sol.u))
+                          if sol.converged else None)
     if spec.vtu is not None:
         write_solution_vtu(problem, sol.u, fib, spec.vtu)
         summary["vtu"] = str(spec.vtu)

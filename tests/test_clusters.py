@@ -140,3 +140,16 @@ def test_missing_scheduler_file_exits_2(tmp_path, capsys):
     code = main(["run", str(study), "--scheduler-file", str(tmp_path / "nope.json"), "--store", str(tmp_path / "s.zarr")])
     assert code == 2
     assert "nope.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--cluster", "foo"], "--cluster 'foo' is unknown"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--cluster", "slurm"], "--cluster-config"),
+])
+def test_bad_cluster_options_write_nothing(tmp_path, capsys, extra, needle):
+    study = _write(tmp_path / "s.toml", "[study]\nname = 'x'\nmodel = 'ishigami'\n")
+    store = tmp_path / "s.zarr"
+    assert main(["run", str(study), "--store", str(store)] + extra) == 2
+    assert needle in capsys.readouterr().err
+    assert not store.exists()

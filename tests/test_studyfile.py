@@ -103,8 +103,8 @@ BAD = [
     ({"extra": "[inputs.x7]\ndistribution = 'normal'\nmean = 0.0\nstd = 1.0"}, "inputs.x7", "", "x1, x2, x3"),
     ({"model": "ishigamy"}, "study.model", "'ishigamy'", "did you mean 'ishigami'"),
     ({"design": "rule = 'haltonn'"}, "design.rule", "'haltonn'", "did you mean 'halton'"),
-    ({"design": "orders = [0, 1]"}, "design.orders", "[0, 1]", "integers >= 1"),
-    ({"design": "oversampling = [0.5]"}, "design.oversampling", "[0.5]", ">= 1"),
+    ({"design": "orders = [0, 1]"}, "design.orders", "[0, 1]", "integers from 1 to 12"),
+    ({"design": "oversampling = [0.5]"}, "design.oversampling", "[0.5]", "numbers from 1 to 20"),
     ({"design": "validation = -3"}, "design.validation", "-3", ">= 0"),
     ({"model_opts": "a = 'seven'"}, "model.a", "'seven'", "finite number"),
     ({"model_opts": "c = 1.0"}, "model.c", "1.0", "allowed: a, b"),
@@ -163,3 +163,31 @@ def test_cli_bad_study_file_exit_2_and_nothing_written(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "design.oversampling" in err[0] and "0.5" in err[0]
     assert not store.exists() and not (tmp_path / "lvuq-store.zarr").exists()
+
+
+@pytest.mark.parametrize("design, key", [
+    ("oversampling = [inf]", "design.oversampling"),
+    ("orders = [30]", "design.orders"),
+])
+def test_unbounded_designs_are_refused(tmp_path, design, key):
+    p = tmp_path / "s.toml"
+    p.write_text(f"[study]\nname = 'x'\nmodel = 'ishigami'\n[design]\n{design}\n")
+    with pytest.raises(StudyFileError) as err:
+        load_study(p)
+    assert key in str(err.value)
+
+
+def test_non_utf8_study_file_is_one_line_error(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_bytes(b"[study]\nname = '\xff\xfe'\n")
+    with pytest.raises(StudyFileError) as err:
+        load_study(p)
+    assert "\n" not in str(err.value) and str(p) in str(err.value)
+
+
+def test_fixed_material_parameters_must_be_positive(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(f"[study]\nname = 'x'\nmodel = 'lv'\n[model]\nmesh = '{MESH}'\n[fixed]\nC = -1.0\n"
+                 "[inputs.bff]\ndistribution = 'normal'\nmean = 6.6\nstd = 0.99\n")
+    with pytest.raises(StudyFileError, match="fixed.C = -1.0: must be > 0"):
+        load_study(p)

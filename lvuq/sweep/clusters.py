@@ -32,6 +32,7 @@ __all__ = [
     "BLAS_ENV",
     "ClusterHandle",
     "SlurmOptions",
+    "check_options",
     "check_versions",
     "connect",
     "load_cluster_config",
@@ -201,21 +202,35 @@ class ClusterHandle:
                 self.cluster.close()
 
 
-def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
-            cluster: str = "local", workers: int = 2, threads_per_worker: int = 1,
-            cluster_config: str | None = None, check: bool = True) -> ClusterHandle:
-    """Connect to (or start) the cluster a study runs on; see the module docstring."""
-    from distributed import Client, LocalCluster
-
+def check_options(*, scheduler: str | None = None, scheduler_file: str | None = None, cluster: str = "local",
+                  workers: int = 2, threads_per_worker: int = 1, cluster_config: str | None = None) -> None:
+    """Refuse bad cluster options (InputError, one line) before anything is written or started."""
     if scheduler and scheduler_file:
         raise InputError("give --scheduler or --scheduler-file, not both")
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
     if threads_per_worker < 1:
         raise InputError(f"--threads-per-worker must be >= 1, got {threads_per_worker}")
+    if scheduler_file and not Path(scheduler_file).is_file():
+        raise InputError(f"--scheduler-file: file not found: {scheduler_file}")
+    if not (scheduler or scheduler_file):
+        if cluster not in ("local", "slurm"):
+            raise InputError(f"--cluster {cluster!r} is unknown; allowed: local, slurm")
+        if cluster == "slurm":
+            if not cluster_config:
+                raise InputError("--cluster slurm needs --cluster-config FILE with a [slurm] table")
+            load_cluster_config(Path(cluster_config))
+
+
+def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
+            cluster: str = "local", workers: int = 2, threads_per_worker: int = 1,
+            cluster_config: str | None = None, check: bool = True) -> ClusterHandle:
+    """Connect to (or start) the cluster a study runs on; see the module docstring."""
+    from distributed import Client, LocalCluster
+
+    check_options(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
+                  threads_per_worker=threads_per_worker, cluster_config=cluster_config)
     if scheduler or scheduler_file:
-        if scheduler_file and not Path(scheduler_file).is_file():
-            raise InputError(f"--scheduler-file: file not found: {scheduler_file}")
         try:
             client = Client(scheduler, scheduler_file=scheduler_file, timeout="20s")
         except (OSError, TimeoutError) as exc:
@@ -227,8 +242,6 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
                           dashboard_address=":0", env=dict(BLAS_ENV))
         handle = ClusterHandle(Client(lc), lc, "local")
     elif cluster == "slurm":
-        if not cluster_config:
-            raise InputError("--cluster slurm needs --cluster-config FILE with a [slurm] table")
         opts = load_cluster_config(Path(cluster_config))
         sc = slurm_cluster(opts)
         sc.adapt(minimum_jobs=opts.jobs, maximum_jobs=opts.jobs)

@@ -69,10 +69,10 @@ def run_collection(folder: str | Path, store: str | Path | None = None, *, worke
             roles = {r: sum(1 for row in s["rows"] if row["role"] == r) for r in ROLES}
             study = load_study(f)
             rf = study.random_field
-            n_kl = sum(1 for row in s["rows"][:1] for k in row if k.startswith("eta_")) if rf else 0
+            n_kl = sum(1 for k in s["inputs"] if k.startswith("eta_")) if rf else 0
             out["studies"].append({"study": s["study"], "file": str(f), "n_samples": s["n_samples"],
                                    "to_run": len(s["todo"]), "to_run_by_role": roles,
-                                   "n_inputs": len(study.inputs) + n_kl, "n_kl": n_kl or None,
+                                   "n_inputs": len(s["inputs"]), "n_kl": n_kl or None,
                                    "orders": list(study.design.orders),
                                    "oversampling": list(study.design.oversampling)})
         out["n_samples"] = sum(s["n_samples"] for s in out["studies"])

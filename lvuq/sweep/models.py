@@ -40,8 +40,8 @@ log = logging.getLogger(__name__)
 _FORWARD_MAPS: dict[tuple, object] = {}
 _LAST_SOLUTION: dict[tuple, np.ndarray] = {}
 #: Warm starts for the LV model unless the study sets ``model.warm_start = false``. Measured
-#: (benchmarks/bench_runner.py --lv): 2.5-2.9x less time per solve on lv-coarse / lv-medium
-#: (7.5 instead of 17.7 Newton iterations); QoIs differ from cold solves by < 1e-10
+#: (benchmarks/bench_runner.py --lv): 3x less time per solve on lv-medium (6.2 instead of
+#: 15.8 Newton iterations, 1.2 instead of 3.6 s), 2.5x on lv-coarse; QoIs differ from cold solves by < 1e-10
 #: relative (the Newton tolerance), so results of resumed runs equal uninterrupted ones
 #: to that level, not bit for bit (``warm_start = false`` gives bitwise reproducibility).
 WARM_START_DEFAULT = True

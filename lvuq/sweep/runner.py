@@ -10,8 +10,9 @@ interrupted run is submitted again, a sample already "ok" is never recomputed
 (the task itself checks first). A failed solve is retried once with careful
 load stepping inside the task, then recorded as failed with its reason. A
 worker that dies is an infrastructure loss: Dask reruns its tasks on other
-workers, and a task that keeps killing workers (``KilledWorker``) stays
-pending, never recorded as a model failure. After the samples, the analysis
+workers, and a task that keeps killing workers (``KilledWorker``) stays not
+done (running or pending; the next run submits it again), never recorded as a
+model failure. After the samples, the analysis
 runs as a Dask task and the report is written (``lvuq.uq``), unless disabled.
 """
 
@@ -180,7 +181,7 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     Returns
     -------
     dict with ``study``, ``store``, ``spec_hash``, ``n_samples``, ``counts``
-    (status -> n), ``submitted``, ``lost`` (sample indices left pending by
+    (status -> n), ``submitted``, ``lost`` (sample indices left not done - pending or running - by
     KilledWorker), ``failed`` (sample -> reason of this run), ``wall_time`` (s),
     ``sample_time`` (s, submission to last sample result),
     ``dashboard``, and ``analysis`` / ``report`` when run.
@@ -188,6 +189,11 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     t_start = time.perf_counter()
     report = progress or log.info
     study = load_study(study_path)  # a bad study file raises before anything is written
+    if client is None and not dry_run:  # so do bad cluster options
+        from lvuq.sweep.clusters import check_options
+
+        check_options(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
+                      threads_per_worker=threads_per_worker, cluster_config=cluster_config)
     store = Path(store).resolve() if store else default_store(study.path)
     study, basis = _with_kl(study, store)
     spec_hash = study.spec_hash()
@@ -195,6 +201,7 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     if dry_run:
         plan = _plan(study, store, retry_failed)
         summary.update(n_samples=int(plan["status"].shape[0]), todo=plan["todo"].tolist(), dry_run=True,
+                       inputs=list(study.input_names),
                        rows=[{"sample": int(i), "role": ROLES[plan["role"][i]],
                               "role_index": int(plan["role_index"][i]),
                               "status": st.STATUS[plan["status"][i]],
@@ -246,7 +253,7 @@ def _run_samples(client, study, spec_hash, task, todo, x, summary, report) -> No
             prog.lost += 1
             summary["lost"].append(int(fut.key.rsplit("-", 1)[1]))
             if isinstance(res, KilledWorker):
-                log.warning("sample task %s lost with its worker (%s); left pending, not a model failure",
+                log.warning("sample task %s lost with its worker (%s); left not done, not a model failure",
                             fut.key, res)
             else:  # an infrastructure error of one task (e.g. the store): not a model failure either
                 log.warning("sample task %s raised %s: %s; left as recorded in the store", fut.key,
@@ -262,7 +269,7 @@ def _run_samples(client, study, spec_hash, task, todo, x, summary, report) -> No
         prog.update()
     prog.update(force=True)
     if summary["lost"]:
-        report(f"{len(summary['lost'])} samples lost to worker deaths (KilledWorker) are still pending; "
+        report(f"{len(summary['lost'])} samples lost to worker deaths (KilledWorker) are not done; "
                "run the same command again to retry them")
     if summary["failed"]:
         report(f"{len(summary['failed'])} samples failed (recorded with their reason; see `lvuq query "

@@ -241,8 +241,6 @@ def _prepare(store_path: str | Path, study, spec_hash: str | None = None, kl=Non
         g.attrs.update(_attrs(study, spec_hash, want))  # last: marks the group complete
         return dict(g.attrs)
     g = root[study.name]
-    if kl is not None and not has_kl(store_path, study.name):
-        write_kl(store_path, study.name, kl.eigenvalues, kl.modes, _kl_attrs(study, kl))
     attrs = dict(g.attrs)
     where = f"{store_path}/{study.name}"
     if attrs.get("lvuq_format") != FORMAT:
@@ -252,6 +250,8 @@ def _prepare(store_path: str | Path, study, spec_hash: str | None = None, kl=Non
         raise StoreError(f"{where}: the study file {study.path} differs from the stored study in "
                          f"{', '.join(changed[:5])}; only extending [design] (orders, oversampling, validation, "
                          f"qmc) is allowed - use a new study name or another --store")
+    if kl is not None and not has_kl(store_path, study.name):  # only into the study it belongs to
+        write_kl(store_path, study.name, kl.eigenvalues, kl.modes, _kl_attrs(study, kl))
     have = _counts(attrs)
     for role in ROLES:
         if want[role] < have[role]:
@@ -328,7 +328,9 @@ def has_kl(store_path: str | Path, study_name: str) -> bool:
     if not (Path(store_path) / "zarr.json").is_file():
         return False
     root = open_store(store_path, "r")
-    return study_name in root and "kl" in root[study_name] and "n_kl" in root[study_name]["kl"].attrs
+    if study_name not in root or "spec_hash" not in root[study_name].attrs:  # no or an unfinished group
+        return False
+    return "kl" in root[study_name] and "n_kl" in root[study_name]["kl"].attrs
 
 
 @functools.lru_cache(maxsize=8)

@@ -33,7 +33,6 @@ import hashlib
 import json
 import math
 import re
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -57,6 +56,11 @@ RULES = ("halton", "sobol", "random")
 ELEMENTS = ("P1", "P2")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _TOP = ("study", "model", "fixed", "inputs", "random_field", "design")
+#: Largest PCE order and oversampling ratio a study may ask for (SPEC: N <= 3, N_s <= 4 M).
+MAX_ORDER = 12
+MAX_OVERSAMPLING = 20
+#: LV inputs that must be positive (the Guccione parameters).
+_POSITIVE_LV = ("C", "K", "bff", "bxx", "bfx")
 _AIDS = ("delay", "fail_if", "fail_if_not_careful", "crash_if", "call_log")
 _MODEL_KEYS = {
     "lv": ("mesh", "element", "pressure", "base_spring", "warm_start"),
@@ -250,14 +254,10 @@ def _show(v) -> str:
 
 def load_study(path: str | Path) -> Study:
     """Read and validate a study file; raises StudyFileError (one line) on any problem."""
+    from lvuq.tomlcheck import load_toml
+
     path = Path(path).resolve()
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise StudyFileError(f"{path}: study file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyFileError(f"{path}: not valid TOML: {exc}") from None
+    doc = load_toml(path, StudyFileError)  # missing, unreadable, not UTF-8 or not TOML: one line
     ck = _Checker(path)
     ck.keys(doc, "", _TOP)
     st = ck.table(doc, "study", "study")
@@ -271,7 +271,8 @@ def load_study(path: str | Path) -> Study:
     names, defaults = _model_inputs(model, options)
     fixed_t = ck.table(doc, "fixed", "fixed")
     ck.keys(fixed_t, "fixed", tuple(names))
-    fixed = {k: ck.number(fixed_t, k, f"fixed.{k}") for k in fixed_t}
+    fixed = {k: ck.number(fixed_t, k, f"fixed.{k}", positive=(model == "lv" and k in _POSITIVE_LV))
+             for k in fixed_t}
     inputs_t = ck.table(doc, "inputs", "inputs")
     ck.keys(inputs_t, "inputs", tuple(names))
     inputs = []
@@ -401,16 +402,18 @@ def _design(ck: _Checker, t: dict) -> DesignSpec:
     def int_list(key, default):
         v = t.get(key, list(default))
         v = [v] if isinstance(v, int) and not isinstance(v, bool) else v
-        if not isinstance(v, list) or not v or any(isinstance(o, bool) or not isinstance(o, int) or o < 1 for o in v):
-            ck.fail(f"design.{key}", t.get(key), "must be a non-empty list of integers >= 1")
+        if not isinstance(v, list) or not v or any(
+                isinstance(o, bool) or not isinstance(o, int) or not 1 <= o <= MAX_ORDER for o in v):
+            ck.fail(f"design.{key}", t.get(key), f"must be a non-empty list of integers from 1 to {MAX_ORDER}")
         return tuple(sorted(set(v)))
 
     orders = int_list("orders", d.orders)
     over = t.get("oversampling", list(d.oversampling))
     over = [over] if isinstance(over, (int, float)) and not isinstance(over, bool) else over
     if not isinstance(over, list) or not over or any(
-            isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 1 for r in over):
-        ck.fail("design.oversampling", t.get("oversampling"), "must be a non-empty list of numbers >= 1")
+            isinstance(r, bool) or not isinstance(r, (int, float)) or not 1 <= r <= MAX_OVERSAMPLING for r in over):
+        ck.fail("design.oversampling", t.get("oversampling"),
+                f"must be a non-empty list of numbers from 1 to {MAX_OVERSAMPLING}")
     rule = ck.choice(t, "rule", "design.rule", RULES, d.rule)
     scramble = t.get("scramble", d.scramble)
     if not isinstance(scramble, bool):

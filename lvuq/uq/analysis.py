@@ -182,7 +182,8 @@ def load_surrogate(store_path: str | Path, study: str, qoi: str) -> Surrogate:
     from lvuq.sweep import store as st
 
     g = st.open_study(store_path, study)
-    known = sorted(g["surrogates"].group_keys()) if "surrogates" in g else []
+    # a surrogate counts once its attributes (written last) are there; else its writing was interrupted
+    known = sorted(k for k, q in g["surrogates"].groups() if "inputs" in q.attrs) if "surrogates" in g else []
     if qoi not in known:
         raise StoreError(f"{store_path}/{study}: no surrogate for QoI {qoi!r}; surrogates: "
                          f"{', '.join(known) or 'none (run lvuq analyze first)'}")

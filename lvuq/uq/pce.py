@@ -25,7 +25,7 @@ ddof = 1, so that 0 is exact and 1 is no better than the mean):
   samples j (a relative mean squared error; its square root is the relative
   RMS error); NaN when there are none.
 
-Sparse regression (:func:`fit_sparse`) orders the terms by orthogonal
+Sparse regression (:func:`lvuq.uq.sparse.fit_sparse`) orders the terms by orthogonal
 matching pursuit (OMP) or least-angle regression (LARS, Efron et al. 2004),
 refits by least squares on every prefix of that order (hybrid LARS) and keeps
 the prefix with the smallest LOO error.
