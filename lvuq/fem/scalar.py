@@ -1,4 +1,4 @@
-"""P1 scalar matrices (mass, stiffness) and P1 geometry helpers.
+"""P1 scalar matrices (mass, stiffness) and the P1 gradients.
 
 Used by the LDRB Laplace problems and the Karhunen-Loeve mass matrix.
 Everything is vectorised over cells.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["p1_gradients", "p1_mass", "p1_stiffness", "lumped_mass"]
+__all__ = ["p1_gradients", "p1_mass", "p1_stiffness"]
 
 
 def p1_gradients(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -64,8 +64,3 @@ def p1_mass(points: np.ndarray, cells: np.ndarray) -> sp.csr_matrix:
     rows, cols = _pattern(cells)
     n = points.shape[0]
     return sp.coo_matrix((local.ravel(), (rows, cols)), shape=(n, n)).tocsr()
-
-
-def lumped_mass(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Row-sum lumped P1 mass (vertex volumes), shape (n,)."""
-    return np.asarray(p1_mass(points, cells).sum(axis=1)).ravel()

@@ -27,6 +27,7 @@ from typing import Mapping
 import numpy as np
 
 from lvuq.errors import InputError, MeshError
+from lvuq.lv.qoi import QOI_NAMES
 
 __all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "model_a_means"]
 
@@ -46,7 +47,7 @@ MODEL_A: dict[str, tuple[str, float, float, str]] = {
     "beta_epi": ("normal", 25.0, 3.75, "degree"),
 }
 LV_INPUTS: tuple[str, ...] = tuple(MODEL_A)
-LV_QOIS: tuple[str, ...] = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
+LV_QOIS: tuple[str, ...] = QOI_NAMES  # SPEC 1.6 / 4.9, in column order
 MATERIAL_INPUTS = ("C", "K", "bff", "bxx", "bfx")
 ANGLE_INPUTS = ("alpha_endo", "alpha_epi", "beta_endo", "beta_epi")
 

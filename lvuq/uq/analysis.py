@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from lvuq.errors import StoreError
+from lvuq.sweep.design import ROLES
+from lvuq.sweep.store import FAILED, OK, STATUS
 from lvuq.uq.pce import Surrogate
 from lvuq.uq.qmc import qmc_check
 from lvuq.uq.selection import QMC, StudyData, select_surrogates
@@ -35,8 +37,6 @@ __all__ = ["analyze_cli", "analyze_study", "fit_study", "load_study_data", "load
 
 log = logging.getLogger(__name__)
 
-ROLES = ("collocation", "validation", "qmc")
-STATUS = ("pending", "running", "ok", "failed")
 
 
 def clean_json(obj):
@@ -75,14 +75,14 @@ def _counts(data: StudyData) -> dict:
     for code, role in enumerate(ROLES):
         m = data.role == code
         out[role] = {s: int(np.sum(m & (data.status == k))) for k, s in enumerate(STATUS)}
-        out[role]["nonfinite"] = int(np.sum(m & (data.status == 2) & ~data.usable))
+        out[role]["nonfinite"] = int(np.sum(m & (data.status == OK) & ~data.usable))
     return out
 
 
 def _reasons(data: StudyData, top: int = 5) -> dict:
     if data.error is None:
         return {}
-    failed = data.status == 3
+    failed = data.status == FAILED
     msgs = [str(e).splitlines()[0][:200] if str(e) else "(no reason)" for e in data.error[failed]]
     return dict(collections.Counter(msgs).most_common(top))
 
