@@ -70,7 +70,7 @@ def task_spec(study, store_path: str | Path, n_samples: int) -> dict:
     return {"model": study.model, "options": dict(study.options), "model_inputs": model_inputs,
             "inputs": study.input_names, "fixed": dict(study.fixed), "qois": study.qois,
             "random_field": study.random_field is not None, "store": str(store_path),
-            "study": study.name, "n_samples": int(n_samples)}
+            "study": study.name, "n_samples": int(n_samples), "spec_hash": study.spec_hash()}
 
 
 def clear_caches() -> None:
@@ -128,7 +128,7 @@ def fiber_angle(task: Mapping, values: Mapping[str, float]) -> np.ndarray | None
     """The KL random fiber-angle field (n_vertices,) rad at the sample's eta, or None."""
     if not task["random_field"]:
         return None
-    eig, modes, _ = _store.read_kl(task["store"], task["study"])
+    eig, modes, _ = _store.read_kl(task["store"], task["study"], task.get("spec_hash", ""))
     n_kl = modes.shape[1]
     eta = np.array([values[f"eta_{k}"] for k in range(1, n_kl + 1)])
     return modes @ (np.sqrt(np.maximum(eig[:n_kl], 0.0)) * eta)

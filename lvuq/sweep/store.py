@@ -334,8 +334,12 @@ def has_kl(store_path: str | Path, study_name: str) -> bool:
 
 
 @functools.lru_cache(maxsize=8)
-def read_kl(store_path: str, study_name: str) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(eigenvalues (rank,), modes (n_vertices, n_kl), attrs) of a stored KL basis; cached per process."""
+def read_kl(store_path: str, study_name: str, spec_hash: str = "") -> tuple[np.ndarray, np.ndarray, dict]:
+    """(eigenvalues (rank,), modes (n_vertices, n_kl), attrs) of a stored KL basis; cached per process.
+
+    ``spec_hash`` is part of the cache key, so a long-lived worker never reuses
+    the basis of a deleted and recreated study of the same name.
+    """
     g = open_study(store_path, study_name)["kl"]
     return np.asarray(g["eigenvalues"][:]), np.asarray(g["modes"][:]), dict(g.attrs)
 

@@ -132,7 +132,7 @@ def select_surrogates(data: StudyData, sparse: str = "none") -> dict[str, dict]:
         y_all = data.y[coll & usable]
         y_val = data.y[val]
         for ratio in sorted(set(float(r) for r in data.oversampling)):
-            limit = ratio * m
+            limit = math.ceil(ratio * m - 1e-9)  # exactly as the design counts them (studyfile)
             rows = idx_all < limit
             n_use = int(rows.sum())
             n_range = int((coll & (data.role_index < limit)).sum())
