@@ -101,13 +101,16 @@ class Guccione:
         return np.array([[bff, bfx, bfx], [bfx, bxx, bxx], [bfx, bxx, bxx]])
 
 
+def cofactor(a: np.ndarray) -> np.ndarray:
+    """cof(A) = det(A) A^-T of (..., 3, 3), columns by cross products of the columns of A."""
+    return np.stack([np.cross(a[..., :, 1], a[..., :, 2]), np.cross(a[..., :, 2], a[..., :, 0]),
+                     np.cross(a[..., :, 0], a[..., :, 1])], axis=-1)
+
+
 def _inv_det(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverse and determinant of (..., 3, 3) via cofactors."""
-    c0 = np.cross(a[..., :, 1], a[..., :, 2])
-    c1 = np.cross(a[..., :, 2], a[..., :, 0])
-    c2 = np.cross(a[..., :, 0], a[..., :, 1])
-    det = np.einsum("...i,...i->...", a[..., :, 0], c0)
-    cof = np.stack([c0, c1, c2], axis=-1)  # cof(A)_iJ
+    cof = cofactor(a)  # cof(A)_iJ
+    det = np.einsum("...i,...i->...", a[..., :, 0], cof[..., :, 0])
     inv = np.swapaxes(cof, -1, -2) / det[..., None, None]
     return inv, det
 

@@ -32,7 +32,7 @@ from lvuq.errors import InputError
 from lvuq.fem.assembly import Space, assemble_vector
 from lvuq.fem.boundary import FacetSpace
 from lvuq.fem.mesh import Mesh
-from lvuq.mechanics.guccione import Guccione, local_response, strain_energy
+from lvuq.mechanics.guccione import Guccione, cofactor, local_response, strain_energy
 
 __all__ = ["Dirichlet", "Pressure", "Robin", "MechanicsProblem"]
 
@@ -87,14 +87,6 @@ def _frame(f: np.ndarray, s: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.
     R = np.stack([f, s, n], axis=-1)
     det = np.sign(np.einsum("...i,...i->...", np.cross(f, s), n))
     return R, det
-
-
-def _cofactor(F: np.ndarray) -> np.ndarray:
-    """cof(F) = J F^-T for (..., 3, 3)."""
-    return np.stack(
-        [np.cross(F[..., :, 1], F[..., :, 2]), np.cross(F[..., :, 2], F[..., :, 0]), np.cross(F[..., :, 0], F[..., :, 1])],
-        axis=-1,
-    )
 
 
 def _element_stiffness(t, G: np.ndarray, dx: np.ndarray) -> np.ndarray:
@@ -288,7 +280,7 @@ class MechanicsProblem:
         local = np.einsum("cq,cqib,cqab->cai", space.dx, Pl, self.local_grads, optimize=True)
         r = assemble_vector(space.cell_dofs, local, space.n_dofs)
         for fs, p in self.pressures:
-            t = np.einsum("fqiJ,fqJ->fqi", _cofactor(self._facet_F(fs, u)), fs.normal_da)
+            t = np.einsum("fqiJ,fqJ->fqi", cofactor(self._facet_F(fs, u)), fs.normal_da)
             r += assemble_vector(fs.dofs, (p * load_factor) * np.einsum("fqa,fqi->fai", fs.values, t), space.n_dofs)
         if self._robin_matrix is not None:
             r += self._robin_matrix @ u
