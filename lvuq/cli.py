@@ -87,6 +87,20 @@ def _cmd_kl(args) -> int:
     return kl_cli(args)
 
 
+# ------------------------------------------------------------------- cluster
+def _cmd_cluster(args) -> int:
+    from lvuq.sweep.clusters import job_script
+
+    if args.cluster_command == "job-script":
+        if not args.verbose:  # the scheduler built for the script is chatty at INFO
+            import distributed  # noqa: F401 - configures its loggers on import
+
+            logging.getLogger("distributed").setLevel(logging.WARNING)
+        sys.stdout.write(job_script(args.cluster_config, dashboard_address=args.dashboard_address).rstrip("\n") + "\n")
+        return 0
+    raise InputError("lvuq cluster: give a subcommand: job-script")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lvuq", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging on stderr")
@@ -114,7 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
     r.add_argument("--scheduler-file", default=None, help="scheduler file of an existing Dask cluster")
     r.add_argument("--cluster", default="local", help="local (default) or slurm")
-    r.add_argument("--cluster-config", default=None, help="TOML with cluster options (e.g. SLURM queue, account)")
+    r.add_argument("--cluster-config", default=None,
+                   help="TOML with cluster options: [slurm], [security] (TLS credentials), [dashboard]")
+    r.add_argument("--dashboard-address", default=None, metavar="HOST:PORT",
+                   help="expose the dashboard of a cluster lvuq starts here, e.g. 0.0.0.0:8787 "
+                        "(default: loopback, any free port)")
     r.add_argument("--retry-failed", action="store_true", help="rerun samples recorded as failed")
     r.add_argument("--no-analysis", action="store_true", help="skip the analysis and report after the samples")
     r.add_argument("--dry-run", action="store_true", help="list the samples that would run, solve nothing")
@@ -162,6 +180,13 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--samples", type=int, default=3, help="number of sample fields for --vtu/--png")
     k.add_argument("--seed", type=int, default=0)
     k.set_defaults(func=_cmd_kl)
+
+    c = sub.add_parser("cluster", help="inspect a cluster file (e.g. the SLURM job script) without starting jobs")
+    csub = c.add_subparsers(dest="cluster_command", metavar="CLUSTERCOMMAND")
+    js = csub.add_parser("job-script", help="print the SLURM job script --cluster slurm would submit (submits nothing)")
+    js.add_argument("--cluster-config", required=True, help="cluster file with a [slurm] table")
+    js.add_argument("--dashboard-address", default=None, metavar="HOST:PORT", help="as for lvuq run")
+    c.set_defaults(func=_cmd_cluster)
     return p
 
 

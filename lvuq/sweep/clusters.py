@@ -13,12 +13,20 @@ lvuq uses Dask's own machinery for scale-out and nothing home-made:
   (their tasks move elsewhere) before SLURM kills the job, and the cluster
   adapts to keep the requested number of jobs.
 
+Security (:mod:`lvuq.sweep.security`): a local cluster binds every socket to
+loopback and its dashboard too unless ``dashboard_address`` (``--dashboard-address``
+or ``[dashboard] address`` of a cluster file) exposes it; a SLURM cluster uses
+TLS with temporary credentials (``[slurm] security = true``, the default) and
+keeps its dashboard on loopback; an existing scheduler is reached over TLS when
+its address is ``tls://``, with the ``[security]`` table of the cluster file.
+
 After connecting, :func:`check_versions` compares the lvuq, dask and
 distributed versions of the client with those of every worker.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from dataclasses import dataclass, field, fields
@@ -26,16 +34,32 @@ from pathlib import Path
 from typing import Any
 
 from lvuq.errors import InputError, LvuqError
-from lvuq.tomlcheck import check_keys, load_toml
+from lvuq.sweep.security import (
+    LOOPBACK,
+    ClusterConfigError,
+    SecurityOptions,
+    dashboard_link,
+    explain_connect_error,
+    is_loopback,
+    parse_dashboard_address,
+    parse_security_table,
+    scheduler_address_of,
+)
+from lvuq.tomlcheck import check_keys, get_table, load_toml
 
 __all__ = [
     "BLAS_ENV",
+    "ClusterConfigError",
+    "ClusterFile",
     "ClusterHandle",
+    "DEFAULT_DASHBOARD",
     "SlurmOptions",
     "check_options",
     "check_versions",
     "connect",
+    "job_script",
     "load_cluster_config",
+    "load_cluster_file",
     "slurm_cluster",
     "walltime_seconds",
 ]
@@ -46,8 +70,11 @@ log = logging.getLogger(__name__)
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-class ClusterConfigError(InputError):
-    """A bad cluster file or cluster option."""
+#: Dashboard of a cluster lvuq starts: loopback, any free port (the printed link says which).
+DEFAULT_DASHBOARD = f"{LOOPBACK}:0"
+
+#: Where temporary worker credentials of a SLURM cluster go (read by the jobs; files 0600).
+DEFAULT_CREDENTIALS_DIR = "~/.cache/lvuq/tls"
 
 
 @dataclass(frozen=True)
@@ -71,6 +98,14 @@ class SlurmOptions:
         Passed to dask-jobqueue as they are (empty = its defaults).
     job_extra_directives, job_script_prologue
         Extra ``#SBATCH`` lines and shell lines before the worker starts.
+    security
+        TLS between scheduler, workers and client with temporary credentials
+        made for this cluster (default true); false leaves the scheduler open to
+        anyone on the cluster network (a warning says so).
+    shared_temp_directory
+        Folder, seen by the compute nodes, where the workers' copy of the
+        credentials is written while the cluster runs (files readable by the
+        user only; default ``~/.cache/lvuq/tls``, created with mode 0700).
     """
 
     queue: str = ""
@@ -87,6 +122,8 @@ class SlurmOptions:
     interface: str = ""
     job_extra_directives: list = field(default_factory=list)
     job_script_prologue: list = field(default_factory=list)
+    security: bool = True
+    shared_temp_directory: str = ""
 
 
 def walltime_seconds(walltime: str) -> int:
@@ -112,12 +149,52 @@ def walltime_seconds(walltime: str) -> int:
     return days * 86400 + h * 3600 + m * 60 + s
 
 
-def load_cluster_config(path: Path) -> SlurmOptions:
-    """Read the ``[slurm]`` table of a cluster file (TOML) into :class:`SlurmOptions`."""
+@dataclass(frozen=True)
+class ClusterFile:
+    """A cluster file (TOML): ``[slurm]``, ``[security]`` and ``[dashboard]`` tables, all optional.
+
+    Attributes
+    ----------
+    path
+        The file.
+    slurm
+        The ``[slurm]`` table (:class:`SlurmOptions`), None when absent.
+    security
+        The ``[security]`` table (:class:`lvuq.sweep.security.SecurityOptions`):
+        client credentials for an existing TLS scheduler; None when absent.
+    dashboard
+        ``[dashboard] address`` (``HOST:PORT``) of a cluster lvuq starts; None = loopback.
+    """
+
+    path: Path
+    slurm: SlurmOptions | None = None
+    security: SecurityOptions | None = None
+    dashboard: str | None = None
+
+
+def load_cluster_file(path: Path) -> ClusterFile:
+    """Read and check a whole cluster file; every bad key or value is a :class:`ClusterConfigError`."""
     path = Path(path)
     doc = load_toml(path, ClusterConfigError)
-    check_keys(doc, ["slurm"], "", path, ClusterConfigError)
-    table = doc.get("slurm", {})
+    check_keys(doc, ["slurm", "security", "dashboard"], "", path, ClusterConfigError)
+    slurm = _slurm_options(get_table(doc, "slurm", "", path, ClusterConfigError), path) if "slurm" in doc else None
+    security = (parse_security_table(get_table(doc, "security", "", path, ClusterConfigError), path)
+                if "security" in doc else None)
+    dashboard = None
+    if "dashboard" in doc:
+        table = get_table(doc, "dashboard", "", path, ClusterConfigError)
+        check_keys(table, ["address"], "dashboard", path, ClusterConfigError)
+        if "address" in table:
+            dashboard = parse_dashboard_address(table["address"], f"{path}: key 'dashboard.address' =")
+    return ClusterFile(path, slurm, security, dashboard)
+
+
+def load_cluster_config(path: Path) -> SlurmOptions:
+    """The ``[slurm]`` table of a cluster file as :class:`SlurmOptions` (defaults when absent)."""
+    return load_cluster_file(path).slurm or SlurmOptions()
+
+
+def _slurm_options(table: dict, path: Path) -> SlurmOptions:
     allowed = [f.name for f in fields(SlurmOptions)]
     check_keys(table, allowed, "slurm", path, ClusterConfigError)
     defaults = SlurmOptions()
@@ -129,6 +206,8 @@ def load_cluster_config(path: Path) -> SlurmOptions:
         want = type(getattr(defaults, f.name))
         if want is int and (isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.name == "lifetime_margin" else 1)):
             raise ClusterConfigError(f"{path}: key 'slurm.{f.name}' = {v!r}: a positive integer")
+        if want is bool and not isinstance(v, bool):
+            raise ClusterConfigError(f"{path}: key 'slurm.{f.name}' = {v!r}: true or false")
         if want is str and not isinstance(v, str):
             raise ClusterConfigError(f"{path}: key 'slurm.{f.name}' = {v!r}: a string")
         if want is list and (not isinstance(v, list) or not all(isinstance(x, str) for x in v)):
@@ -147,11 +226,56 @@ def load_cluster_config(path: Path) -> SlurmOptions:
     return opts
 
 
-def slurm_cluster(opts: SlurmOptions, **kwargs):
+class _BoundDashboardLink:
+    """Mixin for clusters whose scheduler runs in this process: the link names the bound address.
+
+    Dask builds the link from the scheduler's host, which is wrong when the
+    dashboard listens elsewhere (loopback next to a cluster-network scheduler,
+    or every interface next to a loopback one).
+    """
+
+    @property
+    def dashboard_link(self) -> str:
+        bound = bound_dashboard(getattr(self, "scheduler", None))
+        return dashboard_link(*bound) if bound else super().dashboard_link
+
+
+def bound_dashboard(scheduler) -> tuple[str, int] | None:
+    """``(host, port)`` the HTTP server of an in-process scheduler listens on, or None."""
+    from distributed.comm.utils import get_tcp_server_addresses
+
+    server = getattr(scheduler, "http_server", None)
+    try:
+        host, port = get_tcp_server_addresses(server)[0][:2]
+    except Exception:  # noqa: BLE001 - not started, closed, or not in this process
+        return None
+    return str(host), int(port)
+
+
+def _local_cluster_class():
+    from distributed import LocalCluster
+
+    return type("LvuqLocalCluster", (_BoundDashboardLink, LocalCluster), {"__module__": __name__})
+
+
+def _credentials_dir(opts: SlurmOptions) -> str:
+    """The folder for the workers' credential files, created private (0700) when lvuq makes it."""
+    folder = Path(opts.shared_temp_directory or DEFAULT_CREDENTIALS_DIR).expanduser()
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ClusterConfigError(f"slurm.shared_temp_directory {str(folder)!r}: cannot create it ({exc})") from None
+    return str(folder)
+
+
+def slurm_cluster(opts: SlurmOptions, *, dashboard_address: str | None = None, **kwargs):
     """A :class:`dask_jobqueue.SLURMCluster` for ``opts`` (no job submitted yet).
 
+    Its scheduler runs in this process and listens on the cluster network,
+    over TLS with temporary credentials unless ``opts.security`` is false; its
+    dashboard listens on ``dashboard_address`` (default loopback, any free port).
     ``cluster.job_script()`` shows the job script; ``cluster.adapt(...)`` or
-    ``cluster.scale(jobs=...)`` submits jobs.
+    ``cluster.scale(jobs=...)`` submits jobs. Close it with :func:`close_cluster`.
     """
     try:
         from dask_jobqueue import SLURMCluster
@@ -170,13 +294,56 @@ def slurm_cluster(opts: SlurmOptions, **kwargs):
         job_script_prologue=prologue,
         job_extra_directives=list(opts.job_extra_directives),
         job_name="lvuq-worker",
+        scheduler_options={"dashboard_address": dashboard_address or DEFAULT_DASHBOARD},
     )
+    if opts.security:
+        try:
+            import cryptography  # noqa: F401 - Security.temporary needs it
+        except ImportError:  # pragma: no cover - depends on the install
+            raise ClusterConfigError("slurm.security = true needs the cryptography package: "
+                                     "pip install 'lvuq[slurm]' (or set security = false)") from None
+        job_kwargs.update(security=True, shared_temp_directory=_credentials_dir(opts))
+    else:
+        log.warning("slurm.security = false: the scheduler accepts plain-TCP clients from anyone who can reach "
+                    "this machine, and they can run code as you")
     for key in ("queue", "account", "local_directory", "log_directory", "python", "interface"):
         value = getattr(opts, key)
         if value:
             job_kwargs[key] = value
     job_kwargs.update(kwargs)
-    return SLURMCluster(**job_kwargs)
+    cls = type("LvuqSLURMCluster", (_BoundDashboardLink, SLURMCluster), {"__module__": __name__})
+    return cls(**job_kwargs)
+
+
+def close_cluster(cluster) -> None:
+    """Close a cluster lvuq started, and delete the workers' credential files of a SLURM one at once."""
+    try:
+        cluster.close()
+    finally:
+        for key in ("ca_file", "cert", "key"):
+            handle = getattr(cluster, f"_job_{key}", None)  # dask-jobqueue's NamedTemporaryFile
+            if handle is not None:
+                with contextlib.suppress(OSError):
+                    handle.close()
+
+
+def job_script(cluster_config: str | Path, *, dashboard_address: str | None = None) -> str:
+    """The SLURM job script ``--cluster slurm --cluster-config FILE`` would submit; nothing is submitted.
+
+    Building it starts the cluster's scheduler (its address is in the script);
+    the scheduler is closed and its temporary credentials deleted before returning.
+    """
+    cfg = load_cluster_file(Path(cluster_config))
+    if cfg.security is not None:
+        raise ClusterConfigError(f"{cfg.path}: [security] is for --scheduler / --scheduler-file; "
+                                 "a SLURM cluster makes its own credentials (slurm.security)")
+    if dashboard_address:
+        parse_dashboard_address(dashboard_address, "--dashboard-address")
+    cluster = slurm_cluster(cfg.slurm or SlurmOptions(), dashboard_address=dashboard_address or cfg.dashboard)
+    try:
+        return cluster.job_script()
+    finally:
+        close_cluster(cluster)
 
 
 @dataclass
@@ -199,12 +366,16 @@ class ClusterHandle:
             self.client.close()
         finally:
             if self.cluster is not None:
-                self.cluster.close()
+                close_cluster(self.cluster)
 
 
 def check_options(*, scheduler: str | None = None, scheduler_file: str | None = None, cluster: str = "local",
-                  workers: int = 2, threads_per_worker: int = 1, cluster_config: str | None = None) -> None:
-    """Refuse bad cluster options (InputError, one line) before anything is written or started."""
+                  workers: int = 2, threads_per_worker: int = 1, cluster_config: str | None = None,
+                  dashboard_address: str | None = None) -> ClusterFile | None:
+    """Refuse bad cluster options (InputError, one line) before anything is written or started.
+
+    Returns the cluster file read (None without ``cluster_config``).
+    """
     if scheduler and scheduler_file:
         raise InputError("give --scheduler or --scheduler-file, not both")
     if workers < 1:
@@ -213,41 +384,99 @@ def check_options(*, scheduler: str | None = None, scheduler_file: str | None = 
         raise InputError(f"--threads-per-worker must be >= 1, got {threads_per_worker}")
     if scheduler_file and not Path(scheduler_file).is_file():
         raise InputError(f"--scheduler-file: file not found: {scheduler_file}")
-    if not (scheduler or scheduler_file):
-        if cluster not in ("local", "slurm"):
-            raise InputError(f"--cluster {cluster!r} is unknown; allowed: local, slurm")
-        if cluster == "slurm":
-            if not cluster_config:
-                raise InputError("--cluster slurm needs --cluster-config FILE with a [slurm] table")
-            load_cluster_config(Path(cluster_config))
+    if dashboard_address is not None:
+        parse_dashboard_address(dashboard_address, "--dashboard-address")
+    cfg = load_cluster_file(Path(cluster_config)) if cluster_config else None
+    if scheduler or scheduler_file:
+        where = "--scheduler" if scheduler else "--scheduler-file"
+        if dashboard_address is not None or (cfg and cfg.dashboard):
+            raise ClusterConfigError(f"a dashboard address is for clusters lvuq starts; the dashboard of the "
+                                     f"scheduler of {where} is set where it is started (dask scheduler --dashboard-address)")
+        address = scheduler_address_of(scheduler, scheduler_file)
+        security = cfg.security if cfg else None
+        if address.startswith("tls://") and security is None and not _configured_tls():
+            raise ClusterConfigError(f"{where}: the scheduler {address} uses TLS: give its credentials in a "
+                                     "[security] section (tls_ca_file, tls_client_cert, tls_client_key) "
+                                     "of --cluster-config FILE")
+        if security is not None and security.require_encryption and not address.startswith("tls://"):
+            raise ClusterConfigError(f"{cfg.path}: [security] requires encryption but {where} {address} is not "
+                                     "a tls:// address (set security.require_encryption = false to allow it)")
+        return cfg
+    if cluster not in ("local", "slurm"):
+        raise InputError(f"--cluster {cluster!r} is unknown; allowed: local, slurm")
+    if cfg is not None and cfg.security is not None:
+        raise ClusterConfigError(f"{cfg.path}: [security] is for --scheduler / --scheduler-file; a "
+                                 + ("SLURM cluster makes its own credentials (slurm.security)" if cluster == "slurm"
+                                    else "local cluster listens on loopback only"))
+    if cluster == "slurm" and not cluster_config:
+        raise InputError("--cluster slurm needs --cluster-config FILE with a [slurm] table")
+    if cluster == "local" and cfg is not None and cfg.slurm is not None:
+        raise ClusterConfigError(f"{cfg.path} has a [slurm] table: add --cluster slurm to run on SLURM")
+    return cfg
+
+
+def _configured_tls() -> bool:
+    """True when Dask's own configuration names a CA file (``distributed.comm.tls.ca-file``)."""
+    import dask
+
+    return bool(dask.config.get("distributed.comm.tls.ca-file", None))
+
+
+def _warn_exposed(handle: "ClusterHandle") -> None:
+    bound = bound_dashboard(getattr(handle.cluster, "scheduler", None))
+    if bound and not is_loopback(bound[0]):
+        log.warning("the dashboard %s listens on %s, reachable from the network: whoever reaches it sees "
+                    "task names, worker logs and paths", handle.dashboard_link, bound[0] or "every interface")
 
 
 def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
             cluster: str = "local", workers: int = 2, threads_per_worker: int = 1,
-            cluster_config: str | None = None, check: bool = True) -> ClusterHandle:
-    """Connect to (or start) the cluster a study runs on; see the module docstring."""
-    from distributed import Client, LocalCluster
+            cluster_config: str | None = None, dashboard_address: str | None = None,
+            check: bool = True, timeout: str = "20s") -> ClusterHandle:
+    """Connect to (or start) the cluster a study runs on; see the module docstring.
 
-    check_options(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
-                  threads_per_worker=threads_per_worker, cluster_config=cluster_config)
+    ``dashboard_address`` (``HOST:PORT``) overrides ``[dashboard] address`` of
+    the cluster file for clusters lvuq starts; ``timeout`` bounds the wait for
+    an existing scheduler.
+    """
+    from distributed import Client
+
+    cfg = check_options(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
+                        threads_per_worker=threads_per_worker, cluster_config=cluster_config,
+                        dashboard_address=dashboard_address)
+    dashboard = dashboard_address or (cfg.dashboard if cfg else None) or DEFAULT_DASHBOARD
     if scheduler or scheduler_file:
+        address = scheduler_address_of(scheduler, scheduler_file)
+        security = cfg.security if cfg else None
         try:
-            client = Client(scheduler, scheduler_file=scheduler_file, timeout="20s")
+            client = Client(scheduler, scheduler_file=scheduler_file, timeout=timeout,
+                            security=security.to_dask() if security else None)
         except (OSError, TimeoutError) as exc:
-            raise LvuqError(f"cannot reach the Dask scheduler {scheduler or scheduler_file}: {exc}") from None
+            raise explain_connect_error(exc, address, security, str(cfg.path) if cfg else None) from None
+        except ValueError as exc:  # an address Dask cannot parse
+            raise ClusterConfigError(f"--scheduler {address!r}: {' '.join(str(exc).split())}") from None
         handle = ClusterHandle(client, None, "external")
     elif cluster == "local":
         os.environ.update(BLAS_ENV)  # inherited by the worker processes, whatever the spawn method
-        lc = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                          dashboard_address=":0", env=dict(BLAS_ENV))
-        handle = ClusterHandle(Client(lc), lc, "local")
+        lc = _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
+                                    host=LOOPBACK, dashboard_address=dashboard, env=dict(BLAS_ENV))
+        try:
+            handle = ClusterHandle(Client(lc), lc, "local")
+        except BaseException:
+            close_cluster(lc)
+            raise
     elif cluster == "slurm":
-        opts = load_cluster_config(Path(cluster_config))
-        sc = slurm_cluster(opts)
-        sc.adapt(minimum_jobs=opts.jobs, maximum_jobs=opts.jobs)
-        handle = ClusterHandle(Client(sc), sc, "slurm")
-    else:
+        opts = cfg.slurm or SlurmOptions()
+        sc = slurm_cluster(opts, dashboard_address=dashboard)
+        try:
+            sc.adapt(minimum_jobs=opts.jobs, maximum_jobs=opts.jobs)
+            handle = ClusterHandle(Client(sc), sc, "slurm")
+        except BaseException:
+            close_cluster(sc)
+            raise
+    else:  # pragma: no cover - check_options refused it
         raise InputError(f"--cluster {cluster!r} is unknown; allowed: local, slurm")
+    _warn_exposed(handle)
     if check:
         try:
             check_versions(handle.client)

@@ -1,0 +1,207 @@
+"""Who may talk to a study's cluster: TLS credentials and listening addresses.
+
+A Dask scheduler runs whatever a connected client sends it, so being able to
+reach it means being able to run code as the user who started the study. lvuq
+therefore
+
+- binds every socket of a cluster it starts on the local machine (scheduler,
+  nannies, workers, dashboard) to loopback, and the dashboard of a SLURM
+  cluster's scheduler too, unless a dashboard address is given on purpose
+  (:func:`parse_dashboard_address`, :func:`dashboard_link`);
+- uses TLS with temporary credentials for SLURM clusters (dask-jobqueue's
+  ``security=True``), whose scheduler listens on the cluster network;
+- connects to an existing scheduler over TLS when its address is ``tls://``,
+  with the credentials of the ``[security]`` table of a cluster file
+  (:class:`SecurityOptions`, the client side of :class:`distributed.Security`).
+
+Connection failures are explained in one line (:func:`explain_connect_error`);
+bad credentials are bad input (:class:`ClusterConfigError`, exit 2).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import socket
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from lvuq.errors import InputError, LvuqError
+from lvuq.tomlcheck import check_keys
+
+__all__ = [
+    "ClusterConfigError",
+    "LOOPBACK",
+    "SecurityOptions",
+    "dashboard_link",
+    "explain_connect_error",
+    "is_loopback",
+    "parse_dashboard_address",
+    "parse_security_table",
+    "scheduler_address_of",
+]
+
+#: Host every socket of a local cluster binds to by default.
+LOOPBACK = "127.0.0.1"
+
+
+class ClusterConfigError(InputError):
+    """A bad cluster file, cluster option or set of credentials (exit 2)."""
+
+
+@dataclass(frozen=True)
+class SecurityOptions:
+    """The ``[security]`` table of a cluster file: how a client proves itself to a TLS scheduler.
+
+    The names are those of :class:`distributed.Security`; relative paths are
+    relative to the cluster file.
+
+    Attributes
+    ----------
+    tls_ca_file
+        PEM file of the certificate authority that signed the scheduler's certificate.
+    tls_client_cert, tls_client_key
+        PEM files of the client's certificate and private key (the key may
+        also be appended to the certificate file and ``tls_client_key`` left out).
+    require_encryption
+        Refuse plain ``tcp://`` connections (default true).
+    """
+
+    tls_ca_file: str = ""
+    tls_client_cert: str = ""
+    tls_client_key: str = ""
+    require_encryption: bool = True
+
+    def to_dask(self):
+        """The :class:`distributed.Security` of these options."""
+        from distributed.security import Security
+
+        kwargs = {f.name: getattr(self, f.name) for f in fields(self)
+                  if f.name.startswith("tls_") and getattr(self, f.name)}
+        return Security(require_encryption=self.require_encryption, **kwargs)
+
+
+def parse_security_table(table: Mapping[str, Any], path: Path) -> SecurityOptions:
+    """Validate the ``[security]`` table of cluster file ``path``; files must exist.
+
+    >>> parse_security_table({"require_encryption": False}, Path("c.toml"))
+    SecurityOptions(tls_ca_file='', tls_client_cert='', tls_client_key='', require_encryption=False)
+    """
+    path = Path(path)
+    allowed = [f.name for f in fields(SecurityOptions)]
+    check_keys(table, allowed, "security", path, ClusterConfigError)
+    values: dict[str, Any] = {}
+    for name in allowed:
+        if name not in table:
+            continue
+        v = table[name]
+        if name == "require_encryption":
+            if not isinstance(v, bool):
+                raise ClusterConfigError(f"{path}: key 'security.{name}' = {v!r}: true or false")
+            values[name] = v
+            continue
+        if not isinstance(v, str) or not v:
+            raise ClusterConfigError(f"{path}: key 'security.{name}' = {v!r}: a path to a PEM file")
+        file = (path.parent / Path(v).expanduser()).resolve()
+        if not file.is_file():
+            raise ClusterConfigError(f"{path}: key 'security.{name}' = {v!r}: file not found: {file}")
+        values[name] = str(file)
+    opts = SecurityOptions(**values)
+    if opts.tls_client_key and not opts.tls_client_cert:
+        raise ClusterConfigError(f"{path}: key 'security.tls_client_key' needs 'security.tls_client_cert'")
+    if opts.require_encryption and not opts.tls_ca_file:
+        raise ClusterConfigError(f"{path}: [security] needs 'tls_ca_file' (the CA of the scheduler's certificate)")
+    return opts
+
+
+# ------------------------------------------------------------------ addresses
+def is_loopback(host: str) -> bool:
+    """True for loopback hosts: ``127.x.x.x``, ``::1``, ``localhost``.
+
+    >>> is_loopback("127.0.0.1"), is_loopback("::1"), is_loopback("0.0.0.0"), is_loopback("")
+    (True, True, False, False)
+    """
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def parse_dashboard_address(value: str, where: str) -> str:
+    """Check a dashboard address ``HOST:PORT`` (``:PORT`` = all interfaces, Dask's meaning).
+
+    ``where`` names the option or key in the error message.
+
+    >>> parse_dashboard_address("127.0.0.1:8787", "--dashboard-address")
+    '127.0.0.1:8787'
+    >>> parse_dashboard_address("[::1]:0", "--dashboard-address")
+    '[::1]:0'
+    >>> parse_dashboard_address("8787", "--dashboard-address")
+    Traceback (most recent call last):
+    ...
+    lvuq.sweep.security.ClusterConfigError: --dashboard-address '8787': use HOST:PORT, e.g. 127.0.0.1:8787 (0.0.0.0:8787 = every interface)
+    """
+    if not isinstance(value, str) or ":" not in value:
+        raise ClusterConfigError(
+            f"{where} {value!r}: use HOST:PORT, e.g. 127.0.0.1:8787 (0.0.0.0:8787 = every interface)")
+    host, _, port = value.rpartition(":")
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ClusterConfigError(f"{where} {value!r}: the port must be a number 0-65535 (0 = any free port)")
+    if host.startswith("[") != host.endswith("]"):
+        raise ClusterConfigError(f"{where} {value!r}: write an IPv6 host in brackets, e.g. [::1]:8787")
+    return value
+
+
+def dashboard_link(host: str, port: int) -> str:
+    """The dashboard's URL for a server bound to ``host:port``.
+
+    A server bound to every interface (``0.0.0.0``, ``::``) is named by this
+    machine's host name, the name others reach it by.
+
+    >>> dashboard_link("127.0.0.1", 8787)
+    'http://127.0.0.1:8787/status'
+    """
+    from distributed.utils import format_dashboard_link
+
+    if host in ("", "0.0.0.0", "::"):
+        host = socket.gethostname()
+    elif ":" in host:
+        host = f"[{host}]"
+    return format_dashboard_link(host, port)
+
+
+def scheduler_address_of(scheduler: str | None, scheduler_file: str | None) -> str:
+    """The address of an external scheduler, read from its scheduler file if need be."""
+    if scheduler:
+        return scheduler
+    try:
+        return str(json.loads(Path(scheduler_file).read_text())["address"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ClusterConfigError(f"--scheduler-file {scheduler_file}: not a Dask scheduler file ({exc})") from None
+
+
+# -------------------------------------------------------------------- errors
+def explain_connect_error(exc: BaseException, address: str, security: SecurityOptions | None,
+                          source: str | None) -> LvuqError:
+    """One-line error for a failed connection to the scheduler at ``address``.
+
+    Credential and protocol problems are bad input (:class:`ClusterConfigError`,
+    exit 2); an unreachable scheduler is an :class:`LvuqError` (exit 1).
+    ``source`` names the cluster file the credentials came from.
+    """
+    from distributed.comm.core import CommClosedError, FatalCommClosedError
+
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    creds = f"the [security] credentials of {source}" if source and security else "your TLS credentials"
+    tls = address.startswith("tls://")
+    if isinstance(exc, FatalCommClosedError) or "certificate" in text.lower() or "ssl" in text.lower():
+        return ClusterConfigError(f"the Dask scheduler {address} refused the TLS credentials: "
+                                  f"check {creds} ({text})")
+    if not tls and isinstance(exc, CommClosedError):
+        return ClusterConfigError(f"the Dask scheduler {address} closed the connection; if it requires TLS, "
+                                  f"use its tls:// address and a [security] section in --cluster-config ({text})")
+    return LvuqError(f"cannot reach the Dask scheduler {address}: {text}")
