@@ -101,3 +101,44 @@ def test_singular_tangent_is_a_convergence_failure_not_a_traceback():
     sol = solve(problem, load_steps=1, linear_solver="lu", max_iterations=3)
     assert not sol.converged
     assert sol.reason
+
+
+def stiff_beam(element="P2", K=1000.0):
+    """Land et al. problem 1 with a stiff penalty on a distorted (unstructured-like) mesh."""
+    mesh = box(8, 2, 2, lengths=(10.0, 1.0, 1.0), distort=0.3, rng=1)
+    mat = Guccione(C=2.0, K=K, bff=8.0, bxx=2.0, bfx=4.0)
+    axes = ([1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0])
+    return MechanicsProblem(mesh, mat, axes, element, [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)])
+
+
+def test_round_off_floor_makes_impossible_tolerance_reachable():
+    """rtol = 1e-15 asks for less than round-off allows: the floor stops Newton, at full load."""
+    pb = stiff_beam()
+    sol = solve(pb, load_steps=5, rtol=1e-15, atol=0.0, linear_solver="lu")
+    assert sol.converged, sol.reason
+    assert sol.load_factors[-1] == 1.0
+    reference = np.linalg.norm(pb.residual(pb.apply_dirichlet(np.zeros(pb.n_dofs)), 1.0)[pb.free])
+    assert sol.residual_histories[-1][-1] > 1e-15 * reference  # stopped by the floor, not by rtol
+    # The floor is realistic: Newton iterated on (no floor, no tolerance) stalls below it,
+    # and not more than a factor 100 below it.
+    from lvuq.mechanics.linsolve import make_linear_solver
+
+    lin = make_linear_solver("lu")
+    lin.bind(pb)
+    with pytest.raises(ConvergenceError) as info:
+        newton(lambda v: pb.residual(v, 1.0, magnitude=True), lambda v: pb.jacobian(v, 1.0, pb.free), sol.u, pb.free,
+               lin.solve, rtol=0.0, atol=0.0, floor_factor=0.0, max_iterations=3)
+    hist = info.value.history
+    _, with_floor = newton(lambda v: pb.residual(v, 1.0, magnitude=True), lambda v: pb.jacobian(v, 1.0, pb.free),
+                           sol.u, pb.free, lin.solve, rtol=0.0, atol=0.0, max_iterations=3)
+    floor = with_floor.floors[-1]
+    stalled = np.array(hist.residuals[1:])
+    assert np.all(stalled <= floor) and np.all(stalled >= 1e-2 * floor), (stalled, floor)
+    assert with_floor.residuals[-1] <= floor
+
+
+def test_floor_is_recorded_and_same_rule_at_every_step():
+    pb = sphere_problem()
+    sol = solve(pb, load_steps=4, rtol=1e-16, atol=0.0, step_rtol=1e-16)
+    assert sol.converged, sol.reason
+    assert sol.failed_steps == 0

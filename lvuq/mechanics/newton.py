@@ -1,16 +1,35 @@
 """Newton's method and adaptive load stepping.
 
 :func:`newton` is the one Newton loop: residual, Jacobian, free dofs,
-tolerances on the residual (relative and absolute) and on the increment; it
-returns the history and raises :class:`~lvuq.errors.ConvergenceError`
-carrying it. :func:`solve` drives a :class:`MechanicsProblem` from zero to
-full load with adaptive steps (or from a warm start) and never raises for
-non-convergence: it returns a :class:`Solution` with ``converged=False`` and
-a reason.
+tolerances (:class:`NewtonOptions`) on the residual and the increment; it
+returns the :class:`NewtonHistory` and raises
+:class:`~lvuq.errors.ConvergenceError` carrying it. :func:`load_stepping`
+drives the load factor from 0 to 1 with adaptive steps (:class:`StepControl`).
+:func:`solve` puts both together for a :class:`MechanicsProblem` (with an
+optional warm start) and never raises for non-convergence: it returns a
+:class:`Solution` with ``converged=False`` and a reason.
+
+Round-off floor (issue 9). A residual evaluated in floating point cannot be
+driven below the rounding error of its own terms, so a fixed tolerance
+``rtol * |r_0|`` can ask for the impossible when the assembled terms are
+much larger than the load (stiff penalty K, large rotations, small
+pressure: the Land beam stalls at ~3e-12 with a tolerance of ~2e-12). Each
+iteration therefore measures the floor
+
+    floor = floor_factor * eps * ( || (|A| |u|)_free || + || r_abs,free || ),
+
+with ``|A|`` the entrywise absolute value of the last assembled tangent
+(the rounding of ``grad u`` from nodal values is ``eps |u|`` per term and
+reaches the residual through the tangent), ``r_abs`` the assembled absolute
+values of the element and facet contributions (the rounding of the sums
+themselves) and ``eps`` the machine epsilon. A residual at or below the
+floor is converged, at every load step the same way; above it the usual
+tests apply with ``max(atol, rtol * reference, floor)``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -21,17 +40,56 @@ import numpy as np
 from lvuq.errors import ConvergenceError, InputError
 from lvuq.mechanics.linsolve import LinearSolver, make_linear_solver
 
-__all__ = ["newton", "solve", "Solution", "NewtonHistory"]
+__all__ = ["newton", "solve", "load_stepping", "Solution", "NewtonHistory", "NewtonOptions", "StepControl"]
 
 log = logging.getLogger(__name__)
+
+EPS = float(np.finfo(float).eps)
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """Tolerances of one Newton solve.
+
+    Attributes
+    ----------
+    rtol, atol
+        Converged when ``|r| <= max(atol, rtol * reference, floor)`` ...
+    inc_tol
+        ... and the last increment ``|du| <= inc_tol * max(|u|, 1)`` (or the
+        residual is already below 1e-3 times that tolerance, or at the floor).
+    max_iterations
+        Updates allowed.
+    divergence
+        Give up when the residual exceeds this factor times the initial one.
+    forcing
+        Largest forcing term (relative tolerance of iterative linear solves);
+        later ones shrink with the square of the residual reduction, keeping
+        Newton's quadratic convergence.
+    floor_factor
+        Factor of the round-off floor (module docstring). The estimate is a
+        bound (absolute values throughout): Newton iterated past convergence
+        stalls at 7-10% of the floor with factor 1 (Land beam P2, K = 1000
+        kPa; lv-coarse P1 and P2), so 1 leaves a margin of 10 and accepts
+        nothing that more iterations could improve by more than that.
+    """
+
+    rtol: float = 1e-9
+    atol: float = 1e-12
+    inc_tol: float = 1e-7
+    max_iterations: int = 15
+    divergence: float = 1e4
+    forcing: float = 1e-3
+    floor_factor: float = 1.0
 
 
 @dataclass
 class NewtonHistory:
-    """Per-iteration record: residual norms (free dofs) and increment norms."""
+    """Per-iteration record: residual norms (free dofs), round-off floors and increment norms."""
 
     residuals: list[float] = field(default_factory=list)
     increments: list[float] = field(default_factory=list)
+    floors: list[float] = field(default_factory=list)
 
     @property
     def iterations(self) -> int:
@@ -39,29 +97,42 @@ class NewtonHistory:
         return len(self.increments)
 
 
+def _split(out) -> tuple[np.ndarray, np.ndarray | None]:
+    """A residual callable returns ``r`` or ``(r, r_abs)``."""
+    if isinstance(out, tuple):
+        return out[0], out[1]
+    return out, None
+
+
+def _converged(rn: float, floor: float, tol: float, hist: NewtonHistory, u_norm: float, opts: NewtonOptions) -> bool:
+    if rn <= floor or rn == 0.0:
+        return True
+    if rn > tol:
+        return False
+    small_step = bool(hist.increments) and hist.increments[-1] <= opts.inc_tol * max(u_norm, 1.0)
+    return small_step or rn <= 1e-3 * tol
+
+
 def newton(
-    residual: Callable[[np.ndarray], np.ndarray],
+    residual: Callable[[np.ndarray], np.ndarray | tuple[np.ndarray, np.ndarray]],
     jacobian: Callable[[np.ndarray], object],
     u: np.ndarray,
     free: np.ndarray,
-    linear_solve: Callable[[object, np.ndarray], np.ndarray],
+    linear_solve: Callable[[object, np.ndarray, float], np.ndarray],
+    options: NewtonOptions | None = None,
     *,
-    rtol: float = 1e-9,
-    atol: float = 1e-12,
-    inc_tol: float = 1e-7,
     reference: float | None = None,
-    max_iterations: int = 15,
-    divergence: float = 1e4,
-    forcing: float = 1e-3,
+    **overrides,
 ) -> tuple[np.ndarray, NewtonHistory]:
     """Solve ``residual(u)[free] = 0`` by Newton's method.
 
     Parameters
     ----------
     residual
-        u (n,) -> full residual (n,).
+        u (n,) -> full residual (n,), or ``(r, r_abs)`` with ``r_abs`` (n,)
+        the assembled absolute values of its terms (for the round-off floor).
     jacobian
-        u (n,) -> tangent block on the free dofs (sparse, (k, k)).
+        u (n,) -> tangent block on the free dofs (sparse or dense, (k, k)).
     u
         Start (n,); the fixed dofs keep their values. Not modified.
     free
@@ -69,20 +140,11 @@ def newton(
     linear_solve
         (A, b, rtol) -> x; ``rtol`` is the forcing term (relative residual
         wanted of an iterative solve), direct solvers ignore it.
-    rtol, atol
-        Converged when ``|r| <= max(atol, rtol * reference)`` ...
-    inc_tol
-        ... and the last increment ``|du| <= inc_tol * max(|u|, 1)`` (or the
-        residual is already below 1e-3 times that tolerance).
+    options
+        :class:`NewtonOptions`; keyword ``overrides`` (``rtol=...``,
+        ``max_iterations=...``) replace single fields.
     reference
         Residual scale for ``rtol``; default the initial residual norm.
-    max_iterations
-        Updates allowed.
-    divergence
-        Give up when the residual exceeds this factor times the initial one.
-    forcing
-        Largest forcing term; later ones shrink with the square of the
-        residual reduction, keeping Newton's quadratic convergence.
 
     Returns
     -------
@@ -93,43 +155,158 @@ def newton(
     ConvergenceError
         With the :class:`NewtonHistory` as ``history``.
     """
-    with np.errstate(all="ignore"):  # non-finite values are detected and reported below
-        return _newton(residual, jacobian, u, free, linear_solve, rtol, atol, inc_tol, reference, max_iterations, divergence, forcing)
+    opts = dataclasses.replace(options or NewtonOptions(), **overrides)
+    with np.errstate(all="ignore"):  # non-finite values are detected and reported
+        return _iterate(residual, jacobian, np.array(u, dtype=float, copy=True), free, linear_solve, opts, reference)
 
 
-def _newton(residual, jacobian, u, free, linear_solve, rtol, atol, inc_tol, reference, max_iterations, divergence, forcing):
-    u = np.array(u, dtype=float, copy=True)
+def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, reference):
     hist = NewtonHistory()
-    for it in range(max_iterations + 1):
-        r = residual(u)[free]
+    tangent_scale = 0.0  # | |A_prev| |u| | of the last tangent
+    A_abs = None
+    for it in range(opts.max_iterations + 1):
+        r, r_abs = _split(residual(u))
+        r = r[free]
         rn = float(np.linalg.norm(r))
         hist.residuals.append(rn)
         if not np.isfinite(rn):
             raise ConvergenceError(f"Newton: residual not finite at iteration {it} (inverted element?)", hist)
+        if A_abs is not None:
+            tangent_scale = float(np.linalg.norm(A_abs @ np.abs(u[free])))
+        term_scale = float(np.linalg.norm(r_abs[free])) if r_abs is not None else 0.0
+        floor = opts.floor_factor * EPS * (tangent_scale + term_scale)
+        hist.floors.append(floor)
         if reference is None:
             reference = rn
-        tol = max(atol, rtol * reference)
-        if rn <= tol:
-            small_step = hist.increments and hist.increments[-1] <= inc_tol * max(float(np.linalg.norm(u[free])), 1.0)
-            if small_step or rn <= 1e-3 * tol or (it == 0 and rn == 0.0):
-                return u, hist
-        if it == max_iterations:
+        tol = max(opts.atol, opts.rtol * reference, floor)
+        if _converged(rn, floor, tol, hist, float(np.linalg.norm(u[free])), opts):
+            return u, hist
+        if it == opts.max_iterations:
             break
-        if it > 0 and rn > divergence * hist.residuals[0]:
+        if it > 0 and rn > opts.divergence * hist.residuals[0]:
             raise ConvergenceError(f"Newton: diverging, residual {rn:.3e} after {it} iterations (start {hist.residuals[0]:.3e})", hist)
         # Forcing term (Eisenstat-Walker type): loose far away, tight near the solution.
-        eta = forcing if it == 0 else min(forcing, max(0.5 * (rn / hist.residuals[-2]) ** 2, 0.1 * tol / rn))
+        eta = opts.forcing if it == 0 else min(opts.forcing, max(0.5 * (rn / hist.residuals[-2]) ** 2, 0.1 * tol / rn))
         try:
-            du = linear_solve(jacobian(u), -r, eta)
+            A = jacobian(u)
+            du = linear_solve(A, -r, eta)
         except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. an exactly singular factor
             raise ConvergenceError(f"Newton: linear solve failed at iteration {it}: {exc}", hist) from None
         if not np.all(np.isfinite(du)):
             raise ConvergenceError(f"Newton: linear solve gave non-finite values at iteration {it}", hist)
+        A_abs = abs(A)
         u[free] += du
         hist.increments.append(float(np.linalg.norm(du)))
-    raise ConvergenceError(f"Newton: not converged in {max_iterations} iterations, residual {hist.residuals[-1]:.3e}", hist)
+    raise ConvergenceError(
+        f"Newton: not converged in {opts.max_iterations} iterations, residual {hist.residuals[-1]:.3e} "
+        f"(tolerance {max(opts.atol, opts.rtol * reference, hist.floors[-1]):.3e}, round-off floor {hist.floors[-1]:.3e})",
+        hist)
 
 
+# ------------------------------------------------------------------ load stepping
+@dataclass(frozen=True)
+class StepControl:
+    """Adaptive load stepping.
+
+    Attributes
+    ----------
+    load_steps
+        Initial number of increments (first step ``1 / load_steps``).
+    careful
+        Retry mode: first step four times smaller, growth 1.25 instead of 2,
+        cuts by 4 instead of 2, no extrapolated predictor.
+    min_step
+        Smallest load increment; below it the solve gives up.
+    max_steps
+        Most step attempts.
+    predictor
+        Extrapolate the start of each step from the two previous states (secant).
+    """
+
+    load_steps: int = 10
+    careful: bool = False
+    min_step: float = 1e-4
+    max_steps: int = 200
+    predictor: bool = True
+
+    @property
+    def first_step(self) -> float:
+        return 1.0 / (4 * self.load_steps if self.careful else max(self.load_steps, 1))
+
+    @property
+    def grow(self) -> float:
+        return 1.25 if self.careful else 2.0
+
+    @property
+    def cut(self) -> float:
+        return 0.25 if self.careful else 0.5
+
+
+@dataclass
+class StepRecord:
+    """What load stepping accepted: load factors, Newton updates and residual histories per step."""
+
+    load_factors: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    residuals: list[list[float]] = field(default_factory=list)
+
+    def accept(self, lam: float, hist: NewtonHistory) -> None:
+        self.load_factors.append(lam)
+        self.iterations.append(hist.iterations)
+        self.residuals.append(hist.residuals)
+
+
+Attempt = Callable[[np.ndarray, float], tuple[np.ndarray | None, object]]
+
+
+def load_stepping(attempt: Attempt, u_zero: np.ndarray, control: StepControl) -> tuple[np.ndarray, float, StepRecord, str]:
+    """Drive the load factor from 0 to 1.
+
+    Parameters
+    ----------
+    attempt
+        ``(u_start, load_factor) -> (u, history)`` on success or ``(None, exception)``.
+    u_zero
+        The state at load factor 0 (n,).
+    control
+        Step sizes and limits.
+
+    Returns
+    -------
+    u, load_factor, record, reason
+        The last accepted state and load factor (1.0 and ``reason == ""`` on success).
+    """
+    lam, u = 0.0, u_zero
+    prev_lam, prev_u = None, None
+    step = control.first_step
+    record = StepRecord()
+    for attempts in range(control.max_steps):
+        target = min(1.0, lam + step)
+        if 1.0 - target < 0.1 * step:
+            target = 1.0
+        guess = u
+        if prev_u is not None and control.predictor and not control.careful:
+            guess = u + (target - lam) / (lam - prev_lam) * (u - prev_u)  # secant predictor
+        new, out = attempt(guess, target)
+        if new is None and guess is not u:
+            new, out = attempt(u, target)
+        if new is None:
+            step *= control.cut
+            if step < control.min_step:
+                return u, lam, record, f"load step below minimum {control.min_step:g} at load factor {lam:.4g}: {out}"
+            continue
+        prev_lam, prev_u, lam, u = lam, u, target, new
+        record.accept(lam, out)
+        if lam >= 1.0:
+            return u, 1.0, record, ""
+        if out.iterations <= 4:
+            step = min(step * control.grow, 1.0)
+        elif out.iterations > 8:
+            step *= 0.7
+    return u, lam, record, f"gave up after {control.max_steps} load-step attempts at load factor {lam:.4g}"
+
+
+# ------------------------------------------------------------------------ solve
 @dataclass
 class Solution:
     """Result of :func:`solve`.
@@ -166,6 +343,42 @@ class Solution:
     linear_stats: dict
 
 
+class _Attempts:
+    """Newton at one load factor on a problem, counting updates and failures."""
+
+    def __init__(self, problem, linear_solver: LinearSolver, final: NewtonOptions, step_rtol: float, reference: float):
+        self.problem, self.linear_solver = problem, linear_solver
+        self.final = final
+        self.intermediate = dataclasses.replace(final, rtol=step_rtol, inc_tol=np.inf)
+        self.reference = reference
+        self.total = 0
+        self.failed = 0
+
+    def __call__(self, u_start: np.ndarray, lam: float):
+        pb = self.problem
+        final = lam >= 1.0
+        opts = self.final if final else self.intermediate
+        try:
+            u, hist = newton(
+                lambda v: pb.residual(v, lam, magnitude=True),
+                lambda v: pb.jacobian(v, lam, pb.free),
+                pb.apply_dirichlet(u_start, lam),
+                pb.free,
+                self.linear_solver.solve,
+                opts,
+                reference=self.reference * (1.0 if final else max(lam, 1e-12)),
+            )
+        except (RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            # ConvergenceError, or a singular factorisation: the step failed
+            hist = getattr(exc, "history", None)
+            self.total += hist.iterations if isinstance(hist, NewtonHistory) else 0
+            self.failed += 1
+            log.debug("load factor %.4g: %s", lam, exc)
+            return None, exc
+        self.total += hist.iterations
+        return u, hist
+
+
 def solve(
     problem,
     u0: np.ndarray | None = None,
@@ -189,37 +402,25 @@ def solve(
     ----------
     problem
         A :class:`~lvuq.mechanics.problem.MechanicsProblem` (or anything with
-        ``residual``, ``jacobian``, ``free``, ``apply_dirichlet``, ``timers``).
+        ``residual(u, lam, magnitude=True)``, ``jacobian``, ``free``,
+        ``apply_dirichlet``, ``timers``).
     u0
         Warm start (n_dofs,): Newton at full load from ``u0`` first; on failure
         load stepping from zero.
-    load_steps
-        Initial number of increments (first step ``1 / load_steps``).
-    careful
-        Retry mode: first step four times smaller, growth 1.25 instead of 2,
-        more iterations allowed, no extrapolated predictor.
+    load_steps, careful, min_step, max_steps, predictor
+        See :class:`StepControl`; careful mode also allows 6 more iterations.
     linear_solver
         A :class:`LinearSolver`, a name, or None for the measured fastest
         (``benchmarks/bench_linear_solvers.py``): ``"amg"`` for P1,
         ``"lu-reuse"`` for P2. Passing the same object to neighbouring
         solves keeps its factorisation / hierarchy.
-    rtol, atol, inc_tol
-        Newton tolerances at full load (see :func:`newton`); the residual
+    rtol, atol, inc_tol, max_iterations, forcing
+        Newton tolerances at full load (see :class:`NewtonOptions`); the residual
         reference is the out-of-balance force of the full load at the start.
     step_rtol
         Looser relative residual tolerance of intermediate steps (relative to
-        the load factor times the reference; no increment test there).
-    max_iterations
-        Newton updates per step before the step is cut.
-    min_step
-        Smallest load increment; below it the solve gives up.
-    max_steps
-        Most step attempts.
-    forcing
-        Largest relative tolerance of iterative linear solves (see :func:`newton`).
-    predictor
-        Extrapolate the start of each step from the two previous states
-        (secant); off in careful mode.
+        the load factor times the reference; no increment test there). The
+        round-off floor is the same at every step.
     """
     t_start = time.perf_counter()
     if linear_solver is None or isinstance(linear_solver, str):
@@ -228,49 +429,20 @@ def solve(
     linear_solver.bind(problem)
     lin0 = dict(linear_solver.stats)
     asm0 = problem.timers["assembly"]
-    free = problem.free
     n = problem.n_dofs
-    grow = 1.25 if careful else 2.0
-    step = 1.0 / (4 * load_steps if careful else max(load_steps, 1))
-    max_it = max_iterations + (6 if careful else 0)
-    reference = float(np.linalg.norm(problem.residual(problem.apply_dirichlet(np.zeros(n), 1.0), 1.0)[free]))
-    if reference == 0.0:
-        reference = 1.0
+    control = StepControl(load_steps, careful, min_step, max_steps, predictor)
+    options = NewtonOptions(rtol=rtol, atol=atol, inc_tol=inc_tol, forcing=forcing,
+                            max_iterations=max_iterations + (6 if careful else 0))
+    reference = float(np.linalg.norm(problem.residual(problem.apply_dirichlet(np.zeros(n), 1.0), 1.0)[problem.free]))
+    attempt = _Attempts(problem, linear_solver, options, step_rtol, reference if reference > 0.0 else 1.0)
 
-    state = {"total": 0, "failed": 0}
-
-    def attempt(u_start: np.ndarray, lam: float, final: bool):
-        try:
-            u, hist = newton(
-                lambda v: problem.residual(v, lam),
-                lambda v: problem.jacobian(v, lam, free),
-                problem.apply_dirichlet(u_start, lam),
-                free,
-                linear_solver.solve,
-                rtol=rtol if final else step_rtol,
-                atol=atol,
-                inc_tol=inc_tol if final else np.inf,
-                forcing=forcing,
-                reference=reference * (1.0 if final else max(lam, 1e-12)),
-                max_iterations=max_it,
-            )
-        except (RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:
-            # ConvergenceError, or a singular factorisation: the step failed
-            hist = getattr(exc, "history", None)
-            state["total"] += hist.iterations if isinstance(hist, NewtonHistory) else 0
-            state["failed"] += 1
-            log.debug("load factor %.4g: %s", lam, exc)
-            return None, exc
-        state["total"] += hist.iterations
-        return u, hist
-
-    def result(u, converged, reason, lam, lams, its, hists, warm):
+    def result(u, reason, lam, record: StepRecord, warm: str) -> Solution:
         stats = {k: linear_solver.stats[k] - lin0[k] for k in lin0}
         return Solution(
-            u=u, converged=converged, reason=reason, load_factor=lam, load_factors=lams, newton_iterations=its,
-            total_iterations=state["total"], failed_steps=state["failed"], warm_start=warm, residual_histories=hists,
-            wall_time=time.perf_counter() - t_start, assembly_time=problem.timers["assembly"] - asm0,
-            linear_time=stats["seconds"], linear_stats=stats,
+            u=u, converged=not reason, reason=reason, load_factor=lam, load_factors=record.load_factors,
+            newton_iterations=record.iterations, total_iterations=attempt.total, failed_steps=attempt.failed,
+            warm_start=warm, residual_histories=record.residuals, wall_time=time.perf_counter() - t_start,
+            assembly_time=problem.timers["assembly"] - asm0, linear_time=stats["seconds"], linear_stats=stats,
         )
 
     warm = "none"
@@ -278,40 +450,11 @@ def solve(
         u0 = np.asarray(u0, dtype=float)
         if u0.shape != (n,):
             raise InputError(f"solve: warm start u0 has shape {u0.shape}; expected ({n},)")
-        u, out = attempt(u0, 1.0, True)
+        u, out = attempt(u0, 1.0)
         if u is not None:
-            return result(u, True, "", 1.0, [1.0], [out.iterations], [out.residuals], "used")
+            record = StepRecord()
+            record.accept(1.0, out)
+            return result(u, "", 1.0, record, "used")
         warm = "failed"
-
-    lam, u = 0.0, np.zeros(n)
-    prev_lam, prev_u = None, None
-    lams, its, hists = [], [], []
-    attempts = 0
-    while lam < 1.0:
-        if attempts >= max_steps:
-            return result(u, False, f"gave up after {attempts} load-step attempts at load factor {lam:.4g}", lam, lams, its, hists, warm)
-        attempts += 1
-        target = min(1.0, lam + step)
-        if 1.0 - target < 0.1 * step:
-            target = 1.0
-        guess = u
-        if prev_u is not None and predictor and not careful:
-            guess = u + (target - lam) / (lam - prev_lam) * (u - prev_u)  # secant predictor
-        new, out = attempt(guess, target, target == 1.0)
-        if new is None and guess is not u:
-            new, out = attempt(u, target, target == 1.0)
-        if new is None:
-            step *= 0.25 if careful else 0.5
-            if step < min_step:
-                reason = f"load step below minimum {min_step:g} at load factor {lam:.4g}: {out}"
-                return result(u, False, reason, lam, lams, its, hists, warm)
-            continue
-        prev_lam, prev_u, lam, u = lam, u, target, new
-        lams.append(lam)
-        its.append(out.iterations)
-        hists.append(out.residuals)
-        if out.iterations <= 4:
-            step = min(step * grow, 1.0)
-        elif out.iterations > 8:
-            step *= 0.7
-    return result(u, True, "", 1.0, lams, its, hists, warm)
+    u, lam, record, reason = load_stepping(attempt, np.zeros(n), control)
+    return result(u, reason, lam, record, warm)

@@ -272,20 +272,32 @@ class MechanicsProblem:
         return np.eye(3) + np.einsum("fai,fqad->fqid", U, fs.grads, optimize=True)
 
     # ------------------------------------------------------------ residual etc.
-    def residual(self, u: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
-        """Residual vector (n_dofs,): nodal forces in kPa cm^2."""
+    def residual(self, u: np.ndarray, load_factor: float = 1.0, magnitude: bool = False):
+        """Residual vector (n_dofs,): nodal forces in kPa cm^2.
+
+        With ``magnitude=True`` also the assembled absolute values of the
+        element and facet contributions (n_dofs,), the scale of the rounding
+        error of the sums (the round-off floor of :mod:`lvuq.mechanics.newton`).
+        """
         t0 = time.perf_counter()
         space = self.space
+        n = space.n_dofs
         Pl, _ = local_response(self.material, self._local_F(u), self.frame_det, tangent=False)
         local = np.einsum("cq,cqib,cqab->cai", space.dx, Pl, self.local_grads, optimize=True)
-        r = assemble_vector(space.cell_dofs, local, space.n_dofs)
+        r = assemble_vector(space.cell_dofs, local, n)
+        r_abs = assemble_vector(space.cell_dofs, np.abs(local), n) if magnitude else None
         for fs, p in self.pressures:
             t = np.einsum("fqiJ,fqJ->fqi", cofactor(self._facet_F(fs, u)), fs.normal_da)
-            r += assemble_vector(fs.dofs, (p * load_factor) * np.einsum("fqa,fqi->fai", fs.values, t), space.n_dofs)
+            loc = (p * load_factor) * np.einsum("fqa,fqi->fai", fs.values, t)
+            r += assemble_vector(fs.dofs, loc, n)
+            if magnitude:
+                r_abs += assemble_vector(fs.dofs, np.abs(loc), n)
         if self._robin_matrix is not None:
             r += self._robin_matrix @ u
+            if magnitude:
+                r_abs += abs(self._robin_matrix) @ np.abs(u)
         self.timers["assembly"] += time.perf_counter() - t0
-        return r
+        return (r, r_abs) if magnitude else r
 
     def jacobian_data(self, u: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
         """CSR data of the consistent tangent on ``space.pattern``."""
