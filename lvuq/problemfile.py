@@ -4,6 +4,15 @@
 stiffness, bad component index, unknown element, missing mesh, ... each a
 one-line :class:`~lvuq.errors.ProblemFileError`), :func:`solve_problem` runs
 it and returns the JSON summary.
+
+``units = "mm"`` (or "m", default "cm") gives the mesh's length unit: the
+solver works in cm, so the material, pressures (kPa) and Robin stiffness
+(kPa/cm) keep their SPEC units and the QoIs are cm / cm^3, while the lengths
+that refer to the mesh stay in its units: probes (given and reported),
+Dirichlet values, the VTU points and displacement. ``[groups]`` maps the LV
+group names to the mesh's names or gmsh physical tags (``ENDO =
+"endocardium"``, ``BASE = 6``); missing LV rings, apex points and MYOCARDIUM
+are derived (:mod:`lvuq.fem.groups`).
 """
 
 from __future__ import annotations
@@ -26,7 +35,8 @@ log = logging.getLogger(__name__)
 ELEMENTS = ("P1", "P2")
 MATERIAL_KEYS = ("C", "K", "bff", "bxx", "bfx")
 LDRB_KEYS = ("alpha_endo", "alpha_epi", "beta_endo", "beta_epi")
-TOP_KEYS = ("mesh", "element", "material", "fibers", "dirichlet", "pressure", "robin", "solver", "output")
+TOP_KEYS = ("mesh", "element", "material", "fibers", "dirichlet", "pressure", "robin", "solver", "output",
+            "units", "groups")
 SOLVER_KEYS = ("load_steps", "max_iterations", "rtol", "atol", "careful", "initial_guess")
 OUTPUT_KEYS = ("probes", "vtu", "qoi")
 
@@ -47,6 +57,8 @@ class ProblemSpec:
     probes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     vtu: Path | None = None
     qoi: bool | None = None
+    units: str = "cm"                               # length unit of the mesh (and of probes, Dirichlet values)
+    groups: dict = field(default_factory=dict)      # LV group name -> mesh group name or gmsh tag
 
 
 def load_problem_file(path: Path) -> ProblemSpec:
@@ -65,6 +77,7 @@ def load_problem_file(path: Path) -> ProblemSpec:
     if not mesh.is_file():
         raise E(f"{path}: key 'mesh': file not found: {doc['mesh']!r} (looked at {mesh})")
 
+    units, groups = _units_groups(doc, path)
     element = doc.get("element", "P1")
     if element not in ELEMENTS:
         raise E(f"{path}: key 'element' = {element!r} is unknown; allowed: {', '.join(ELEMENTS)}")
@@ -145,7 +158,24 @@ def load_problem_file(path: Path) -> ProblemSpec:
 
     return ProblemSpec(path=path, mesh=mesh, element=element, material=material, fibers=fibers,
                        dirichlet=dirichlet, pressure=pressure, robin=robin, solver=solver,
-                       probes=probes_arr, vtu=(base / vtu).resolve() if vtu else None, qoi=qoi)
+                       probes=probes_arr, vtu=(base / vtu).resolve() if vtu else None, qoi=qoi,
+                       units=units, groups=groups)
+
+
+def _units_groups(doc: dict, path: Path) -> tuple[str, dict]:
+    """``units`` (length unit of the mesh) and ``[groups]`` (LV name -> mesh name or gmsh tag)."""
+    from lvuq.fem.groups import LV_GROUPS
+    from lvuq.fem.units import to_cm
+
+    units = doc.get("units", "cm")
+    to_cm(units, f"{path}: key 'units'", ProblemFileError)
+    groups = get_table(doc, "groups", "", path, ProblemFileError)
+    check_keys(groups, LV_GROUPS, "groups", path, ProblemFileError)
+    for k, v in groups.items():
+        if isinstance(v, bool) or not isinstance(v, (str, int)):
+            raise ProblemFileError(f"{path}: key 'groups.{k}' = {v!r}: a group name of the mesh or a gmsh "
+                                   f"physical tag (integer)")
+    return units, dict(groups)
 
 
 def _table(bc, where: str, path: Path) -> None:
@@ -214,10 +244,10 @@ def _fiber_field(spec: ProblemSpec, mesh):
             return constant_field(mesh, c["f"], c["s"], c["n"])
         except ValueError as exc:
             raise ProblemFileError(f"{spec.path}: key 'fibers.constant': {exc}") from None
-    if "ldrb" in spec.fibers:
-        from lvuq.fibers.ldrb import ldrb
+    if "ldrb" in spec.fibers:  # in the LV frame, so that the fibers do not depend on the mesh's orientation
+        from lvuq.lv.frame import ldrb_in_lv_frame
 
-        return ldrb(mesh, **spec.fibers["ldrb"])
+        return ldrb_in_lv_frame(mesh, **spec.fibers["ldrb"])
     return read_field(spec.fibers["file"], mesh)
 
 
@@ -230,13 +260,13 @@ def solve_problem(spec: ProblemSpec) -> dict:
     ``reference_qoi``, the Newton iterations and load factors per step, the
     time spent in assembly and linear solves and the wall time.
     """
-    from lvuq.fem.mesh import read_mesh
     from lvuq.mechanics.guccione import Guccione
     from lvuq.mechanics.newton import solve
     from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
 
     t0 = time.perf_counter()
-    mesh = read_mesh(spec.mesh)
+    scale, mesh = _mesh_in_cm(spec)
+    spec = _lengths_in_cm(spec, scale)
     for kind, bcs in (("dirichlet", spec.dirichlet), ("pressure", spec.pressure), ("robin", spec.robin)):
         for i, bc in enumerate(bcs):
             if bc[0] not in mesh.facets:
@@ -265,7 +295,8 @@ def solve_problem(spec: ProblemSpec) -> dict:
         "total_newton_iterations": sol.total_iterations,
         "failed_steps": sol.failed_steps,
         "warm_start": sol.warm_start,
-        "probes": problem.deformed_points(sol.u, spec.probes).tolist() if len(spec.probes) else [],
+        "units": spec.units,
+        "probes": (problem.deformed_points(sol.u, spec.probes) / scale).tolist() if len(spec.probes) else [],
     }
     lv = all(g in mesh.facets for g in ("BASE", "ENDO", "EPI")) if spec.qoi is None else spec.qoi
     if lv:
@@ -277,12 +308,36 @@ def solve_problem(spec: ProblemSpec) -> dict:
         summary["qoi"] = (lv_qois(geometry, mesh.points + problem.vertex_displacement(sol.u))
                           if sol.converged else None)
     if spec.vtu is not None:
-        write_solution_vtu(problem, sol.u, fib, spec.vtu)
+        write_solution_vtu(problem, sol.u, fib, spec.vtu, length_scale=scale)
         summary["vtu"] = str(spec.vtu)
     summary["assembly_time"] = sol.assembly_time
     summary["linear_time"] = sol.linear_time
     summary["wall_time"] = time.perf_counter() - t0
     return summary
+
+
+def _mesh_in_cm(spec: ProblemSpec):
+    """(cm per mesh unit, the mesh in cm with the ``[groups]`` mapping applied and LV groups derived)."""
+    from lvuq.fem.groups import map_groups
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.fem.units import mesh_in_cm, to_cm
+
+    mesh = map_groups(read_mesh(spec.mesh), spec.groups, f"{spec.path}: [groups]")
+    return to_cm(spec.units), mesh_in_cm(mesh, spec.units)
+
+
+def _lengths_in_cm(spec: ProblemSpec, scale: float) -> ProblemSpec:
+    """The spec with its lengths (probes, prescribed displacements) converted from mesh units to cm."""
+    from dataclasses import replace
+
+    if scale == 1.0:
+        return spec
+
+    def cm(v):
+        return [x * scale for x in v] if isinstance(v, list) else v * scale
+
+    return replace(spec, probes=spec.probes * scale,
+                   dirichlet=[(bc[0], bc[1], cm(bc[2]), *bc[3:]) for bc in spec.dirichlet])
 
 
 def _component_values(components, values) -> float:
@@ -308,11 +363,12 @@ def _read_initial_guess(spec: ProblemSpec, n_dofs: int) -> np.ndarray:
     return u
 
 
-def write_solution_vtu(problem, u: np.ndarray, fibers, path: Path) -> None:
+def write_solution_vtu(problem, u: np.ndarray, fibers, path: Path, length_scale: float = 1.0) -> None:
     """Write a solution for ParaView: point data u, f, s, n; cell data J, Cauchy stress, fiber stress.
 
     The file is written on the linear mesh (for P2, the vertex values of u);
-    stresses are cell means of the quadrature values (kPa).
+    stresses are cell means of the quadrature values (kPa). Points and u are
+    divided by ``length_scale`` (cm per mesh unit): the file's units.
     """
     import meshio
 
@@ -321,9 +377,9 @@ def write_solution_vtu(problem, u: np.ndarray, fibers, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     sigma = problem.cauchy_stress(u).reshape(mesh.n_cells, 9)
     out = meshio.Mesh(
-        mesh.points,
+        mesh.points / length_scale,
         [("tetra", mesh.cells)],
-        point_data={"u": problem.vertex_displacement(u), "f": fibers.f, "s": fibers.s, "n": fibers.n},
+        point_data={"u": problem.vertex_displacement(u) / length_scale, "f": fibers.f, "s": fibers.s, "n": fibers.n},
         cell_data={"J": [problem.cell_J(u)], "cauchy_stress": [sigma],
                    "fiber_stress": [problem.fiber_stress(u)],
                    "von_mises": [_von_mises(sigma.reshape(-1, 3, 3))]},

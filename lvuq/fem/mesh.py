@@ -4,8 +4,8 @@ The :class:`Mesh` container is what every other layer uses. :func:`read_mesh`
 reads any tetrahedral mesh meshio reads (named groups from gmsh physical
 names, meshio cell sets and point sets), checks it (no tetrahedra, degenerate
 or inverted cells, facets that are not boundary faces are errors) and derives
-the LV groups ENDORING, EPIRING, ENDOPT, EPIPT when the file does not name
-them. :func:`write_mesh` writes gmsh 2.2 (with physical names; round-trips
+the LV groups ENDORING, EPIRING, ENDOPT, EPIPT, MYOCARDIUM when the file
+does not name them (:mod:`lvuq.fem.groups`). :func:`write_mesh` writes gmsh 2.2 (with physical names; round-trips
 through :func:`read_mesh`) or VTU (for viewing).
 """
 
@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from lvuq.errors import MeshError
+from lvuq.fem.groups import derive_lv_groups, facet_plane
 
 __all__ = [
     "Mesh",
@@ -60,6 +61,12 @@ class Mesh:
         Named vertex groups: name -> (k,) vertex indices.
     source
         Where the mesh came from (a path), used in error messages.
+    cell_groups
+        Named cell groups: name -> (k,) cell indices (gmsh volume physical groups).
+    tags
+        gmsh physical tags of the groups read from the file: (dim, tag) -> name.
+    derived
+        Names of the groups that were derived, not read (:mod:`lvuq.fem.groups`).
     """
 
     points: np.ndarray
@@ -67,6 +74,9 @@ class Mesh:
     facets: dict[str, np.ndarray] = field(default_factory=dict)
     vertex_groups: dict[str, np.ndarray] = field(default_factory=dict)
     source: str = "<memory>"
+    cell_groups: dict[str, np.ndarray] = field(default_factory=dict)
+    tags: dict[tuple[int, int], str] = field(default_factory=dict)
+    derived: tuple[str, ...] = ()
 
     @property
     def n_vertices(self) -> int:
@@ -179,49 +189,6 @@ def orient_facets(facets: dict[str, np.ndarray], cells: np.ndarray, n: int,
     return out
 
 
-# -------------------------------------------------------------- LV groups
-def facet_plane(points: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Area-weighted centroid and mean unit normal of a set of triangles.
-
-    Exact for a planar facet group (e.g. the LV base). Returns (centroid (3,),
-    normal (3,)); the normal follows the triangles' orientation.
-    """
-    x = points[tris]
-    cr = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])  # 2 * area * normal
-    area2 = np.linalg.norm(cr, axis=1)
-    total = cr.sum(axis=0)
-    norm = np.linalg.norm(total)
-    if norm == 0.0 or area2.sum() == 0.0:
-        raise MeshError("facet group with zero area: cannot define its plane")
-    centroid = (x.mean(axis=1) * area2[:, None]).sum(axis=0) / area2.sum()
-    return centroid, total / norm
-
-
-def derive_lv_groups(mesh: Mesh) -> Mesh:
-    """Add the LV vertex groups the mesh does not name yet.
-
-    ENDORING / EPIRING: vertices of ENDO (EPI) facets that are also vertices of
-    BASE facets. ENDOPT / EPIPT: the ENDO (EPI) vertex farthest from the base
-    plane (the plane of the BASE facets). Needs facet groups BASE, ENDO, EPI;
-    returns the mesh unchanged when one is missing.
-    """
-    if not all(k in mesh.facets for k in ("BASE", "ENDO", "EPI")):
-        return mesh
-    groups = dict(mesh.vertex_groups)
-    base_vertices = np.unique(mesh.facets["BASE"])
-    x0, normal = facet_plane(mesh.points, mesh.facets["BASE"])
-    for surf, ring, apex in (("ENDO", "ENDORING", "ENDOPT"), ("EPI", "EPIRING", "EPIPT")):
-        verts = np.unique(mesh.facets[surf])
-        if ring not in groups:
-            groups[ring] = np.intersect1d(verts, base_vertices)
-            if groups[ring].size == 0:
-                raise MeshError(f"{mesh.source}: {surf} and BASE share no vertex: cannot derive {ring}")
-        if apex not in groups:
-            dist = np.abs((mesh.points[verts] - x0) @ normal)
-            groups[apex] = verts[[int(np.argmax(dist))]]
-    return replace(mesh, vertex_groups=groups)
-
-
 # --------------------------------------------------------------------- I/O
 def read_mesh(path: str | Path) -> Mesh:
     """Read a tetrahedral mesh with named groups (any format meshio reads).
@@ -229,7 +196,8 @@ def read_mesh(path: str | Path) -> Mesh:
     Facet groups come from triangle cells tagged with gmsh physical groups
     (``field_data`` names; unnamed tags are named by their number) and from
     meshio cell sets of triangle blocks; vertex groups from "vertex" cells
-    with physical names and from meshio point sets. Points not used by any
+    with physical names and from meshio point sets; cell groups from tagged
+    tetrahedra; curve (dim 1) groups are ignored. Points not used by any
     tetrahedron are dropped (vertices renumbered). Facets are returned
     oriented outward. LV groups are derived by :func:`derive_lv_groups`.
 
@@ -248,7 +216,7 @@ def read_mesh(path: str | Path) -> Mesh:
         kinds = sorted({b.type for b in m.cells}) or ["none"]
         raise MeshError(f"{source}: 0 tetrahedra (cell types found: {', '.join(kinds)})")
     cells = np.concatenate(tets).astype(np.int64)
-    facets, vgroups = _named_groups(m)
+    facets, vgroups, cgroups, tags = _named_groups(m)
 
     points = np.asarray(m.points, dtype=float)
     if points.shape[1] != 3:
@@ -265,16 +233,18 @@ def read_mesh(path: str | Path) -> Mesh:
             vgroups[name] = new[v][new[v] >= 0]
         points, cells = points[used], new[cells]
 
-    return checked_mesh(points, cells, facets, vgroups, source)
+    mesh = checked_mesh(points, cells, facets, vgroups, source, derive=False)
+    return derive_lv_groups(replace(mesh, cell_groups=cgroups, tags=tags))
 
 
 def checked_mesh(points: np.ndarray, cells: np.ndarray, facets: dict[str, np.ndarray] | None = None,
-                 vertex_groups: dict[str, np.ndarray] | None = None, source: str = "<memory>") -> Mesh:
+                 vertex_groups: dict[str, np.ndarray] | None = None, source: str = "<memory>",
+                 derive: bool = True) -> Mesh:
     """A :class:`Mesh` from arrays, checked as :func:`read_mesh` checks a file.
 
     Raises :class:`MeshError` for degenerate or inverted cells and for facets
     that are not boundary faces; orients the facets outward and derives the
-    LV groups (:func:`derive_lv_groups`).
+    LV groups (:func:`derive_lv_groups`) unless ``derive`` is false.
     """
     points = np.asarray(points, dtype=float)
     cells = np.asarray(cells, dtype=np.int64)
@@ -285,7 +255,7 @@ def checked_mesh(points: np.ndarray, cells: np.ndarray, facets: dict[str, np.nda
                             cells, points.shape[0], source)
     vgroups = {k: np.asarray(v, dtype=np.int64) for k, v in (vertex_groups or {}).items()}
     mesh = Mesh(points=points, cells=cells, facets=facets, vertex_groups=vgroups, source=source)
-    return derive_lv_groups(mesh)
+    return derive_lv_groups(mesh) if derive else mesh
 
 
 def read_meshio(path: str | Path, what: str = "mesh"):
@@ -313,28 +283,36 @@ def read_meshio(path: str | Path, what: str = "mesh"):
         raise MeshError(f"{path}: cannot read {what}: {msg}") from exc
 
 
-def _named_groups(m) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Facet and vertex groups of a meshio mesh (physical names, cell/point sets)."""
+def _named_groups(m) -> tuple[dict, dict, dict, dict]:
+    """Facet, vertex and cell groups of a meshio mesh and the physical tags: (dim, tag) -> name."""
     names = {}  # (dim, tag) -> name
     for name, value in (m.field_data or {}).items():
         value = np.atleast_1d(value)
         if value.size >= 2:
             names[(int(value[1]), int(value[0]))] = name
-    facet_parts: dict[str, list] = {}
-    vertex_parts: dict[str, list] = {}
+    parts: dict[int, dict[str, list]] = {0: {}, 2: {}, 3: {}}
+    tags = {}
     phys = m.cell_data.get("gmsh:physical")
+    n_tets = 0
     for i, block in enumerate(m.cells):
-        dim = {"triangle": 2, "triangle6": 2, "vertex": 0}.get(block.type)
-        if dim is None or phys is None:
+        dim = {"triangle": 2, "triangle6": 2, "vertex": 0, "tetra": 3, "tetra10": 3}.get(block.type)
+        if dim is None:
             continue
-        tags = np.asarray(phys[i]).astype(np.int64)
-        target = facet_parts if dim == 2 else vertex_parts
-        corners = block.data[:, :3] if dim == 2 else block.data  # triangle6: the corner vertices
-        for tag in np.unique(tags):
+        if dim == 3:
+            n_tets += len(block.data)
+        if phys is None:
+            continue
+        block_tags = np.asarray(phys[i]).astype(np.int64)
+        # facets: corner vertices; cells: indices among all tetrahedra
+        data = (block.data[:, :3] if dim == 2 else
+                np.arange(n_tets - len(block.data), n_tets) if dim == 3 else block.data)
+        for tag in np.unique(block_tags):
             name = names.get((dim, int(tag)), str(int(tag)))
-            target.setdefault(name, []).append(corners[tags == tag])
+            tags[(dim, int(tag))] = name
+            parts[dim].setdefault(name, []).append(data[block_tags == tag])
+    facet_parts, vertex_parts = parts[2], parts[0]
     for name, per_block in (m.cell_sets or {}).items():
-        if name.startswith("gmsh:") or name in facet_parts:
+        if name.startswith("gmsh:") or name in facet_parts or name in vertex_parts or name in parts[3]:
             continue
         for block, idx in zip(m.cells, per_block):
             if block.type == "triangle" and idx is not None and len(idx):
@@ -344,7 +322,8 @@ def _named_groups(m) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
             vertex_parts[name] = [np.asarray(idx)]
     facets = {k: np.concatenate(v).astype(np.int64).reshape(-1, 3) for k, v in facet_parts.items()}
     vgroups = {k: np.unique(np.concatenate(v).astype(np.int64).ravel()) for k, v in vertex_parts.items()}
-    return facets, vgroups
+    cgroups = {k: np.unique(np.concatenate(v).astype(np.int64)) for k, v in parts[3].items()}
+    return facets, vgroups, cgroups, tags
 
 
 def write_mesh(mesh: Mesh, path: str | Path) -> None:

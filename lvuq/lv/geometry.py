@@ -322,18 +322,29 @@ def _qoi_info(mesh: Mesh) -> dict:
     return {"qoi": q, "deviation": {k: (q[k] - v) / v for k, v in SPEC_QOIS.items()}}
 
 
-def mesh_info(path: Path) -> dict:
+def mesh_info(path: Path, units: str = "cm", groups: dict | None = None) -> dict:
     """Vertex and cell counts, groups and reference QoIs of a mesh file.
 
-    QoIs (and their relative deviation from :data:`SPEC_QOIS`) only when the
-    mesh has the LV facet groups BASE, ENDO, EPI.
+    ``facet_groups``, ``vertex_groups``, ``cell_groups``: name -> size, as read
+    and derived; ``derived_groups``: the LV groups lvuq derived because the
+    file does not list them (:mod:`lvuq.fem.groups`). QoIs (cm^3, cm) and
+    their relative deviation from :data:`SPEC_QOIS`, the length ``units`` and
+    the ``base_normal`` (the long axis in the file's directions) only when the
+    mesh has the LV facet groups BASE, ENDO, EPI (under their names or mapped
+    by ``groups``).
     """
-    mesh = read_mesh(path)
+    from lvuq.fem.groups import LV_FACETS, map_groups
+    from lvuq.lv.frame import load_lv_mesh
+
+    mesh = map_groups(read_mesh(path), groups)
     info = {
         "path": str(path), "n_vertices": mesh.n_vertices, "n_cells": mesh.n_cells,
         "facet_groups": {k: int(len(v)) for k, v in sorted(mesh.facets.items())},
         "vertex_groups": {k: int(len(v)) for k, v in sorted(mesh.vertex_groups.items())},
+        "cell_groups": {k: int(len(v)) for k, v in sorted(mesh.cell_groups.items())},
+        "derived_groups": list(mesh.derived),
     }
-    if all(k in mesh.facets for k in ("BASE", "ENDO", "EPI")):
-        info.update(_qoi_info(mesh))
+    if all(k in mesh.facets for k in LV_FACETS):
+        lv = load_lv_mesh(mesh, units)
+        info.update(units=units, base_normal=lv.summary()["base_normal"], **_qoi_info(lv.mesh))
     return info

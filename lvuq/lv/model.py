@@ -11,9 +11,15 @@ QoIs of SPEC 1.6 at the loaded state.
 
 Boundary conditions (SPEC 1.2): a follower pressure ``pressure`` (kPa) on
 ENDO; on BASE a Robin spring ``base_spring`` (kPa/cm) on the full
-displacement and the long-axis component clamped. The long axis must be the
-z axis of the mesh (as in the bundled meshes) for the clamp; other meshes are
-refused with a clear message.
+displacement and the long-axis component clamped.
+
+User meshes: any orientation, position and length unit (``units``), other
+group names or gmsh tags (``groups``), rings / apex points / MYOCARDIUM
+derived when absent. The map computes on the mesh moved rigidly into the
+canonical LV frame (:mod:`lvuq.lv.frame`: z = base normal, base at z = 0),
+where the long-axis clamp is the z component; the QoIs do not depend on the
+frame, displacements map back with ``self.frame.vectors_to_mesh``.
+:func:`check_lv_mesh` is the cheap pre-flight check of a mesh.
 """
 
 from __future__ import annotations
@@ -21,7 +27,6 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Mapping
 
 import numpy as np
@@ -29,7 +34,7 @@ import numpy as np
 from lvuq.errors import InputError, MeshError
 from lvuq.lv.qoi import QOI_NAMES
 
-__all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "model_a_means"]
+__all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "check_lv_mesh", "model_a_means"]
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +73,8 @@ class ForwardResult:
     reason : why not (empty when converged)
     newton_iterations : all Newton updates of the solve
     wall_time : seconds, fibers + solve + QoIs
-    displacement : (n_dofs,) solution (the last converged state if not converged)
+    displacement : (n_dofs,) solution (the last converged state if not converged), in the
+        canonical frame of the map (``LVForwardMap.frame``), cm
     reference_qoi : the QoIs of the unloaded mesh
     solution : the :class:`~lvuq.mechanics.newton.Solution` (steps, timings)
     """
@@ -89,7 +95,8 @@ class LVForwardMap:
     Parameters
     ----------
     mesh
-        Path of an LV mesh (facets BASE, ENDO, EPI) or a :class:`~lvuq.fem.mesh.Mesh`.
+        Path of an LV mesh (facets BASE, ENDO, EPI) or a :class:`~lvuq.fem.mesh.Mesh`,
+        in any orientation and position.
     element
         ``"P1"`` (the reference model) or ``"P2"``.
     pressure
@@ -103,12 +110,25 @@ class LVForwardMap:
         ``"amg"`` for P1 and ``"lu-reuse"`` for P2, chosen by
         ``benchmarks/bench_linear_solvers.py``. One solver object serves all
         samples, so its AMG hierarchy or factorisation is reused.
+    units
+        Length unit of the mesh: "cm" (default), "mm" or "m". Pressures stay
+        kPa, the base spring kPa/cm, the QoIs cm and cm^3.
+    groups
+        LV group name -> the mesh's group name or gmsh physical tag, e.g.
+        ``{"ENDO": "endocardium", "BASE": 6}`` (:func:`lvuq.fem.groups.map_groups`).
+
+    Raises
+    ------
+    MeshError
+        At construction, one line naming the file: mesh missing or not a
+        mesh, LV groups missing and not derivable, fibers not computable.
     """
 
     def __init__(self, mesh, element: str = "P1", pressure: float = 2.0, base_spring: float = 1.0,
-                 load_steps: int = 4, linear_solver: str | None = None):
+                 load_steps: int = 4, linear_solver: str | None = None, units: str = "cm",
+                 groups: Mapping[str, str | int] | None = None):
         from lvuq.fem.assembly import Space
-        from lvuq.fem.mesh import Mesh, read_mesh
+        from lvuq.lv.frame import load_lv_mesh
         from lvuq.lv.qoi import LVGeometry, lv_qois
         from lvuq.mechanics.linsolve import make_linear_solver
 
@@ -118,15 +138,15 @@ class LVForwardMap:
             raise InputError(f"LV model: pressure must be >= 0 kPa, got {pressure!r}")
         if not base_spring >= 0:
             raise InputError(f"LV model: base_spring must be >= 0 kPa/cm, got {base_spring!r}")
-        self.mesh = mesh if isinstance(mesh, Mesh) else read_mesh(Path(mesh))
+        self.lv_mesh = load_lv_mesh(mesh, units, groups)
+        self.mesh, self.frame = self.lv_mesh.mesh, self.lv_mesh.frame
         self.geometry = LVGeometry.from_mesh(self.mesh)
-        self._check_axis()
+        self._axes = _ldrb_axes(self.mesh)
         self.element, self.pressure, self.base_spring = element, float(pressure), float(base_spring)
         self.load_steps = int(load_steps)
         self.space = Space(self.mesh, element)
         self.linear_solver = make_linear_solver(linear_solver or ("amg" if element == "P1" else "lu-reuse"))
         self.reference_qoi = lv_qois(self.geometry, self.mesh.points)
-        self._axes = None
 
     @property
     def n_vertices(self) -> int:
@@ -136,16 +156,6 @@ class LVForwardMap:
     def n_dofs(self) -> int:
         return self.space.n_dofs
 
-    def _check_axis(self) -> None:
-        from lvuq.fem.mesh import facet_plane, orient_facets
-
-        base = orient_facets({"BASE": self.mesh.facet_group("BASE")}, self.mesh.cells,
-                             self.mesh.n_vertices, self.mesh.source)["BASE"]
-        _, normal = facet_plane(self.mesh.points, base)
-        if abs(abs(normal[2]) - 1.0) > 1e-6:
-            raise MeshError(f"{self.mesh.source}: the LV model clamps the z displacement on BASE, but the base "
-                            f"plane normal is {np.round(normal, 4).tolist()}, not the z axis; rotate the mesh")
-
     # ---------------------------------------------------------------- fibers
     def fibers(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None):
         """The fiber field of a sample: LDRB with its angles, rotated by ``fiber_angle`` (rad, per vertex).
@@ -153,11 +163,9 @@ class LVForwardMap:
         The two LDRB Laplace problems do not depend on the angles: they are
         solved once per forward map and only the rotations are redone.
         """
-        from lvuq.fibers.ldrb import ldrb, with_angles
+        from lvuq.fibers.ldrb import with_angles
         from lvuq.fibers.perturbation import rotate_frame
 
-        if self._axes is None:
-            self._axes = ldrb(self.mesh)
         field_ = with_angles(self._axes, *(float(params[k]) for k in ANGLE_INPUTS))
         if fiber_angle is not None:
             angle = np.asarray(fiber_angle, dtype=float)
@@ -179,6 +187,7 @@ class LVForwardMap:
             raise InputError(f"LV model: unknown inputs {', '.join(unknown)}; the nine are {', '.join(LV_INPUTS)}")
         material = Guccione(**{k: float(params[k]) for k in MATERIAL_INPUTS})
         fib = self.fibers(params, fiber_angle)
+        # canonical frame: z is the base-plane normal, the long axis
         bcs = [Pressure("ENDO", self.pressure), Robin("BASE", self.base_spring), Dirichlet("BASE", (2,))]
         return MechanicsProblem(self.mesh, material, (fib.f, fib.s, fib.n), self.element, bcs, space=self.space)
 
@@ -215,3 +224,51 @@ class LVForwardMap:
         if not res.converged:
             raise ConvergenceError(f"LV solve failed: {res.reason}", res.solution)
         return res.qoi
+
+
+def _ldrb_axes(mesh):
+    """The LDRB Laplace solutions and axes of an LV mesh; a one-line MeshError if they fail."""
+    from lvuq.fibers.ldrb import ldrb
+
+    try:
+        axes = ldrb(mesh)
+    except MeshError:
+        raise
+    except (ArithmeticError, RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
+        raise MeshError(f"{mesh.source}: cannot compute LDRB fibers: {exc}".splitlines()[0]) from exc
+    bad = ~np.all(np.isfinite(np.hstack([axes.f, axes.s, axes.n])), axis=1)
+    if bad.any():
+        raise MeshError(f"{mesh.source}: cannot compute LDRB fibers: not finite at {int(bad.sum())} vertices "
+                        f"(first: vertex {int(np.flatnonzero(bad)[0])})")
+    return axes
+
+
+def check_lv_mesh(mesh, units: str = "cm", groups: Mapping[str, str | int] | None = None,
+                  where: str = "groups") -> dict:
+    """Pre-flight check of an LV mesh, cheap next to one solve: read, map, derive, frame, LDRB once.
+
+    Parameters
+    ----------
+    mesh, units, groups
+        As for :class:`LVForwardMap`.
+    where
+        How ``groups`` is called in messages, e.g. ``"[model.groups]"``.
+
+    Returns
+    -------
+    dict with ``mesh``, ``units``, ``n_vertices``, ``n_cells``, ``groups``
+    (the mapping applied), ``derived_groups``, ``base_normal`` (the long axis
+    in the file's directions) and ``reference_qoi`` (cm^3, cm).
+
+    Raises
+    ------
+    MeshError
+        One line naming the file and what is wrong (see :class:`LVForwardMap`).
+    """
+    from lvuq.lv.frame import load_lv_mesh
+    from lvuq.lv.qoi import LVGeometry, lv_qois
+
+    lv = load_lv_mesh(mesh, units, groups, where)
+    geometry = LVGeometry.from_mesh(lv.mesh)
+    _ldrb_axes(lv.mesh)
+    return {**lv.summary(), "reference_qoi": lv_qois(geometry, lv.mesh.points)}
