@@ -168,12 +168,12 @@ def _units_groups(doc: dict, path: Path) -> tuple[str, dict]:
     from lvuq.fem.units import to_cm
 
     units = doc.get("units", "cm")
-    to_cm(units, f"{path}: key 'units'", ProblemFileError)
+    to_cm(units, str(path), ProblemFileError)
     groups = get_table(doc, "groups", "", path, ProblemFileError)
     check_keys(groups, LV_GROUPS, "groups", path, ProblemFileError)
     for k, v in groups.items():
         if isinstance(v, bool) or not isinstance(v, (str, int)):
-            raise ProblemFileError(f"{path}: key 'groups.{k}' = {v!r}: a group name of the mesh or a gmsh "
+            raise ProblemFileError(f"{path}: groups.{k} = {v!r}: a group name of the mesh or a gmsh "
                                    f"physical tag (integer)")
     return units, dict(groups)
 

@@ -47,32 +47,37 @@ def _run(tmp_path: Path, text: str, capsys) -> tuple[int, str, str]:
     return code, out, err
 
 
-@pytest.mark.parametrize("old, new, needle", [
-    ('element = "P2"', 'element = "P3"', "'element' = 'P3'"),
-    ("K = 100.0", "K = -100.0", "'material.K' must be > 0, got -100.0"),
-    ("bfx = 4.0", "bfx = 4.0\nbfz = 1.0", "unknown key 'material.bfz'"),
-    ("components = [0, 1, 2]", "components = [0, 3]", "'dirichlet[0].components' = [0, 3]"),
-    (f'mesh = "{BEAM}"', 'mesh = "no/such/mesh.msh"', "'mesh': file not found: 'no/such/mesh.msh'"),
-    ('boundary = "BOTTOM"', 'boundary = "BOTOM"', "unknown facet group 'BOTOM' (did you mean 'BOTTOM'?)"),
-    ("load_steps = 2", "load_stepz = 2", "unknown key 'solver.load_stepz' (did you mean 'solver.load_steps'?)"),
-    ("value = 0.004", "value = 'high'", "'pressure[0].value' must be a number, got 'high'"),
-    ("probes = [[10.0, 0.5, 1.0], [0.0, 0.5, 0.5]]", "probes = [[10.0, 0.5]]", "'output.probes'"),
+@pytest.mark.parametrize("old, new, needles", [
+    ('element = "P2"', 'element = "P3"', ("element", "'P3'")),
+    ("K = 100.0", "K = -100.0", ("material.K", "-100.0", "> 0")),
+    ("bfx = 4.0", "bfx = 4.0\nbfz = 1.0", ("material.bfz", "unknown key")),
+    ("components = [0, 1, 2]", "components = [0, 3]", ("dirichlet[0].components", "[0, 3]")),
+    (f'mesh = "{BEAM}"', 'mesh = "no/such/mesh.msh"', ("mesh", "no/such/mesh.msh", "not found")),
+    ('boundary = "BOTTOM"', 'boundary = "BOTOM"', ("unknown facet group 'BOTOM'", "did you mean 'BOTTOM'?")),
+    ("load_steps = 2", "load_stepz = 2", ("solver.load_stepz", "unknown key", "did you mean")),
+    ("value = 0.004", "value = 'high'", ("pressure[0].value", "'high'", "number")),
+    ("probes = [[10.0, 0.5, 1.0], [0.0, 0.5, 0.5]]", "probes = [[10.0, 0.5]]", ("output.probes",)),
+    ('element = "P2"', 'element = "P2"\nunits = "inch"', ("units = 'inch'", "allowed: cm, mm, m")),
+    ('element = "P2"', 'element = "P2"\n[groups]\nENDOO = "x"', ("groups.ENDOO", "did you mean 'ENDO'")),
+    ('element = "P2"', 'element = "P2"\n[groups]\nENDO = 1.5', ("groups.ENDO = 1.5", "gmsh physical tag")),
+    ('element = "P2"', 'element = "P2"\n[groups]\nENDO = "inner"', ("no facet group 'inner'", "beam.msh")),
 ])
-def test_bad_problem_file_exit_2_one_line(tmp_path, capsys, old, new, needle):
+def test_bad_problem_file_exit_2_one_line(tmp_path, capsys, old, new, needles):
     assert old in GOOD
     code, out, err = _run(tmp_path, GOOD.replace(old, new), capsys)
     assert code == 2
     assert out == ""
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
-    assert needle.replace("did you mean 'solver.load_steps'", "did you mean 'load_steps'") in lines[0] or needle in lines[0]
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
     assert "problem.toml" in lines[0] or "BOTOM" in lines[0]
 
 
 def test_negative_robin_stiffness_is_refused(tmp_path, capsys):
     text = GOOD + '[[robin]]\nboundary = "RIGHT"\nstiffness = -1.0\n'
     code, _, err = _run(tmp_path, text, capsys)
-    assert code == 2 and "'robin[0].stiffness' must be >= 0, got -1.0" in err
+    assert code == 2 and "robin[0].stiffness" in err and "-1.0" in err and ">= 0" in err
 
 
 def test_summary_probes_and_vtu(tmp_path, capsys):
@@ -143,3 +148,61 @@ load_steps = 4
     res = LVForwardMap(LV).solve(model_a_means())
     for k, v in res.qoi.items():
         assert v == pytest.approx(s["qoi"][k], rel=1e-6)
+
+
+LV_ROBIN = """
+mesh = "{mesh}"
+units = "{units}"
+[material]
+C = 1.1
+K = 10.0
+bff = 6.6
+bxx = 4.0
+bfx = 2.6
+[fibers]
+ldrb = {{ alpha_endo = 50, alpha_epi = -40, beta_endo = -65, beta_epi = 25 }}
+[[pressure]]
+boundary = "{endo}"
+value = 2.0
+[[robin]]
+boundary = "BASE"
+stiffness = 1.0
+[groups]
+ENDO = "{endo}"
+[solver]
+load_steps = 4
+[output]
+probes = [[{probe}]]
+"""
+
+
+def test_rotated_mm_copy_of_an_lv_problem_gives_the_same_qois(tmp_path, capsys):
+    """Robin base only (no axis-bound condition): the copy is the same problem, LDRB included.
+
+    The copy is rotated, translated, in mm and calls ENDO "inner"; QoIs stay cm / cm^3,
+    the probe is given and reported in mm.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from lvuq.fem.mesh import Mesh, read_mesh, write_mesh
+
+    mesh = read_mesh(LV)
+    R, shift = Rotation.from_rotvec([0.4, -1.3, 2.0]).as_matrix(), np.array([30.0, -12.0, 5.0])
+    facets = {"BASE": mesh.facets["BASE"], "inner": mesh.facets["ENDO"], "EPI": mesh.facets["EPI"]}
+    write_mesh(Mesh(10.0 * mesh.points @ R.T + shift, mesh.cells, facets), tmp_path / "copy.msh")
+    apex = mesh.points[mesh.vertex_groups["EPIPT"][0]]
+    runs = []
+    for name, units, endo, probe in (("orig", "cm", "ENDO", apex), ("copy", "mm", "inner", 10.0 * R @ apex + shift)):
+        folder = tmp_path / name
+        folder.mkdir()
+        text = LV_ROBIN.format(mesh=LV if name == "orig" else tmp_path / "copy.msh", units=units, endo=endo,
+                               probe=", ".join(map(repr, map(float, probe))))
+        code, out, err = _run(folder, text, capsys)
+        assert code == 0, err
+        runs.append(json.loads(out))
+    orig, copy = runs
+    assert orig["converged"] and copy["converged"] and copy["units"] == "mm"
+    for k in orig["qoi"]:
+        assert copy["reference_qoi"][k] == pytest.approx(orig["reference_qoi"][k], rel=1e-12)
+        assert copy["qoi"][k] == pytest.approx(orig["qoi"][k], rel=1e-8), k
+    np.testing.assert_allclose(copy["probes"][0], 10.0 * R @ np.array(orig["probes"][0]) + shift, atol=1e-6)
