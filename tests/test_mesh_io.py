@@ -186,3 +186,52 @@ def test_derived_apex_and_rings_on_a_tilted_user_mesh(coarse, tmp_path):
 def test_write_mesh_unknown_suffix(coarse, tmp_path):
     with pytest.raises(MeshError, match=r"unknown mesh file suffix '\.stl'; allowed: \.msh, \.vtu"):
         write_mesh(coarse, tmp_path / "lv.stl")
+
+
+def test_cell_groups_tags_and_ignored_curves(tmp_path):
+    cells = _cube_cells()
+    blocks = [("tetra", cells[:2]), ("tetra", cells[2:]), ("triangle", np.array([[0, 1, 3]])),
+              ("line", np.array([[0, 1]])), ("vertex", np.array([[7]]))]
+    tags = [np.full(len(c), t, dtype=np.int32) for (_, c), t in zip(blocks, (9, 5, 4, 3, 2))]
+    field = {"VOL": np.array([9, 3]), "BOTTOM": np.array([4, 2]), "EDGE": np.array([3, 1]),
+             "CORNER": np.array([2, 0])}
+    path = tmp_path / "tagged.msh"
+    meshio.write(path, meshio.Mesh(CUBE, blocks, field_data=field,
+                                   cell_data={"gmsh:physical": tags, "gmsh:geometrical": tags}),
+                 file_format="gmsh22", binary=False)
+    mesh = read_mesh(path)
+    np.testing.assert_array_equal(mesh.cell_groups["VOL"], [0, 1])
+    np.testing.assert_array_equal(mesh.cell_groups["5"], [2, 3, 4, 5])  # unnamed tag: named by its number
+    assert mesh.tags == {(3, 9): "VOL", (3, 5): "5", (2, 4): "BOTTOM", (0, 2): "CORNER"}
+    assert "EDGE" not in mesh.vertex_groups and "EDGE" not in mesh.facets  # curves are not groups
+    assert mesh.derived == ()  # not an LV mesh
+
+
+def test_derived_groups_are_recorded_and_redone_after_mapping(coarse, tmp_path):
+    from lvuq.fem.groups import map_groups
+
+    bare = read_mesh(_bare(coarse, tmp_path))
+    assert bare.derived == ("ENDORING", "ENDOPT", "EPIRING", "EPIPT", "MYOCARDIUM")
+    np.testing.assert_array_equal(bare.cell_groups["MYOCARDIUM"], np.arange(coarse.n_cells))
+    # a mapping reads the mesh's groups as given (a swap is a swap) and derives again from the result
+    swapped = map_groups(bare, {"ENDO": "EPI", "EPI": "ENDO"})
+    np.testing.assert_array_equal(swapped.facets["ENDO"], bare.facets["EPI"])
+    np.testing.assert_array_equal(swapped.facets["EPI"], bare.facets["ENDO"])
+    np.testing.assert_array_equal(swapped.vertex_groups["ENDORING"], coarse.vertex_groups["EPIRING"])
+    np.testing.assert_array_equal(swapped.vertex_groups["EPIPT"], coarse.vertex_groups["ENDOPT"])
+    assert set(swapped.derived) == set(bare.derived)
+
+
+def test_mesh_in_cm_scales_points_only(coarse):
+    from lvuq.fem.units import mesh_in_cm
+
+    assert mesh_in_cm(coarse, "cm") is coarse
+    m = mesh_in_cm(coarse, "m")
+    np.testing.assert_array_equal(m.points, 100.0 * coarse.points)
+    assert m.cells is coarse.cells and m.facets is coarse.facets
+
+
+def _bare(mesh, tmp_path):
+    path = tmp_path / "bare.msh"
+    write_mesh(Mesh(points=mesh.points, cells=mesh.cells, facets=mesh.facets), path)
+    return path
