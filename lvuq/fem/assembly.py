@@ -82,6 +82,8 @@ class Space:
         nb = self.element.n_nodes
         self.cell_dofs = (3 * self.cell_nodes[:, :, None] + np.arange(3)).reshape(-1, 3 * nb)
         self._pattern: Pattern | None = None
+        #: Derived data of users of the space, kept with it (e.g. facet spaces per group).
+        self.cache: dict = {}
 
     @property
     def n_nodes(self) -> int:
@@ -168,8 +170,15 @@ class Pattern:
         # returned matrix must not corrupt the cached pattern.
         return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n, self.n))
 
-    def restricted(self, data: np.ndarray, free: np.ndarray) -> sp.csr_matrix:
-        """The block on the ``free`` dofs (sorted int array), structure cached per ``free``."""
+    def free_structure(self, free: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """CSR structure of the block on the ``free`` dofs (sorted int array), cached per ``free``.
+
+        Returns
+        -------
+        take : (nnz_free,) positions of the block's entries in the full data
+        indices, indptr : int32 CSR structure of the block
+        inverse : (nnz,) int64, the position of each full entry in the block's data (-1: dropped)
+        """
         key = (free.size, hash(free.tobytes()))
         if key not in self._sub:
             new = np.full(self.n, -1, dtype=np.int64)
@@ -180,10 +189,23 @@ class Pattern:
             r, c = new[rows[take]], new[self.indices[take]]
             counts = np.bincount(r, minlength=free.size)
             indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-            self._sub = {key: (take, c.astype(np.int32), indptr)}
-        take, indices, indptr = self._sub[key]
+            inverse = np.full(self.nnz, -1, dtype=np.int64)
+            inverse[take] = np.arange(take.size)
+            if len(self._sub) >= 4:
+                self._sub.pop(next(iter(self._sub)))
+            self._sub[key] = (take, c.astype(np.int32), indptr, inverse)
+        return self._sub[key]
+
+    def restricted(self, data: np.ndarray, free: np.ndarray) -> sp.csr_matrix:
+        """The block on the ``free`` dofs (sorted int array) of the full ``data``."""
+        take, indices, indptr, _ = self.free_structure(free)
+        return self.block_matrix(data[take], free)
+
+    def block_matrix(self, block_data: np.ndarray, free: np.ndarray) -> sp.csr_matrix:
+        """The CSR block on ``free`` from its own data (as laid out by :meth:`free_structure`)."""
+        _, indices, indptr, _ = self.free_structure(free)
         m = free.size
-        return sp.csr_matrix((data[take], indices.copy(), indptr.copy()), shape=(m, m))
+        return sp.csr_matrix((block_data, indices.copy(), indptr.copy()), shape=(m, m))
 
 
 def assemble_vector(cell_dofs: np.ndarray, local: np.ndarray, n: int) -> np.ndarray:

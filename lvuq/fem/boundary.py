@@ -90,13 +90,13 @@ class FacetSpace:
         el = space.element
         self.values = el.values(xi.reshape(-1, 3)).reshape(k, qf, el.n_nodes)
         ref = el.gradients(xi.reshape(-1, 3)).reshape(k, qf, el.n_nodes, 3)
-        self.grads = np.einsum("kqnr,krd->kqnd", ref, space.inv_jac[self.cell], optimize=True)
+        self.grads = np.ascontiguousarray(np.einsum("kqnr,krd->kqnd", ref, space.inv_jac[self.cell], optimize=True))
         x = mesh.points[triangles]
         area_vec = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])  # 2 * area * unit normal
         opposite = mesh.points[cells[np.arange(k), face]]
         flip = np.einsum("kd,kd->k", area_vec, x.mean(axis=1) - opposite) < 0
         area_vec[flip] *= -1.0
-        self.normal_da = area_vec[:, None, :] * rule.weights[None, :, None]
+        self.normal_da = np.ascontiguousarray(area_vec[:, None, :] * rule.weights[None, :, None])
         self.da = np.linalg.norm(area_vec, axis=1)[:, None] * rule.weights[None, :]
         self.dofs = space.cell_dofs[self.cell]
         self.rule = rule
@@ -105,3 +105,102 @@ class FacetSpace:
     def area(self) -> float:
         """Total reference area (cm^2)."""
         return float(self.da.sum())
+
+
+#: Largest deviation |n_f - N| of a facet's unit normal from the group's mean normal for a group to count as planar.
+PLANE_TOLERANCE = 1e-6
+
+
+def plane_normal(fs: FacetSpace, name: str, tolerance: float = PLANE_TOLERANCE) -> np.ndarray:
+    """Outward unit normal (3,) of a planar facet group; :class:`~lvuq.errors.InputError` if it is not planar.
+
+    The normal is the area-weighted mean of the facets' outward normals; the
+    group is planar when every facet normal is within ``tolerance`` of it and
+    every vertex within ``tolerance`` times the group's diameter of the plane.
+    """
+    from lvuq.errors import InputError
+
+    area_vec = fs.normal_da.sum(axis=1)  # (k, 3): area times unit normal
+    total = area_vec.sum(axis=0)
+    if fs.triangles.shape[0] == 0 or not np.linalg.norm(total) > 0:
+        raise InputError(f"normal Dirichlet on {name!r}: the facet group is empty or has no net normal")
+    N = total / np.linalg.norm(total)
+    unit = area_vec / np.linalg.norm(area_vec, axis=1, keepdims=True)
+    spread = float(np.max(np.linalg.norm(unit - N, axis=1)))
+    x = fs.space.mesh.points[np.unique(fs.triangles)]
+    diameter = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0)))
+    offset = float(np.max(np.abs((x - x.mean(axis=0)) @ N)))
+    if spread > tolerance or offset > tolerance * diameter:
+        angle = float(np.degrees(2.0 * np.arcsin(min(1.0, spread / 2.0))))
+        raise InputError(f"normal Dirichlet on {name!r}: the facet group is not planar (facet normals spread up to "
+                         f"{angle:.3g} degrees from the mean normal {np.round(N, 6).tolist()}, vertices up to "
+                         f"{offset:.3g} from its plane; tolerance {tolerance:g}); use components instead")
+    return N
+
+
+class NodalBasis:
+    """Orthonormal nodal bases at some nodes: ``w_node = Q^T u_node`` (interleaved dofs ``3 node + comp``).
+
+    Parameters
+    ----------
+    nodes : (k,) int array, sorted
+    Q : (k, 3, 3) orthonormal matrices whose columns are the new basis vectors
+    pattern_positions
+        Filled on first use by :meth:`transform_matrix_data`.
+
+    The change of basis ``u = T w`` (T block diagonal, identity elsewhere)
+    turns a residual into ``T^T r`` and a tangent into ``T^T K T``; the
+    tangent keeps its sparsity (3 x 3 node blocks), so the transform acts on
+    the CSR data in place.
+    """
+
+    def __init__(self, nodes: np.ndarray, Q: np.ndarray):
+        self.nodes = np.asarray(nodes, dtype=np.int64)
+        self.Q = np.asarray(Q, dtype=float)
+        self._positions: dict = {}
+
+    def to_basis(self, u: np.ndarray) -> np.ndarray:
+        """``T^T u`` (n,) (a copy)."""
+        w = np.array(u, dtype=float, copy=True)
+        w3 = w.reshape(-1, 3)
+        w3[self.nodes] = np.einsum("kmi,km->ki", self.Q, w3[self.nodes])
+        return w
+
+    def abs_to_basis(self, r: np.ndarray) -> np.ndarray:
+        """``|T|^T r`` (n,): how magnitudes of nodal terms transform (round-off scales)."""
+        w = np.array(r, dtype=float, copy=True)
+        w3 = w.reshape(-1, 3)
+        w3[self.nodes] = np.einsum("kmi,km->ki", np.abs(self.Q), w3[self.nodes])
+        return w
+
+    def from_basis(self, w: np.ndarray) -> np.ndarray:
+        """``T w`` (n,) (a copy)."""
+        u = np.array(w, dtype=float, copy=True)
+        u3 = u.reshape(-1, 3)
+        u3[self.nodes] = np.einsum("kim,km->ki", self.Q, u3[self.nodes])
+        return u
+
+    def _pattern_positions(self, indptr: np.ndarray, indices: np.ndarray):
+        key = (indptr.size, indices.size)
+        if key not in self._positions:
+            local = np.full(indptr.size // 3 + 1, -1, dtype=np.int64)
+            local[self.nodes] = np.arange(self.nodes.size)
+            # rows 3I, 3I+1, 3I+2 of a rotated node I have the same columns
+            starts = [np.arange(indptr[3 * I], indptr[3 * I + 1]) for I in self.nodes]
+            lengths = np.array([s.size for s in starts], dtype=np.int64)
+            first = np.concatenate(starts) if starts else np.zeros(0, dtype=np.int64)
+            row_node = np.repeat(np.arange(self.nodes.size), lengths)
+            shift = np.array([[indptr[3 * I + m] - indptr[3 * I] for m in range(3)] for I in self.nodes],
+                             dtype=np.int64).reshape(-1, 3)
+            rowpos = first[:, None] + shift[row_node]
+            # columns 3J, 3J+1, 3J+2 are contiguous in every row (sorted indices)
+            p = np.flatnonzero((indices % 3 == 0) & (local[indices // 3] >= 0))
+            colpos = p[:, None] + np.arange(3)
+            self._positions[key] = (rowpos, row_node, colpos, local[indices[p] // 3])
+        return self._positions[key]
+
+    def transform_matrix_data(self, data: np.ndarray, indptr: np.ndarray, indices: np.ndarray) -> None:
+        """In place: the CSR data of K (sorted, node-block complete) becomes that of ``T^T K T``."""
+        rowpos, row_node, colpos, col_node = self._pattern_positions(indptr, indices)
+        data[colpos] = np.einsum("bm,bmj->bj", data[colpos], self.Q[col_node])
+        data[rowpos] = np.einsum("bm,bmi->bi", data[rowpos], self.Q[row_node])

@@ -4,23 +4,40 @@ Find u with ``F = I + grad u`` such that for all admissible v
 
     int_D P(F) : grad v dX                       (Guccione material)
   + int_Gp  p J F^-T N . v dA                    (follower pressure, :class:`Pressure`)
+  + int_Gp  p N . v dA                           (dead-load pressure, ``follower=False``)
   + int_Gr  k u . v dA                           (Robin spring, :class:`Robin`)
   = 0,
 
-with u prescribed on :class:`Dirichlet` components. The pressure traction on
-the current surface is ``-p n da = -p J F^-T N dA`` (N the outward unit normal
-of the body), so a positive p on a cavity wall inflates the cavity.
-``load_factor`` scales the pressures and the Dirichlet values.
+with u prescribed on :class:`Dirichlet` components, or its normal component
+``u . N = 0`` on a planar facet group (``Dirichlet(..., normal=True)``). The
+follower traction on the current surface is ``-p n da = -p J F^-T N dA`` (N
+the outward unit normal of the body), so a positive p on a cavity wall
+inflates the cavity; a dead load acts with ``-p N dA`` on the reference
+surface. ``load_factor`` scales the pressures and the Dirichlet values.
+
+Normal constraints are imposed by a nodal change of basis ``u = T w`` (at
+each constrained node an orthonormal basis whose first vectors span the
+constrained directions; :class:`~lvuq.fem.boundary.NodalBasis`): Newton
+solves ``T^T r(T w) = 0`` on the free components of w with the tangent
+``T^T K T``, so constrained dofs are eliminated exactly, as for component
+constraints. ``free`` and ``fixed`` index w; without normal constraints
+``T = I`` and w = u.
 
 The material frame (f, s, n) is given as P1 vertex fields, interpolated to
 the quadrature points and renormalised there by Gram-Schmidt (f keeps its
 direction, s is made orthogonal to f, n to both; the frame keeps its
 handedness).
+
+Element kernels: ``kernels="numba"`` (the default when numba is installed,
+:mod:`lvuq.mechanics.kernels`) or ``"numpy"`` (the reference,
+:mod:`lvuq.mechanics.kernels_numpy`); the environment variable
+``LVUQ_KERNELS`` sets the default.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -30,42 +47,56 @@ import scipy.sparse as sp
 
 from lvuq.errors import InputError
 from lvuq.fem.assembly import Space, assemble_vector
-from lvuq.fem.boundary import FacetSpace
+from lvuq.fem.boundary import FacetSpace, NodalBasis, plane_normal
 from lvuq.fem.mesh import Mesh
-from lvuq.mechanics.guccione import Guccione, cofactor, local_response, strain_energy
+from lvuq.mechanics import kernels_numpy as ref
+from lvuq.mechanics.guccione import Guccione, local_response, strain_energy
 
 __all__ = ["Dirichlet", "Pressure", "Robin", "MechanicsProblem"]
 
 log = logging.getLogger(__name__)
 
+KERNELS = ("auto", "numba", "numpy")
+
 
 @dataclass(frozen=True)
 class Dirichlet:
-    """Prescribed displacement components on a facet group.
+    """Prescribed displacement components, or the normal component, on a facet group.
 
     Attributes
     ----------
     boundary : str
         Facet group name.
     components : tuple of int
-        Which of x = 0, y = 1, z = 2 are prescribed.
+        Which of x = 0, y = 1, z = 2 are prescribed (ignored with ``normal``).
     value : float or callable
         Displacement (cm): a number for all listed components, or a function
         of the node coordinates (k, 3) returning (k, 3) displacements (only the
-        listed components are used). Scaled by the load factor.
+        listed components are used). Scaled by the load factor. Must be 0
+        with ``normal``.
+    normal : bool
+        Constrain ``u . N = 0`` instead, N the unit normal of the group, which
+        must be planar (:data:`lvuq.fem.boundary.PLANE_TOLERANCE`); the
+        tangential components stay free.
     """
 
     boundary: str
     components: tuple[int, ...] = (0, 1, 2)
     value: float | Callable[[np.ndarray], np.ndarray] = 0.0
+    normal: bool = False
 
 
 @dataclass(frozen=True)
 class Pressure:
-    """Follower pressure (kPa) on a facet group; positive pushes along -N (inflates a cavity)."""
+    """Pressure (kPa) on a facet group; positive pushes along -N (inflates a cavity).
+
+    ``follower=True`` (default): acts on the current surface (``-p J F^-T N dA``);
+    ``follower=False``: a dead load ``-p N dA`` on the reference surface.
+    """
 
     boundary: str
     value: float
+    follower: bool = True
 
 
 @dataclass(frozen=True)
@@ -89,38 +120,60 @@ def _frame(f: np.ndarray, s: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.
     return R, det
 
 
-def _element_stiffness(t, G: np.ndarray, dx: np.ndarray) -> np.ndarray:
-    """Cell tangent matrices (m, 3 nb, 3 nb) from the low-rank tangent terms.
+def _choose_kernels(kernels: str) -> str:
+    if kernels not in KERNELS:
+        raise InputError(f"MechanicsProblem: kernels {kernels!r} not known; allowed: {', '.join(KERNELS)}")
+    if kernels == "auto":
+        kernels = os.environ.get("LVUQ_KERNELS", "auto")
+        if kernels not in KERNELS:
+            raise InputError(f"LVUQ_KERNELS={kernels!r} not known; allowed: {', '.join(KERNELS)}")
+    if kernels in ("auto", "numba"):
+        from lvuq.mechanics import kernels as compiled
 
-    ``K[a i, b k] = sum_q dx G_aJ Al_iJkN G_bN`` with G (m, q, nb, 3) the
-    gradients in the fiber frame; each term of
-    :class:`~lvuq.mechanics.guccione.TangentTerms` contracts to small
-    batched matrix products instead of a 4th-order tensor:
-    ``(a, i) x (b, k)`` outer products for U1 V1 and Z Z, ``(a, k) x (b, i)``
-    ones for U2 V2 (transposed once), and ``delta_ik G D G^T``.
-    """
-    m, q, nb, _ = G.shape
-    Gr = G[:, :, None]  # (m, q, 1, nb, 3)
-    w = dx[:, :, None, None, None]
-    Gt = G.transpose(0, 1, 3, 2)[:, :, :, None, :, None]  # [J, a] -> (m, q, J, 1, nb, 1)
-    # the weight goes on the small factors (U1, Z) of the left side only
-    Y1u = (Gr @ np.swapaxes(w * t.U1, -1, -2)).reshape(m, -1, 3 * nb)
-    Y1v = (Gr @ np.swapaxes(t.V1, -1, -2)).reshape(m, -1, 3 * nb)
-    # Z term: L[J, I][a, i] = G_aJ Z[J, I]_i
-    Lw = (Gt * (dx[:, :, None, None, None] * t.Z)[:, :, :, :, None, :]).reshape(m, -1, 3 * nb)
-    L = (Gt * t.Z[:, :, :, :, None, :]).reshape(m, -1, 3 * nb)
-    K = np.swapaxes(Y1u, 1, 2) @ Y1v
-    K += np.swapaxes(Lw, 1, 2) @ L
-    Pu = (Gr @ np.swapaxes(t.U2, -1, -2)).reshape(m, -1, 3 * nb)
-    Pv = (w * (Gr @ np.swapaxes(t.V2, -1, -2))).reshape(m, -1, 3 * nb)
-    K2 = (np.swapaxes(Pv, 1, 2) @ Pu).reshape(m, nb, 3, nb, 3)  # [a, k, b, i]
-    K = K.reshape(m, nb, 3, nb, 3)
-    K += K2.transpose(0, 1, 4, 3, 2)
-    GD = (dx[:, :, None, None] * G) @ t.D  # (m, q, nb, 3)
-    Gd = np.einsum("cqaJ,cqbJ->cab", GD, G) if q > 1 else GD[:, 0] @ np.swapaxes(G[:, 0], 1, 2)
-    for i in range(3):
-        K[:, :, i, :, i] += Gd
-    return K.reshape(m, 3 * nb, 3 * nb)
+        if compiled.available():
+            return "numba"
+        if kernels == "numba":
+            raise InputError("MechanicsProblem: kernels='numba' needs numba (pip install numba)")
+    return "numpy"
+
+
+def _facet_data(space: Space, name: str, triangles: np.ndarray) -> tuple[FacetSpace, np.ndarray]:
+    """The facet space of a group and the CSR positions of its local matrices, cached on the space."""
+    key = ("facets", name, triangles.shape, hash(np.ascontiguousarray(triangles).tobytes()))
+    if key not in space.cache:
+        fs = FacetSpace(space, triangles)
+        space.cache[key] = (fs, space.pattern.locate(fs.dofs).reshape(fs.dofs.shape[0], -1))
+    return space.cache[key]
+
+
+def _normal_basis(space: Space, normals: list[tuple[str, np.ndarray, np.ndarray]], fixed_mask: np.ndarray,
+                  values: np.ndarray) -> tuple[NodalBasis | None, np.ndarray]:
+    """Nodal bases for the normal constraints ``(name, nodes, N)``; returns the basis and the w-space fixed mask."""
+    if not normals:
+        return None, fixed_mask
+    dirs: dict[int, list[np.ndarray]] = {}
+    for name, nodes, N in normals:
+        for node in nodes.tolist():
+            dirs.setdefault(node, []).append(N)
+    nodes = np.array(sorted(dirs), dtype=np.int64)
+    mask3 = fixed_mask.reshape(-1, 3)
+    Q = np.empty((nodes.size, 3, 3))
+    rank = np.empty(nodes.size, dtype=np.int64)
+    eye = np.eye(3)
+    for k, node in enumerate(nodes.tolist()):
+        comps = np.flatnonzero(mask3[node])
+        if np.any(values[3 * node + comps] != 0.0):
+            raise InputError(f"normal Dirichlet: node {node} also has a nonzero prescribed component; "
+                             "normal constraints combine only with zero component values")
+        D = np.vstack(dirs[node] + [eye[c] for c in comps])
+        _, sv, Vt = np.linalg.svd(D)
+        r = int(np.sum(sv > 1e-8 * sv[0]))
+        Q[k] = Vt.T  # first r columns span the constrained directions
+        rank[k] = r
+    mask = fixed_mask.copy()
+    m3 = mask.reshape(-1, 3)
+    m3[nodes] = np.arange(3)[None, :] < rank[:, None]
+    return NodalBasis(nodes, Q), mask
 
 
 class MechanicsProblem:
@@ -143,7 +196,10 @@ class MechanicsProblem:
         Cell rule degree (default 1 for P1, 2 for P2).
     space
         A prebuilt :class:`~lvuq.fem.assembly.Space` of the same mesh and
-        element to reuse (sparsity pattern, gradients) across problems.
+        element to reuse (sparsity pattern, gradients, facet data) across problems.
+    kernels
+        ``"auto"`` (numba when installed, unless ``LVUQ_KERNELS`` says otherwise),
+        ``"numba"`` or ``"numpy"`` (the reference implementation).
     """
 
     def __init__(
@@ -155,6 +211,7 @@ class MechanicsProblem:
         bcs: Sequence[Dirichlet | Pressure | Robin] = (),
         quadrature_degree: int | None = None,
         space: Space | None = None,
+        kernels: str = "auto",
     ):
         if space is None:
             space = Space(mesh, element, quadrature_degree)
@@ -164,6 +221,7 @@ class MechanicsProblem:
             raise InputError(f"MechanicsProblem: material must be a Guccione, got {type(material).__name__}")
         self.mesh, self.material, self.space = mesh, material, space
         self.element = element
+        self.kernels = _choose_kernels(kernels)
         nv = mesh.n_vertices
         if len(fibers) != 3:
             raise InputError(f"MechanicsProblem: fibers must be (f, s, n), got {len(fibers)} fields")
@@ -175,123 +233,140 @@ class MechanicsProblem:
             if v.shape != (nv, 3):
                 raise InputError(f"MechanicsProblem: fiber field {name} has shape {v.shape}; expected ({nv}, 3) or (3,)")
             fields.append(space.interpolate_p1(v))
-        self.frame, self.frame_det = _frame(*fields)  # (m, q, 3, 3), (m, q)
-        self.local_grads = np.einsum("cqad,cqdb->cqab", space.grads, self.frame, optimize=True)
+        frame, frame_det = _frame(*fields)
+        self.frame = np.ascontiguousarray(frame)  # (m, q, 3, 3)
+        self.frame_det = np.ascontiguousarray(frame_det, dtype=float)  # (m, q)
+        self.local_grads = np.ascontiguousarray(np.einsum("cqad,cqdb->cqab", space.grads, self.frame, optimize=True))
         self.timers = {"assembly": 0.0}
         self._setup_bcs(list(bcs))
 
     # ------------------------------------------------------------------ setup
     def _setup_bcs(self, bcs: list) -> None:
         space, mesh = self.space, self.mesh
-        self.pressures: list[tuple[FacetSpace, float]] = []
+        n = space.n_dofs
+        self.pressures: list[tuple[FacetSpace, float, bool]] = []
+        self._pressure_pos: list[np.ndarray] = []
         self.robins: list[tuple[FacetSpace, float]] = []
         self.dirichlet: list[Dirichlet] = []
-        dofs_l, vals_l = [], []
+        values = np.zeros(n)
+        mask = np.zeros(n, dtype=bool)
+        normals = []
+        self._robin_data = None
         for bc in bcs:
             if isinstance(bc, Dirichlet):
+                tri = mesh.facet_group(bc.boundary)
+                nodes = space.facet_nodes(tri)
+                if bc.normal:
+                    if callable(bc.value) or float(bc.value) != 0.0:
+                        raise InputError(f"Dirichlet on {bc.boundary!r}: normal=True constrains u . N = 0; value must be 0")
+                    normals.append((bc.boundary, nodes, plane_normal(_facet_data(space, bc.boundary, tri)[0], bc.boundary)))
+                    self.dirichlet.append(bc)
+                    continue
                 comps = tuple(int(c) for c in np.atleast_1d(bc.components))
                 if not comps or any(c not in (0, 1, 2) for c in comps):
                     raise InputError(f"Dirichlet on {bc.boundary!r}: components {bc.components!r} not allowed; use a subset of 0, 1, 2")
-                nodes = space.facet_nodes(mesh.facet_group(bc.boundary))
                 if callable(bc.value):
                     val = np.asarray(bc.value(space.node_points[nodes]), dtype=float).reshape(len(nodes), 3)
                 else:
                     val = np.full((len(nodes), 3), float(bc.value))
                 for c in comps:
-                    dofs_l.append(3 * nodes + c)
-                    vals_l.append(val[:, c])
+                    values[3 * nodes + c] = val[:, c]  # later conditions win on shared dofs
+                    mask[3 * nodes + c] = True
                 self.dirichlet.append(bc)
             elif isinstance(bc, Pressure):
-                self.pressures.append((FacetSpace(space, mesh.facet_group(bc.boundary)), float(bc.value)))
+                fs, pos = _facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
+                self.pressures.append((fs, float(bc.value), bool(bc.follower)))
+                self._pressure_pos.append(pos)
             elif isinstance(bc, Robin):
                 if not bc.stiffness >= 0:
                     raise InputError(f"Robin on {bc.boundary!r}: stiffness {bc.stiffness!r} not allowed; must be >= 0")
-                self.robins.append((FacetSpace(space, mesh.facet_group(bc.boundary)), float(bc.stiffness)))
+                fs, pos = _facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
+                self.robins.append((fs, float(bc.stiffness)))
+                mass = np.einsum("fqa,fqb,fq->fab", fs.values, fs.values, fs.da)  # (nf, nb, nb)
+                local = bc.stiffness * np.einsum("fab,ij->faibj", mass, np.eye(3))
+                d = np.bincount(pos.ravel(), weights=local.ravel(), minlength=space.pattern.nnz)
+                self._robin_data = d if self._robin_data is None else self._robin_data + d
             else:
                 raise InputError(f"boundary condition {bc!r} not known; use Dirichlet, Pressure or Robin")
-        n = space.n_dofs
-        values = np.zeros(n)
-        mask = np.zeros(n, dtype=bool)
-        if dofs_l:
-            d, v = np.concatenate(dofs_l), np.concatenate(vals_l)
-            values[d] = v  # later conditions win on shared dofs
-            mask[d] = True
+        self.basis, mask = _normal_basis(space, normals, mask, values)
+        if self.basis is not None:
+            values.reshape(-1, 3)[self.basis.nodes] = 0.0
         self.fixed = np.flatnonzero(mask)
         self.free = np.flatnonzero(~mask)
         self._fixed_values = values[self.fixed]
-        self._pressure_pos = [space.pattern.locate(fs.dofs) for fs, _ in self.pressures]
-        # Robin: constant matrix, assembled once.
-        self._robin_pos, self._robin_local = [], []
-        rows, cols, data = [], [], []
-        for fs, k in self.robins:
-            mass = np.einsum("fqa,fqb,fq->fab", fs.values, fs.values, fs.da)  # (nf, nb, nb)
-            nb = mass.shape[1]
-            local = k * np.einsum("fab,ij->faibj", mass, np.eye(3)).reshape(-1, 3 * nb, 3 * nb)
-            self._robin_pos.append(space.pattern.locate(fs.dofs))
-            self._robin_local.append(local)
-            rows.append(np.repeat(fs.dofs, 3 * nb, axis=1).ravel())
-            cols.append(np.tile(fs.dofs, (1, 3 * nb)).ravel())
-            data.append(local.ravel())
-        self._robin_data = None
-        for pos, local in zip(self._robin_pos, self._robin_local):
-            d = np.bincount(pos, weights=local.ravel(), minlength=space.pattern.nnz)
-            self._robin_data = d if self._robin_data is None else self._robin_data + d
-        if rows:
-            self._robin_matrix = sp.csr_matrix(
-                (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
-            )
-        else:
-            self._robin_matrix = None
+        self._robin_matrix = None if self._robin_data is None else space.pattern.matrix(self._robin_data)
 
     @property
     def n_dofs(self) -> int:
         return self.space.n_dofs
 
+    # ---------------------------------------------------------- constraints
+    def to_basis(self, u: np.ndarray) -> np.ndarray:
+        """Displacement u (n,) -> coordinates w = T^T u of the constraint basis (a copy; w = u without normal constraints)."""
+        return np.array(u, dtype=float, copy=True) if self.basis is None else self.basis.to_basis(u)
+
+    def from_basis(self, w: np.ndarray) -> np.ndarray:
+        """Coordinates w (n,) -> displacement u = T w (a copy)."""
+        return np.array(w, dtype=float, copy=True) if self.basis is None else self.basis.from_basis(w)
+
     def dirichlet_values(self, load_factor: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-        """Prescribed dofs and their values (cm) at ``load_factor``."""
+        """Prescribed dofs of w and their values (cm) at ``load_factor``."""
         return self.fixed, load_factor * self._fixed_values
 
     def apply_dirichlet(self, u: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
-        """A copy of ``u`` with the prescribed values at ``load_factor``."""
-        u = np.array(u, dtype=float, copy=True)
-        u[self.fixed] = load_factor * self._fixed_values
-        return u
+        """A copy of the displacement ``u`` with the prescribed values (and zero normal components) at ``load_factor``."""
+        w = self.to_basis(u)
+        w[self.fixed] = load_factor * self._fixed_values
+        return self.from_basis(w) if self.basis is not None else w
+
+    def near_null_space(self) -> np.ndarray:
+        """Rigid-body modes in the constraint basis on the free dofs, (n_free, 6) (for AMG)."""
+        from lvuq.mechanics.linsolve import rigid_body_modes
+
+        B = rigid_body_modes(self.space.node_points)
+        if self.basis is not None:
+            B = np.column_stack([self.basis.to_basis(B[:, j]) for j in range(B.shape[1])])
+        return B[self.free]
 
     # -------------------------------------------------------------- kinematics
-    def _local_F(self, u: np.ndarray) -> np.ndarray:
-        U = u[self.space.cell_dofs].reshape(self.mesh.n_cells, -1, 3)
-        return self.frame + np.einsum("cai,cqab->cqib", U, self.local_grads, optimize=True)
-
     def deformation_gradient(self, u: np.ndarray) -> np.ndarray:
         """F at the cell quadrature points, (m, q, 3, 3)."""
         U = u[self.space.cell_dofs].reshape(self.mesh.n_cells, -1, 3)
         return np.eye(3) + np.einsum("cai,cqad->cqid", U, self.space.grads, optimize=True)
 
-    def _facet_F(self, fs: FacetSpace, u: np.ndarray) -> np.ndarray:
-        U = u[fs.dofs].reshape(fs.dofs.shape[0], -1, 3)
-        return np.eye(3) + np.einsum("fai,fqad->fqid", U, fs.grads, optimize=True)
+    def _local_F(self, u: np.ndarray) -> np.ndarray:
+        return ref._local_F(u, self.space.cell_dofs, self.frame, self.local_grads)
 
     # ------------------------------------------------------------ residual etc.
     def residual(self, u: np.ndarray, load_factor: float = 1.0, magnitude: bool = False):
-        """Residual vector (n_dofs,): nodal forces in kPa cm^2.
+        """Residual vector (n_dofs,) of the displacement u: nodal forces in kPa cm^2.
 
         With ``magnitude=True`` also the assembled absolute values of the
         element and facet contributions (n_dofs,), the scale of the rounding
         error of the sums (the round-off floor of :mod:`lvuq.mechanics.newton`).
         """
         t0 = time.perf_counter()
-        space = self.space
-        n = space.n_dofs
-        Pl, _ = local_response(self.material, self._local_F(u), self.frame_det, tangent=False)
-        local = np.einsum("cq,cqib,cqab->cai", space.dx, Pl, self.local_grads, optimize=True)
-        r = assemble_vector(space.cell_dofs, local, n)
-        r_abs = assemble_vector(space.cell_dofs, np.abs(local), n) if magnitude else None
-        for fs, p in self.pressures:
-            t = np.einsum("fqiJ,fqJ->fqi", cofactor(self._facet_F(fs, u)), fs.normal_da)
-            loc = (p * load_factor) * np.einsum("fqa,fqi->fai", fs.values, t)
-            r += assemble_vector(fs.dofs, loc, n)
-            if magnitude:
-                r_abs += assemble_vector(fs.dofs, np.abs(loc), n)
+        space, n = self.space, self.space.n_dofs
+        u = np.ascontiguousarray(u, dtype=float)
+        if self.kernels == "numba":
+            from lvuq.mechanics import kernels as nbk
+
+            r, r_abs = np.zeros(n), np.zeros(n if magnitude else 0)
+            m = self.material
+            nbk.volume_residual(u, space.cell_dofs, self.frame, self.frame_det, self.local_grads, space.dx,
+                                m.C, m.K, m.b_matrix, r, r_abs)
+            for fs, p, follower in self.pressures:
+                nbk.facet_residual(u, fs.dofs, fs.values, fs.grads, fs.normal_da, p * load_factor, follower, r, r_abs)
+        else:
+            local = ref.volume_residual(self.material, u, space.cell_dofs, self.frame, self.frame_det,
+                                        self.local_grads, space.dx)
+            r = assemble_vector(space.cell_dofs, local, n)
+            r_abs = assemble_vector(space.cell_dofs, np.abs(local), n) if magnitude else None
+            for fs, p, follower in self.pressures:
+                loc = ref.facet_residual(fs, u, p * load_factor, follower)
+                r += assemble_vector(fs.dofs, loc, n)
+                if magnitude:
+                    r_abs += assemble_vector(fs.dofs, np.abs(loc), n)
         if self._robin_matrix is not None:
             r += self._robin_matrix @ u
             if magnitude:
@@ -299,48 +374,81 @@ class MechanicsProblem:
         self.timers["assembly"] += time.perf_counter() - t0
         return (r, r_abs) if magnitude else r
 
+    def basis_residual(self, w: np.ndarray, load_factor: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """``(T^T r(T w), |T|^T r_abs)`` in the constraint basis (what Newton solves on the free dofs)."""
+        if self.basis is None:
+            return self.residual(w, load_factor, magnitude=True)
+        r, r_abs = self.residual(self.basis.from_basis(w), load_factor, magnitude=True)
+        return self.basis.to_basis(r), self.basis.abs_to_basis(r_abs)
+
+    def _tangent_into(self, u: np.ndarray, load_factor: float, inverse: np.ndarray, size: int) -> np.ndarray:
+        """Tangent data laid out by ``inverse`` (full CSR position -> position, -1 dropped), numba path."""
+        from lvuq.mechanics import kernels as nbk
+
+        space, m = self.space, self.material
+        data = np.zeros(size)
+        cell_map = space.pattern.map.reshape(space.cell_dofs.shape[0], -1)
+        nbk.volume_tangent(u, space.cell_dofs, self.frame, self.frame_det, self.local_grads, space.dx,
+                           m.C, m.K, m.b_matrix, cell_map, inverse, data)
+        for (fs, p, follower), pos in zip(self.pressures, self._pressure_pos):
+            if follower:
+                nbk.facet_tangent(u, fs.dofs, fs.values, fs.grads, fs.normal_da, p * load_factor, pos, inverse, data)
+        return data
+
     def jacobian_data(self, u: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
-        """CSR data of the consistent tangent on ``space.pattern``."""
+        """CSR data of the consistent tangent dR/du on ``space.pattern`` (displacement basis)."""
         t0 = time.perf_counter()
         space = self.space
-        _, terms = local_response(self.material, self._local_F(u), self.frame_det, tangent=True)
-        local = _element_stiffness(terms, self.local_grads, space.dx)
-        data = space.pattern.data(local)
+        u = np.ascontiguousarray(u, dtype=float)
+        if self.kernels == "numba":
+            data = self._tangent_into(u, load_factor, np.arange(space.pattern.nnz), space.pattern.nnz)
+        else:
+            local = ref.volume_tangent(self.material, u, space.cell_dofs, self.frame, self.frame_det,
+                                       self.local_grads, space.dx)
+            data = space.pattern.data(local)
+            for (fs, p, follower), pos in zip(self.pressures, self._pressure_pos):
+                if follower:
+                    loc = ref.facet_tangent(fs, u, p * load_factor)
+                    data += np.bincount(pos.ravel(), weights=loc.ravel(), minlength=space.pattern.nnz)
         if self._robin_data is not None:
             data += self._robin_data
-        for (fs, p), pos in zip(self.pressures, self._pressure_pos):
-            # d(cof F N)_i / dF_jK = eps_ijk eps_JKL F_kL N_J; contracted with grad v_b:
-            # H[i, j, b] = eps_ijk T[k, b],  T[k, b] = sum_K (eps_JKL F_kL N_J) g_bK
-            F = self._facet_F(fs, u)
-            N = fs.normal_da
-            nx = np.zeros(N.shape[:-1] + (3, 3))  # nx[K, L] = eps_JKL N_J
-            nx[..., 1, 2], nx[..., 2, 1] = N[..., 0], -N[..., 0]
-            nx[..., 2, 0], nx[..., 0, 2] = N[..., 1], -N[..., 1]
-            nx[..., 0, 1], nx[..., 1, 0] = N[..., 2], -N[..., 2]
-            T = (F @ np.swapaxes(nx, -1, -2)) @ np.swapaxes(fs.grads, -1, -2)  # (f, q, k, nb)
-            H = np.zeros(T.shape[:2] + (3, 3, T.shape[-1]))
-            H[..., 0, 1, :], H[..., 1, 0, :] = T[..., 2, :], -T[..., 2, :]
-            H[..., 1, 2, :], H[..., 2, 1, :] = T[..., 0, :], -T[..., 0, :]
-            H[..., 2, 0, :], H[..., 0, 2, :] = T[..., 1, :], -T[..., 1, :]
-            loc = (p * load_factor) * np.einsum("fqa,fqijb->faibj", fs.values, H, optimize=True)
-            data += np.bincount(pos, weights=loc.ravel(), minlength=space.pattern.nnz)
         self.timers["assembly"] += time.perf_counter() - t0
         return data
 
     def jacobian(self, u: np.ndarray, load_factor: float = 1.0, free: np.ndarray | None = None) -> sp.csr_matrix:
-        """Consistent tangent dR/du (CSR), the whole matrix or its block on ``free`` dofs."""
-        data = self.jacobian_data(u, load_factor)
+        """Consistent tangent of the displacement ``u`` (CSR).
+
+        ``free=None``: the whole dR/du. With ``free`` (dofs of w, usually
+        ``self.free``): the block of ``T^T (dR/du) T`` on them, which is
+        ``(dR/du)[free, free]`` without normal constraints.
+        """
+        pattern = self.space.pattern
         if free is None:
-            return self.space.pattern.matrix(data)
-        return self.space.pattern.restricted(data, np.asarray(free))
+            return pattern.matrix(self.jacobian_data(u, load_factor))
+        free = np.asarray(free)
+        if self.basis is not None or self.kernels != "numba":
+            data = self.jacobian_data(u, load_factor)
+            if self.basis is not None:
+                self.basis.transform_matrix_data(data, pattern.indptr, pattern.indices)
+            return pattern.restricted(data, free)
+        t0 = time.perf_counter()
+        take, _, _, inverse = pattern.free_structure(free)
+        data = self._tangent_into(np.ascontiguousarray(u, dtype=float), load_factor, inverse, take.size)
+        if self._robin_data is not None:
+            data += self._robin_data[take]
+        self.timers["assembly"] += time.perf_counter() - t0
+        return pattern.block_matrix(data, free)
 
     def energy(self, u: np.ndarray) -> float:
-        """Stored energy of the conservative terms: material + Robin (kPa cm^3)."""
+        """Stored energy of the conservative terms: material + Robin + dead loads (kPa cm^3)."""
         F = self.deformation_gradient(u)
         psi = strain_energy(self.material, F, self.frame)
         e = float(np.sum(self.space.dx * psi))
         if self._robin_matrix is not None:
             e += 0.5 * float(u @ (self._robin_matrix @ u))
+        for fs, p, follower in self.pressures:
+            if not follower:
+                e += float(u @ assemble_vector(fs.dofs, ref.facet_residual(fs, u, p, False), self.n_dofs))
         return e
 
     # --------------------------------------------------------- post-processing

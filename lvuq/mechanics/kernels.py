@@ -1,0 +1,344 @@
+"""Compiled (numba) element kernels: residual and tangent of the Guccione volume term and of the pressure facet term.
+
+The numpy code of :mod:`lvuq.mechanics.problem` and
+:mod:`lvuq.mechanics.guccione` stays the reference implementation; these
+kernels compute the same sums cell by cell, in one pass, and scatter the
+local vectors and matrices straight into the global vector and the CSR data
+of the free-dof block (no (m, d, d) temporaries, no second gather of the
+free block). ``tests/test_kernels.py`` checks both against each other to
+1e-12 relative, P1 and P2, volume and facet terms.
+
+Formulation (per quadrature point, in the fiber frame; ``Fl = F R``):
+
+- residual ``f_ai = dx sum_J (Fl S)_iJ Gl_aJ``, ``Gl = grad(phi) R``;
+- tangent ``K = dx (Bv^T Cv Bv + delta_ik Gl_a S Gl_b^T)`` with Voigt
+  strain-displacement ``Bv`` (engineering shears) and the 6 x 6 material
+  tangent ``Cv = dS/dE`` of the Guccione law (see :mod:`lvuq.mechanics.guccione`);
+- follower pressure ``t = p cof(F) N dA`` and its derivative
+  ``dt_i/du_bk = p eps_ikm v_m`` with
+  ``v = N_0 (g_1 F_2 - g_2 F_1) + N_1 (g_2 F_0 - g_0 F_2) + N_2 (g_0 F_1 - g_1 F_0)``
+  (``F_j`` the columns of F, ``g = grad phi_b``); a dead load ``t = p N dA``
+  has no tangent.
+
+Compilation cache: kernels are compiled once per machine with numba's
+on-disk cache (``cache=True``). numba writes it next to this file when the
+package folder is writable; otherwise (read-only install, container image,
+shared site-packages on a cluster) :func:`_cache_dir` points
+``NUMBA_CACHE_DIR`` to ``$XDG_CACHE_HOME/lvuq/numba`` (default
+``~/.cache/lvuq/numba``), or to a folder in the temporary directory when the
+home is not writable either. A ``NUMBA_CACHE_DIR`` set by the user wins.
+Importing numba costs about 0.3 s, so this module is imported on the first
+assembly, never by ``import lvuq``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["available", "volume_residual", "volume_tangent", "facet_residual", "facet_tangent"]
+
+
+def _writable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".lvuq-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+def _cache_dir() -> str | None:
+    """Where numba should cache (None: its default, ``__pycache__`` beside this file)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return os.environ["NUMBA_CACHE_DIR"]
+    if _writable(Path(__file__).resolve().parent / "__pycache__"):
+        return None
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lvuq" / "numba"
+    if _writable(base):
+        return str(base)
+    return str(Path(tempfile.gettempdir()) / f"lvuq-numba-{os.getuid() if hasattr(os, 'getuid') else 'user'}")
+
+
+_CACHE = _cache_dir()
+if _CACHE is not None:
+    os.environ["NUMBA_CACHE_DIR"] = _CACHE
+
+try:
+    import numba as nb
+except ImportError:  # pragma: no cover - numba is a dependency; numpy path otherwise
+    nb = None
+
+
+def available() -> bool:
+    """Whether numba is installed (the kernels can be used)."""
+    return nb is not None
+
+
+if nb is not None:
+    if _CACHE is not None:
+        nb.config.CACHE_DIR = _CACHE  # numba read the variable at import if it was imported earlier
+    jit = nb.njit(cache=True, nogil=True, error_model="numpy")
+else:  # pragma: no cover
+    def jit(f):
+        return f
+
+# Voigt pairs (0,0), (1,1), (2,2), (1,2), (0,2), (0,1)
+_VI = np.array([0, 1, 2, 1, 0, 0], dtype=np.int64)
+_VJ = np.array([0, 1, 2, 2, 2, 1], dtype=np.int64)
+
+
+@jit
+def _stress(Fl, detR, C, K, Bm, S, Ci, E, BE):
+    """Local 2nd Piola stress S (3,3) of Fl; fills Ci = Cl^-1, E, BE = B o E; returns (ew, J, lnJ)."""
+    Cl = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            Cl[a, b] = Fl[0, a] * Fl[0, b] + Fl[1, a] * Fl[1, b] + Fl[2, a] * Fl[2, b]
+    W = 0.0
+    for a in range(3):
+        for b in range(3):
+            E[a, b] = 0.5 * (Cl[a, b] - (1.0 if a == b else 0.0))
+            BE[a, b] = Bm[a, b] * E[a, b]
+            W += BE[a, b] * E[a, b]
+    ew = C * np.exp(W)
+    detF = (Fl[0, 0] * (Fl[1, 1] * Fl[2, 2] - Fl[1, 2] * Fl[2, 1])
+            - Fl[0, 1] * (Fl[1, 0] * Fl[2, 2] - Fl[1, 2] * Fl[2, 0])
+            + Fl[0, 2] * (Fl[1, 0] * Fl[2, 1] - Fl[1, 1] * Fl[2, 0]))
+    J = detF * detR
+    lnJ = np.log(J) if J > 0.0 else np.nan
+    # Cl^-1 = adj(Cl) / det(Cl), det(Cl) = detF^2
+    d2 = detF * detF
+    Ci[0, 0] = (Cl[1, 1] * Cl[2, 2] - Cl[1, 2] * Cl[2, 1]) / d2
+    Ci[0, 1] = (Cl[0, 2] * Cl[2, 1] - Cl[0, 1] * Cl[2, 2]) / d2
+    Ci[0, 2] = (Cl[0, 1] * Cl[1, 2] - Cl[0, 2] * Cl[1, 1]) / d2
+    Ci[1, 1] = (Cl[0, 0] * Cl[2, 2] - Cl[0, 2] * Cl[2, 0]) / d2
+    Ci[1, 2] = (Cl[0, 2] * Cl[1, 0] - Cl[0, 0] * Cl[1, 2]) / d2
+    Ci[2, 2] = (Cl[0, 0] * Cl[1, 1] - Cl[0, 1] * Cl[1, 0]) / d2
+    Ci[1, 0], Ci[2, 0], Ci[2, 1] = Ci[0, 1], Ci[0, 2], Ci[1, 2]
+    kj = K * J * lnJ
+    for a in range(3):
+        for b in range(3):
+            S[a, b] = ew * BE[a, b] + kj * Ci[a, b]
+    return ew, J, lnJ
+
+
+@jit
+def _local_F(R, Gl, U, nb_, Fl):
+    for i in range(3):
+        for J in range(3):
+            s = R[i, J]
+            for a in range(nb_):
+                s += U[a, i] * Gl[a, J]
+            Fl[i, J] = s
+
+
+@jit
+def volume_residual(u, cell_dofs, R, detR, Gl, dx, C, K, Bm, r, r_abs):
+    """Add the material residual to ``r`` (n,); its absolute cell contributions to ``r_abs`` (n,) if that is not empty."""
+    m, q, nb_ = Gl.shape[0], Gl.shape[1], Gl.shape[2]
+    U = np.empty((nb_, 3))
+    Fl = np.empty((3, 3))
+    S = np.empty((3, 3))
+    Ci = np.empty((3, 3))
+    E = np.empty((3, 3))
+    BE = np.empty((3, 3))
+    P = np.empty((3, 3))
+    f = np.empty(3 * nb_)
+    mag = r_abs.shape[0] > 0
+    for c in range(m):
+        for a in range(nb_):
+            for i in range(3):
+                U[a, i] = u[cell_dofs[c, 3 * a + i]]
+        f[:] = 0.0
+        for p in range(q):
+            _local_F(R[c, p], Gl[c, p], U, nb_, Fl)
+            _stress(Fl, detR[c, p], C, K, Bm, S, Ci, E, BE)
+            w = dx[c, p]
+            for i in range(3):
+                for J in range(3):
+                    P[i, J] = w * (Fl[i, 0] * S[0, J] + Fl[i, 1] * S[1, J] + Fl[i, 2] * S[2, J])
+            for a in range(nb_):
+                for i in range(3):
+                    f[3 * a + i] += P[i, 0] * Gl[c, p, a, 0] + P[i, 1] * Gl[c, p, a, 1] + P[i, 2] * Gl[c, p, a, 2]
+        for e in range(3 * nb_):
+            r[cell_dofs[c, e]] += f[e]
+            if mag:
+                r_abs[cell_dofs[c, e]] += abs(f[e])
+
+
+@jit
+def volume_tangent(u, cell_dofs, R, detR, Gl, dx, C, K, Bm, cell_map, inverse, data):
+    """Add the material tangent to CSR ``data``.
+
+    ``cell_map`` (m, d*d): position of each local entry in the full pattern;
+    ``inverse`` (nnz_full,): its position in ``data`` (-1: not kept, a fixed dof).
+    """
+    m, q, nb_ = Gl.shape[0], Gl.shape[1], Gl.shape[2]
+    d = 3 * nb_
+    U = np.empty((nb_, 3))
+    Fl = np.empty((3, 3))
+    S = np.empty((3, 3))
+    Ci = np.empty((3, 3))
+    E = np.empty((3, 3))
+    BE = np.empty((3, 3))
+    Cv = np.empty((6, 6))
+    Bv = np.empty((6, d))
+    CB = np.empty((6, d))
+    GS = np.empty((nb_, 3))
+    Ke = np.empty((d, d))
+    for c in range(m):
+        for a in range(nb_):
+            for i in range(3):
+                U[a, i] = u[cell_dofs[c, 3 * a + i]]
+        Ke[:, :] = 0.0
+        for p in range(q):
+            G = Gl[c, p]
+            _local_F(R[c, p], G, U, nb_, Fl)
+            ew, J, lnJ = _stress(Fl, detR[c, p], C, K, Bm, S, Ci, E, BE)
+            w = dx[c, p]
+            kv = K * J * (lnJ + 1.0)
+            kj = K * J * lnJ
+            for al in range(6):
+                M, Jj = _VI[al], _VJ[al]
+                for be in range(6):
+                    P_, Q = _VI[be], _VJ[be]
+                    v = 2.0 * ew * BE[M, Jj] * BE[P_, Q] + kv * Ci[M, Jj] * Ci[P_, Q]
+                    v -= kj * (Ci[M, P_] * Ci[Q, Jj] + Ci[M, Q] * Ci[P_, Jj])
+                    if al == be:
+                        v += ew * Bm[M, Jj] * (1.0 if al < 3 else 0.5)
+                    Cv[al, be] = w * v
+            for a in range(nb_):
+                for i in range(3):
+                    col = 3 * a + i
+                    for al in range(6):
+                        M, Jj = _VI[al], _VJ[al]
+                        if al < 3:
+                            Bv[al, col] = Fl[i, M] * G[a, M]
+                        else:
+                            Bv[al, col] = Fl[i, M] * G[a, Jj] + Fl[i, Jj] * G[a, M]
+            for al in range(6):
+                for col in range(d):
+                    s = 0.0
+                    for be in range(6):
+                        s += Cv[al, be] * Bv[be, col]
+                    CB[al, col] = s
+            for a in range(nb_):
+                for N in range(3):
+                    GS[a, N] = w * (G[a, 0] * S[0, N] + G[a, 1] * S[1, N] + G[a, 2] * S[2, N])
+            for row in range(d):
+                for col in range(row, d):
+                    s = 0.0
+                    for al in range(6):
+                        s += Bv[al, row] * CB[al, col]
+                    Ke[row, col] += s
+            for a in range(nb_):
+                for b in range(a, nb_):
+                    g = GS[a, 0] * G[b, 0] + GS[a, 1] * G[b, 1] + GS[a, 2] * G[b, 2]
+                    for i in range(3):
+                        Ke[3 * a + i, 3 * b + i] += g
+        for row in range(d):
+            for col in range(row + 1, d):
+                Ke[col, row] = Ke[row, col]
+            # the geometric term above filled only b >= a blocks; make them symmetric too
+        base = 0
+        for row in range(d):
+            for col in range(d):
+                pos = inverse[cell_map[c, base + col]]
+                if pos >= 0:
+                    data[pos] += Ke[row, col]
+            base += d
+
+
+@jit
+def _facet_F(U, g, nb_, F):
+    for i in range(3):
+        for J in range(3):
+            s = 1.0 if i == J else 0.0
+            for a in range(nb_):
+                s += U[a, i] * g[a, J]
+            F[i, J] = s
+
+
+@jit
+def facet_residual(u, dofs, values, grads, normal_da, scale, follower, r, r_abs):
+    """Add the pressure residual ``scale * int cof(F) N . v dA`` (follower) or ``scale * int N . v dA`` (dead)."""
+    k, qf, nb_ = values.shape[0], values.shape[1], values.shape[2]
+    U = np.empty((nb_, 3))
+    F = np.empty((3, 3))
+    t = np.empty(3)
+    f = np.empty(3 * nb_)
+    mag = r_abs.shape[0] > 0
+    for c in range(k):
+        for a in range(nb_):
+            for i in range(3):
+                U[a, i] = u[dofs[c, 3 * a + i]]
+        f[:] = 0.0
+        for p in range(qf):
+            N = normal_da[c, p]
+            if follower:
+                _facet_F(U, grads[c, p], nb_, F)
+                # cof(F) columns: F1 x F2, F2 x F0, F0 x F1
+                for i in range(3):
+                    i1, i2 = (i + 1) % 3, (i + 2) % 3
+                    c0 = F[i1, 1] * F[i2, 2] - F[i2, 1] * F[i1, 2]
+                    c1 = F[i1, 2] * F[i2, 0] - F[i2, 2] * F[i1, 0]
+                    c2 = F[i1, 0] * F[i2, 1] - F[i2, 0] * F[i1, 1]
+                    t[i] = scale * (c0 * N[0] + c1 * N[1] + c2 * N[2])
+            else:
+                for i in range(3):
+                    t[i] = scale * N[i]
+            for a in range(nb_):
+                phi = values[c, p, a]
+                for i in range(3):
+                    f[3 * a + i] += phi * t[i]
+        for e in range(3 * nb_):
+            r[dofs[c, e]] += f[e]
+            if mag:
+                r_abs[dofs[c, e]] += abs(f[e])
+
+
+@jit
+def facet_tangent(u, dofs, values, grads, normal_da, scale, positions, inverse, data):
+    """Add the follower-pressure tangent; ``positions`` (k, d*d) in the full pattern, ``inverse`` as in :func:`volume_tangent`."""
+    k, qf, nb_ = values.shape[0], values.shape[1], values.shape[2]
+    d = 3 * nb_
+    U = np.empty((nb_, 3))
+    F = np.empty((3, 3))
+    v = np.empty(3)
+    Ke = np.empty((d, d))
+    for c in range(k):
+        for a in range(nb_):
+            for i in range(3):
+                U[a, i] = u[dofs[c, 3 * a + i]]
+        Ke[:, :] = 0.0
+        for p in range(qf):
+            N = normal_da[c, p]
+            g_all = grads[c, p]
+            _facet_F(U, g_all, nb_, F)
+            for b in range(nb_):
+                g = g_all[b]
+                for i in range(3):
+                    v[i] = (N[0] * (g[1] * F[i, 2] - g[2] * F[i, 1]) + N[1] * (g[2] * F[i, 0] - g[0] * F[i, 2])
+                            + N[2] * (g[0] * F[i, 1] - g[1] * F[i, 0]))
+                for a in range(nb_):
+                    s = scale * values[c, p, a]
+                    # M_ik = eps_ikm v_m
+                    Ke[3 * a + 0, 3 * b + 1] += s * v[2]
+                    Ke[3 * a + 0, 3 * b + 2] -= s * v[1]
+                    Ke[3 * a + 1, 3 * b + 0] -= s * v[2]
+                    Ke[3 * a + 1, 3 * b + 2] += s * v[0]
+                    Ke[3 * a + 2, 3 * b + 0] += s * v[1]
+                    Ke[3 * a + 2, 3 * b + 1] -= s * v[0]
+        base = 0
+        for row in range(d):
+            for col in range(d):
+                pos = inverse[positions[c, base + col]]
+                if pos >= 0:
+                    data[pos] += Ke[row, col]
+            base += d
