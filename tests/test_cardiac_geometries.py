@@ -36,6 +36,7 @@ def test_cardiac_geometries_mesh_is_read_with_derived_rings(cg_mesh):
     info = check_lv_mesh(cg_mesh, units="m")
     assert info["derived_groups"] == ["ENDORING", "EPIRING"]  # MYOCARDIUM, ENDOPT, EPIPT are in the file
     np.testing.assert_allclose(info["base_normal"], [1.0, 0.0, 0.0], atol=1e-9)
+    assert info["base_offset"] < 1e-12
     q = info["reference_qoi"]  # cm, cm^3
     assert q["apex_lengthening"] == pytest.approx(100 * (SHAPE["r_long_epi"] - SHAPE["r_long_endo"]), rel=1e-9)
     assert q["wall_thickness"] == pytest.approx(100 * (SHAPE["r_short_epi"] - SHAPE["r_short_endo"]), rel=1e-9)
@@ -55,3 +56,14 @@ def test_cardiac_geometries_mesh_solves(cg_mesh):
     assert q["cavity_volume"] > 1.2 * ref["cavity_volume"]  # filling
     assert q["wall_thickness"] < ref["wall_thickness"]      # the wall thins
     assert abs(q["wall_volume"] / ref["wall_volume"] - 1) < 0.2  # nearly incompressible
+
+
+def test_a_base_that_is_not_flat_is_reported(tmp_path, caplog):
+    """cardiac-geometries' default cut angles give endo and epi base rings at different x: a conical base."""
+    import cardiac_geometries_core as cgc
+
+    path = cgc.lv_ellipsoid(tmp_path / "cone.msh", psize_ref=0.015, **SHAPE)
+    with caplog.at_level("WARNING", logger="lvuq.lv.frame"):
+        info = check_lv_mesh(path, units="m")
+    assert info["base_offset"] > 0.05  # cm
+    assert "the BASE is not flat" in caplog.text

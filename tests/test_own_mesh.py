@@ -157,4 +157,5 @@ def test_check_lv_mesh_summary_is_json(tmp_path):
     got = check_lv_mesh(COARSE)
     assert json.loads(json.dumps(got)) == got
     assert got["base_normal"] == [0.0, 0.0, 1.0] and got["units"] == "cm"
+    assert got["base_offset"] == 0.0  # the base is the plane z = 0
     assert got["n_vertices"] == 1200 and got["derived_groups"] == ["MYOCARDIUM"]

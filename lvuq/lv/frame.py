@@ -25,6 +25,7 @@ fields (a KL fiber-angle field) apply unchanged.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Mapping
@@ -37,6 +38,12 @@ from lvuq.fem.mesh import Mesh, orient_facets, read_mesh
 from lvuq.fem.units import to_cm
 
 __all__ = ["LVFrame", "LVMesh", "lv_frame", "load_lv_mesh", "ldrb_in_lv_frame"]
+
+log = logging.getLogger(__name__)
+
+#: A BASE vertex farther from the base plane than this fraction of the epicardial
+#: base radius makes the base "not flat" (a warning: the clamp acts along the mean normal).
+BASE_FLATNESS_RTOL = 0.01
 
 
 @dataclass(frozen=True)
@@ -84,12 +91,18 @@ class LVMesh:
     groups: dict           # the mapping applied (LV name -> mesh name or tag)
     derived: tuple         # LV groups that were derived, not read
 
+    @property
+    def base_offset(self) -> float:
+        """Largest distance (cm) of a BASE vertex from the base plane (0 for a flat base)."""
+        return float(np.max(np.abs(self.mesh.points[np.unique(self.mesh.facets["BASE"]), 2])))
+
     def summary(self) -> dict:
         """A short JSON-able summary (for ``lvuq mesh info`` and pre-flight checks)."""
         return {"mesh": self.mesh.source, "units": self.units, "n_vertices": self.mesh.n_vertices,
                 "n_cells": self.mesh.n_cells, "groups": {k: v for k, v in self.groups.items()},
                 "derived_groups": list(self.derived),
-                "base_normal": [round(float(c), 6) for c in self.frame.base_normal]}
+                "base_normal": [round(float(c), 6) for c in self.frame.base_normal],
+                "base_offset": self.base_offset}
 
 
 def lv_frame(mesh: Mesh, scale: float = 1.0) -> LVFrame:
@@ -165,7 +178,12 @@ def load_lv_mesh(mesh: str | Path | Mesh, units: str = "cm", groups: Mapping[str
     frame = lv_frame(replace(m, points=scaled), scale)
     canonical = replace(m, points=(scaled - frame.origin) @ frame.rotation.T)
     derived = tuple(g for g in m.derived if g in LV_GROUPS)
-    return LVMesh(mesh=canonical, frame=frame, units=units, groups=dict(groups or {}), derived=derived)
+    lv = LVMesh(mesh=canonical, frame=frame, units=units, groups=dict(groups or {}), derived=derived)
+    radius = float(np.max(np.hypot(*canonical.points[canonical.vertex_groups["EPIRING"], :2].T)))
+    if lv.base_offset > BASE_FLATNESS_RTOL * radius:
+        log.warning("%s: the BASE is not flat (a vertex %.3g cm off the base plane, base radius %.3g cm); the "
+                    "long-axis clamp acts along the mean BASE normal", m.source, lv.base_offset, radius)
+    return lv
 
 
 def ldrb_in_lv_frame(mesh: Mesh, **angles: float):
