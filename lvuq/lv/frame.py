@@ -172,7 +172,7 @@ def load_lv_mesh(mesh: str | Path | Mesh, units: str = "cm", groups: Mapping[str
     m = mesh if isinstance(mesh, Mesh) else read_mesh(Path(mesh))
     scale = to_cm(units, m.source)
     m = map_groups(m, groups, where)
-    require_lv_facets(m, f"{where} = {{ENDO = \"name\"}}" if where.startswith("[") else "groups={'ENDO': 'name'}")
+    require_lv_facets(m, f"{where} ENDO = \"name\"" if where.startswith("[") else "groups={'ENDO': 'name'}")
     _check_groups(m)
     scaled = np.asarray(m.points, dtype=float) * scale
     frame = lv_frame(replace(m, points=scaled), scale)
