@@ -99,6 +99,11 @@ def test_cell_sets_and_point_sets(tmp_path):
     mesh = read_mesh(path)
     assert len(mesh.facet_group("BOTTOM")) == 2
     np.testing.assert_array_equal(mesh.vertex_group("CORNER"), [7])
+    # element sets of tetrahedra are cell groups
+    m = meshio.Mesh(CUBE, [("triangle", np.array([[0, 1, 3]])), ("tetra", cells)],
+                    cell_sets={"PART": [np.array([], dtype=int), np.array([1, 2, 5])]})
+    meshio.write(tmp_path / "p.inp", m)
+    np.testing.assert_array_equal(read_mesh(tmp_path / "p.inp").cell_groups["PART"], [1, 2, 5])
 
 
 def test_unknown_group_names_list_known(coarse):

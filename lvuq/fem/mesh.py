@@ -314,9 +314,13 @@ def _named_groups(m) -> tuple[dict, dict, dict, dict]:
     for name, per_block in (m.cell_sets or {}).items():
         if name.startswith("gmsh:") or name in facet_parts or name in vertex_parts or name in parts[3]:
             continue
+        offset = 0
         for block, idx in zip(m.cells, per_block):
-            if block.type == "triangle" and idx is not None and len(idx):
+            if idx is not None and len(idx) and block.type == "triangle":
                 facet_parts.setdefault(name, []).append(block.data[np.asarray(idx)])
+            elif idx is not None and len(idx) and block.type in ("tetra", "tetra10"):
+                parts[3].setdefault(name, []).append(offset + np.asarray(idx))
+            offset += len(block.data) if block.type in ("tetra", "tetra10") else 0
     for name, idx in (m.point_sets or {}).items():
         if name not in vertex_parts:
             vertex_parts[name] = [np.asarray(idx)]
