@@ -50,8 +50,8 @@ class ProblemSpec:
     element: str
     material: dict
     fibers: dict
-    dirichlet: list = field(default_factory=list)   # (boundary, components, value)
-    pressure: list = field(default_factory=list)    # (boundary, value)
+    dirichlet: list = field(default_factory=list)   # (boundary, components, value, normal)
+    pressure: list = field(default_factory=list)    # (boundary, value, follower)
     robin: list = field(default_factory=list)       # (boundary, stiffness)
     solver: dict = field(default_factory=dict)
     probes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -92,7 +92,12 @@ def load_problem_file(path: Path) -> ProblemSpec:
     for i, bc in enumerate(get_list(doc, "dirichlet", "", path, E)):
         where = f"dirichlet[{i}]"
         _table(bc, where, path)
-        check_keys(bc, ("boundary", "components", "value"), where, path, E)
+        check_keys(bc, ("boundary", "components", "value", "normal"), where, path, E)
+        normal = bc.get("normal", False)
+        if not isinstance(normal, bool):
+            raise E(f"{path}: key '{where}.normal' must be true or false, got {normal!r}")
+        if normal and ("components" in bc or bc.get("value", 0.0) != 0.0):
+            raise E(f"{path}: '{where}': normal = true constrains u . N = 0 and excludes 'components' and a nonzero 'value'")
         comps = bc.get("components", [0, 1, 2])
         if not isinstance(comps, list) or not comps or any(
                 isinstance(c, bool) or not isinstance(c, int) or c not in (0, 1, 2) for c in comps):
@@ -103,14 +108,17 @@ def load_problem_file(path: Path) -> ProblemSpec:
                 raise E(f"{path}: key '{where}.value' = {value!r}: one number per component")
         elif isinstance(value, bool) or not isinstance(value, (int, float)):
             raise E(f"{path}: key '{where}.value' = {value!r}: a number or a list of numbers")
-        dirichlet.append((_boundary(bc, where, path), tuple(comps), value))
+        dirichlet.append((_boundary(bc, where, path), tuple(comps), value, normal))
 
     pressure = []
     for i, bc in enumerate(get_list(doc, "pressure", "", path, E)):
         where = f"pressure[{i}]"
         _table(bc, where, path)
-        check_keys(bc, ("boundary", "value"), where, path, E)
-        pressure.append((_boundary(bc, where, path), float(get_number(bc, "value", where, path, E))))
+        check_keys(bc, ("boundary", "value", "follower"), where, path, E)
+        follower = bc.get("follower", True)
+        if not isinstance(follower, bool):
+            raise E(f"{path}: key '{where}.follower' must be true or false, got {follower!r}")
+        pressure.append((_boundary(bc, where, path), float(get_number(bc, "value", where, path, E)), follower))
 
     robin = []
     for i, bc in enumerate(get_list(doc, "robin", "", path, E)):
@@ -272,8 +280,9 @@ def solve_problem(spec: ProblemSpec) -> dict:
             if bc[0] not in mesh.facets:
                 mesh.facet_group(bc[0])  # raises MeshError listing the known names
     fib = _fiber_field(spec, mesh)
-    bcs: list = [Dirichlet(b, c, v if not isinstance(v, list) else _component_values(c, v)) for b, c, v in spec.dirichlet]
-    bcs += [Pressure(b, v) for b, v in spec.pressure]
+    bcs: list = [Dirichlet(b, c, v if not isinstance(v, list) else _component_values(c, v), normal=n)
+                 for b, c, v, n in spec.dirichlet]
+    bcs += [Pressure(b, v, follower=f) for b, v, f in spec.pressure]
     bcs += [Robin(b, k) for b, k in spec.robin]
     problem = MechanicsProblem(mesh, Guccione(**spec.material), (fib.f, fib.s, fib.n), spec.element, bcs)
     u0 = None

@@ -359,10 +359,11 @@ class _Attempts:
         final = lam >= 1.0
         opts = self.final if final else self.intermediate
         try:
-            u, hist = newton(
-                lambda v: pb.residual(v, lam, magnitude=True),
-                lambda v: pb.jacobian(v, lam, pb.free),
-                pb.apply_dirichlet(u_start, lam),
+            # Newton runs on the coordinates w = T^T u of the constraint basis (w = u without normal constraints)
+            w, hist = newton(
+                lambda w: pb.basis_residual(w, lam),
+                lambda w: pb.jacobian(pb.from_basis(w), lam, pb.free),
+                pb.to_basis(pb.apply_dirichlet(u_start, lam)),
                 pb.free,
                 self.linear_solver.solve,
                 opts,
@@ -376,7 +377,7 @@ class _Attempts:
             log.debug("load factor %.4g: %s", lam, exc)
             return None, exc
         self.total += hist.iterations
-        return u, hist
+        return pb.from_basis(w), hist
 
 
 def solve(
@@ -402,8 +403,8 @@ def solve(
     ----------
     problem
         A :class:`~lvuq.mechanics.problem.MechanicsProblem` (or anything with
-        ``residual(u, lam, magnitude=True)``, ``jacobian``, ``free``,
-        ``apply_dirichlet``, ``timers``).
+        its ``basis_residual``, ``jacobian``, ``free``, ``to_basis``,
+        ``from_basis``, ``apply_dirichlet``, ``timers``).
     u0
         Warm start (n_dofs,): Newton at full load from ``u0`` first; on failure
         load stepping from zero.
@@ -433,7 +434,8 @@ def solve(
     control = StepControl(load_steps, careful, min_step, max_steps, predictor)
     options = NewtonOptions(rtol=rtol, atol=atol, inc_tol=inc_tol, forcing=forcing,
                             max_iterations=max_iterations + (6 if careful else 0))
-    reference = float(np.linalg.norm(problem.residual(problem.apply_dirichlet(np.zeros(n), 1.0), 1.0)[problem.free]))
+    start = problem.to_basis(problem.apply_dirichlet(np.zeros(n), 1.0))
+    reference = float(np.linalg.norm(problem.basis_residual(start, 1.0)[0][problem.free]))
     attempt = _Attempts(problem, linear_solver, options, step_rtol, reference if reference > 0.0 else 1.0)
 
     def result(u, reason, lam, record: StepRecord, warm: str) -> Solution:
