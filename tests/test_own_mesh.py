@@ -59,7 +59,7 @@ def test_rotated_translated_copy_gives_the_same_qois(original, nominal, tmp_path
     res = fm.solve(model_a_means())
     _assert_same_qois(res, nominal)
     # the displacement maps back to the file's frame: the base stays in its plane
-    u = fm.frame.vectors_to_mesh(fm.space.vertex_values(res.displacement))
+    u = fm.mesh_displacement(res.displacement)
     base = np.unique(original.facets["BASE"])
     np.testing.assert_allclose(u[base] @ R[:, 2], 0.0, atol=1e-10)
 

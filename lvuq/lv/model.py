@@ -156,6 +156,10 @@ class LVForwardMap:
     def n_dofs(self) -> int:
         return self.space.n_dofs
 
+    def mesh_displacement(self, u: np.ndarray) -> np.ndarray:
+        """Vertex displacements (n_vertices, 3) of a solution ``u`` in the mesh file's frame and units."""
+        return self.frame.vectors_to_mesh(self.space.vertex_values(u))
+
     # ---------------------------------------------------------------- fibers
     def fibers(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None):
         """The fiber field of a sample: LDRB with its angles, rotated by ``fiber_angle`` (rad, per vertex).
