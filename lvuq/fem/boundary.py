@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from lvuq.errors import MeshError
+from lvuq.errors import InputError, MeshError
 from lvuq.fem.assembly import Space
 from lvuq.fem.elements import LOCAL_FACES
 from lvuq.fem.quadrature import triangle_rule
 
-__all__ = ["FacetSpace", "facet_cells"]
+__all__ = ["FacetSpace", "facet_cells", "plane_normal", "NodalBasis", "normal_constraint_basis", "PLANE_TOLERANCE"]
 
 _REF_VERTICES = np.vstack([np.zeros(3), np.eye(3)])
 
@@ -118,8 +118,6 @@ def plane_normal(fs: FacetSpace, name: str, tolerance: float = PLANE_TOLERANCE) 
     group is planar when every facet normal is within ``tolerance`` of it and
     every vertex within ``tolerance`` times the group's diameter of the plane.
     """
-    from lvuq.errors import InputError
-
     area_vec = fs.normal_da.sum(axis=1)  # (k, 3): area times unit normal
     total = area_vec.sum(axis=0)
     if fs.triangles.shape[0] == 0 or not np.linalg.norm(total) > 0:
@@ -204,3 +202,49 @@ class NodalBasis:
         rowpos, row_node, colpos, col_node = self._pattern_positions(indptr, indices)
         data[colpos] = np.einsum("bm,bmj->bj", data[colpos], self.Q[col_node])
         data[rowpos] = np.einsum("bm,bmi->bi", data[rowpos], self.Q[row_node])
+
+
+def normal_constraint_basis(normals: list[tuple[str, np.ndarray, np.ndarray]], fixed_mask: np.ndarray,
+                            values: np.ndarray) -> tuple[NodalBasis | None, np.ndarray]:
+    """Nodal bases for normal constraints and the fixed dofs of w = T^T u.
+
+    Parameters
+    ----------
+    normals
+        ``(group name, nodes (k,), unit normal (3,))`` per normal constraint.
+    fixed_mask : (n,) bool, dofs fixed by component constraints
+    values : (n,) their prescribed values
+
+    Returns
+    -------
+    basis
+        At every node of a normal constraint an orthonormal Q whose first r
+        columns span the constrained directions there (its normals and its
+        fixed axes, r = their rank), or None without normal constraints.
+    mask : (n,) bool, the fixed components of w (the first r at those nodes)
+    """
+    if not normals:
+        return None, fixed_mask
+    dirs: dict[int, list[np.ndarray]] = {}
+    for name, nodes, N in normals:
+        for node in nodes.tolist():
+            dirs.setdefault(node, []).append(N)
+    nodes = np.array(sorted(dirs), dtype=np.int64)
+    mask3 = fixed_mask.reshape(-1, 3)
+    Q = np.empty((nodes.size, 3, 3))
+    rank = np.empty(nodes.size, dtype=np.int64)
+    eye = np.eye(3)
+    for k, node in enumerate(nodes.tolist()):
+        comps = np.flatnonzero(mask3[node])
+        if np.any(values[3 * node + comps] != 0.0):
+            raise InputError(f"normal Dirichlet: node {node} also has a nonzero prescribed component; "
+                             "normal constraints combine only with zero component values")
+        D = np.vstack(dirs[node] + [eye[c] for c in comps])
+        _, sv, Vt = np.linalg.svd(D)
+        r = int(np.sum(sv > 1e-8 * sv[0]))
+        Q[k] = Vt.T  # first r columns span the constrained directions
+        rank[k] = r
+    mask = fixed_mask.copy()
+    m3 = mask.reshape(-1, 3)
+    m3[nodes] = np.arange(3)[None, :] < rank[:, None]
+    return NodalBasis(nodes, Q), mask

@@ -47,7 +47,7 @@ import scipy.sparse as sp
 
 from lvuq.errors import InputError
 from lvuq.fem.assembly import Space, assemble_vector
-from lvuq.fem.boundary import FacetSpace, NodalBasis, plane_normal
+from lvuq.fem.boundary import FacetSpace, normal_constraint_basis, plane_normal
 from lvuq.fem.mesh import Mesh
 from lvuq.mechanics import kernels_numpy as ref
 from lvuq.mechanics.guccione import Guccione, local_response, strain_energy
@@ -144,36 +144,6 @@ def _facet_data(space: Space, name: str, triangles: np.ndarray) -> tuple[FacetSp
         fs = FacetSpace(space, triangles)
         space.cache[key] = (fs, space.pattern.locate(fs.dofs).reshape(fs.dofs.shape[0], -1))
     return space.cache[key]
-
-
-def _normal_basis(space: Space, normals: list[tuple[str, np.ndarray, np.ndarray]], fixed_mask: np.ndarray,
-                  values: np.ndarray) -> tuple[NodalBasis | None, np.ndarray]:
-    """Nodal bases for the normal constraints ``(name, nodes, N)``; returns the basis and the w-space fixed mask."""
-    if not normals:
-        return None, fixed_mask
-    dirs: dict[int, list[np.ndarray]] = {}
-    for name, nodes, N in normals:
-        for node in nodes.tolist():
-            dirs.setdefault(node, []).append(N)
-    nodes = np.array(sorted(dirs), dtype=np.int64)
-    mask3 = fixed_mask.reshape(-1, 3)
-    Q = np.empty((nodes.size, 3, 3))
-    rank = np.empty(nodes.size, dtype=np.int64)
-    eye = np.eye(3)
-    for k, node in enumerate(nodes.tolist()):
-        comps = np.flatnonzero(mask3[node])
-        if np.any(values[3 * node + comps] != 0.0):
-            raise InputError(f"normal Dirichlet: node {node} also has a nonzero prescribed component; "
-                             "normal constraints combine only with zero component values")
-        D = np.vstack(dirs[node] + [eye[c] for c in comps])
-        _, sv, Vt = np.linalg.svd(D)
-        r = int(np.sum(sv > 1e-8 * sv[0]))
-        Q[k] = Vt.T  # first r columns span the constrained directions
-        rank[k] = r
-    mask = fixed_mask.copy()
-    m3 = mask.reshape(-1, 3)
-    m3[nodes] = np.arange(3)[None, :] < rank[:, None]
-    return NodalBasis(nodes, Q), mask
 
 
 class MechanicsProblem:
@@ -288,7 +258,7 @@ class MechanicsProblem:
                 self._robin_data = d if self._robin_data is None else self._robin_data + d
             else:
                 raise InputError(f"boundary condition {bc!r} not known; use Dirichlet, Pressure or Robin")
-        self.basis, mask = _normal_basis(space, normals, mask, values)
+        self.basis, mask = normal_constraint_basis(normals, mask, values)
         if self.basis is not None:
             values.reshape(-1, 3)[self.basis.nodes] = 0.0
         self.fixed = np.flatnonzero(mask)
