@@ -159,3 +159,10 @@ def test_check_lv_mesh_summary_is_json(tmp_path):
     assert got["base_normal"] == [0.0, 0.0, 1.0] and got["units"] == "cm"
     assert got["base_offset"] == 0.0  # the base is the plane z = 0
     assert got["n_vertices"] == 1200 and got["derived_groups"] == ["MYOCARDIUM"]
+
+
+def test_dead_load_pressure_inflates_less(nominal):
+    """A dead load acts on the reference area; the follower pressure on the larger current one."""
+    dead = LVForwardMap(COARSE, follower=False).solve(model_a_means())
+    assert dead.converged, dead.reason
+    assert dead.reference_qoi["cavity_volume"] < dead.qoi["cavity_volume"] < nominal.qoi["cavity_volume"]

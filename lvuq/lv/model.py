@@ -116,6 +116,9 @@ class LVForwardMap:
     groups
         LV group name -> the mesh's group name or gmsh physical tag, e.g.
         ``{"ENDO": "endocardium", "BASE": 6}`` (:func:`lvuq.fem.groups.map_groups`).
+    follower
+        True (SPEC 1.2): the cavity pressure follows the current surface;
+        False: a dead load on the reference surface.
 
     Raises
     ------
@@ -126,7 +129,7 @@ class LVForwardMap:
 
     def __init__(self, mesh, element: str = "P1", pressure: float = 2.0, base_spring: float = 1.0,
                  load_steps: int = 4, linear_solver: str | None = None, units: str = "cm",
-                 groups: Mapping[str, str | int] | None = None):
+                 groups: Mapping[str, str | int] | None = None, follower: bool = True):
         from lvuq.fem.assembly import Space
         from lvuq.lv.frame import load_lv_mesh
         from lvuq.lv.qoi import LVGeometry, lv_qois
@@ -143,7 +146,7 @@ class LVForwardMap:
         self.geometry = LVGeometry.from_mesh(self.mesh)
         self._axes = _ldrb_axes(self.mesh)
         self.element, self.pressure, self.base_spring = element, float(pressure), float(base_spring)
-        self.load_steps = int(load_steps)
+        self.load_steps, self.follower = int(load_steps), bool(follower)
         self.space = Space(self.mesh, element)
         self.linear_solver = make_linear_solver(linear_solver or ("amg" if element == "P1" else "lu-reuse"))
         self.reference_qoi = lv_qois(self.geometry, self.mesh.points)
@@ -192,7 +195,7 @@ class LVForwardMap:
         material = Guccione(**{k: float(params[k]) for k in MATERIAL_INPUTS})
         fib = self.fibers(params, fiber_angle)
         # canonical frame: z is the base-plane normal, the long axis
-        bcs = [Pressure("ENDO", self.pressure), Robin("BASE", self.base_spring), Dirichlet("BASE", (2,))]
+        bcs = [Pressure("ENDO", self.pressure, follower=self.follower), Robin("BASE", self.base_spring), Dirichlet("BASE", (2,))]
         return MechanicsProblem(self.mesh, material, (fib.f, fib.s, fib.n), self.element, bcs, space=self.space)
 
     # ----------------------------------------------------------------- solve
