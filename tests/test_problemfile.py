@@ -150,7 +150,7 @@ load_steps = 4
         assert v == pytest.approx(s["qoi"][k], rel=1e-6)
 
 
-LV_ROBIN = """
+LV_ANY_FRAME = """
 mesh = "{mesh}"
 units = "{units}"
 [material]
@@ -167,6 +167,9 @@ value = 2.0
 [[robin]]
 boundary = "BASE"
 stiffness = 1.0
+[[dirichlet]]
+boundary = "BASE"
+normal = true
 [groups]
 ENDO = "{endo}"
 [solver]
@@ -177,10 +180,10 @@ probes = [[{probe}]]
 
 
 def test_rotated_mm_copy_of_an_lv_problem_gives_the_same_qois(tmp_path, capsys):
-    """Robin base only (no axis-bound condition): the copy is the same problem, LDRB included.
+    """The LV problem in a problem file (base clamp along its normal): the copy is the same problem.
 
     The copy is rotated, translated, in mm and calls ENDO "inner"; QoIs stay cm / cm^3,
-    the probe is given and reported in mm.
+    the probe is given and reported in mm. Both equal the LV forward map's.
     """
     from scipy.spatial.transform import Rotation
 
@@ -195,7 +198,7 @@ def test_rotated_mm_copy_of_an_lv_problem_gives_the_same_qois(tmp_path, capsys):
     for name, units, endo, probe in (("orig", "cm", "ENDO", apex), ("copy", "mm", "inner", 10.0 * R @ apex + shift)):
         folder = tmp_path / name
         folder.mkdir()
-        text = LV_ROBIN.format(mesh=LV if name == "orig" else tmp_path / "copy.msh", units=units, endo=endo,
+        text = LV_ANY_FRAME.format(mesh=LV if name == "orig" else tmp_path / "copy.msh", units=units, endo=endo,
                                probe=", ".join(map(repr, map(float, probe))))
         code, out, err = _run(folder, text, capsys)
         assert code == 0, err
@@ -206,3 +209,8 @@ def test_rotated_mm_copy_of_an_lv_problem_gives_the_same_qois(tmp_path, capsys):
         assert copy["reference_qoi"][k] == pytest.approx(orig["reference_qoi"][k], rel=1e-12)
         assert copy["qoi"][k] == pytest.approx(orig["qoi"][k], rel=1e-8), k
     np.testing.assert_allclose(copy["probes"][0], 10.0 * R @ np.array(orig["probes"][0]) + shift, atol=1e-6)
+    from lvuq.lv.model import LVForwardMap, model_a_means
+
+    res = LVForwardMap(LV).solve(model_a_means())
+    for k, v in res.qoi.items():
+        assert v == pytest.approx(copy["qoi"][k], rel=1e-6)
