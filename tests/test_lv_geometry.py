@@ -105,6 +105,8 @@ def test_cli_generate_and_info(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["facet_groups"].keys() == {"BASE", "ENDO", "EPI"}
     assert info["vertex_groups"]["ENDOPT"] == 1
+    assert info["derived_groups"] == ["MYOCARDIUM"]  # the file names every other LV group
+    assert info["base_normal"] == [0.0, 0.0, 1.0] and info["units"] == "cm"
     assert abs(info["deviation"]["cavity_volume"]) < 0.03
     assert info == mesh_info(tmp_path / "lv-coarse.msh")
     assert main(["mesh", "info", str(tmp_path / "missing.msh")]) == 2
