@@ -31,8 +31,8 @@ def main() -> None:
     ap.add_argument("--store", default=None)
     args = ap.parse_args()
 
-    from lvuq.sweep.collection import run_collection
-    from lvuq.sweep.runner import run_study
+    from lvuq.workflow.collection import run_collection
+    from lvuq.workflow.run import run_study
 
     paper = ROOT / "workflows" / "paper"
     with tempfile.TemporaryDirectory() as tmp:

@@ -36,7 +36,7 @@ def bench_overhead(folder: Path) -> dict:
     from distributed import LocalCluster
 
     from lvuq.sweep.clusters import BLAS_ENV
-    from lvuq.sweep.runner import run_study
+    from lvuq.workflow.run import run_study
 
     study = folder / "ish.toml"
     study.write_text(ISHIGAMI)
@@ -54,7 +54,7 @@ def bench_overhead(folder: Path) -> dict:
 
 
 def bench_lv(folder: Path, n: int) -> dict:
-    from lvuq.sweep.runner import run_study
+    from lvuq.workflow.run import run_study
 
     mesh = ROOT / "meshes" / "lv-medium.msh"
     text = (f'[study]\nname = "lvbench"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n'
@@ -78,9 +78,9 @@ def bench_warm_start(n: int) -> dict:
     import numpy as np
 
     from lvuq.lv.model import LVForwardMap
-    from lvuq.sweep.design import unit_points
-    from lvuq.sweep.distributions import to_inputs
-    from lvuq.sweep.studyfile import MODEL_A
+    from lvuq.sweep.samples import unit_points
+    from lvuq.uq.distributions import to_inputs
+    from lvuq.lv.model import MODEL_A
 
     fm = LVForwardMap(str(ROOT / "meshes" / "lv-medium.msh"))
     specs = [{"name": k, "distribution": v[0], "mean": v[1], "std": v[2]} for k, v in MODEL_A.items()]

@@ -23,11 +23,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from lvuq.sweep.distributions import to_inputs  # noqa: E402
-from lvuq.sweep.studyfile import MODEL_A  # noqa: E402
+from lvuq.uq.distributions import to_inputs  # noqa: E402
+from lvuq.lv.model import MODEL_A  # noqa: E402
 from lvuq.uq.sparse import fit_sparse
-from lvuq.uq.pce import (basis_matrix, fit_ols, multi_indices, n_terms,  # noqa: E402
+from lvuq.uq.pce import (basis_matrix, multi_indices, n_terms,  # noqa: E402
                          recurrence_coefficients, Surrogate)
+from lvuq.uq.regression import fit_ols  # noqa: E402
 from lvuq.uq.sobol import sobol_indices  # noqa: E402
 from lvuq.uq.statistics import surrogate_statistics  # noqa: E402
 
@@ -76,10 +77,10 @@ def bench_fit(out: dict) -> None:
 
 
 def bench_report(out: dict) -> None:
-    from conftest_uq import make_store
+    from helpers import make_store
 
-    from lvuq.uq.analysis import analyze_study
-    from lvuq.uq.report import write_report
+    from lvuq.workflow.analysis import analyze_study
+    from lvuq.workflow.report import write_report
 
     inputs = model_a_inputs()
 

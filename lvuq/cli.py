@@ -1,7 +1,11 @@
-"""The ``lvuq`` command: one handler per subcommand.
+"""The ``lvuq`` command: argument parsing and one handler per subcommand.
 
 Data (JSON, CSV, Markdown) goes to stdout, progress and logs to stderr.
 Exit codes: 0 success, 2 bad input (one line on stderr), 1 anything else.
+This is the only module that prints, configures logging or sets environment
+variables; the handlers call the library (:mod:`lvuq.workflow` for studies,
+:mod:`lvuq.sweep` for the store, :mod:`lvuq.problemfile`, :mod:`lvuq.lv`,
+:mod:`lvuq.fibers`).
 """
 
 from __future__ import annotations
@@ -9,6 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -20,8 +26,8 @@ __all__ = ["main", "run"]
 log = logging.getLogger("lvuq")
 
 
-def _print_json(obj) -> None:
-    json.dump(obj, sys.stdout, indent=2, allow_nan=True)
+def _print_json(obj, indent: int = 2) -> None:
+    json.dump(obj, sys.stdout, indent=indent, allow_nan=True)
     sys.stdout.write("\n")
 
 
@@ -49,42 +55,165 @@ def _cmd_mesh(args) -> int:
 
 
 # ----------------------------------------------------------------------- run
+def _quiet_distributed(args) -> None:
+    if not getattr(args, "verbose", 0):  # distributed is chatty at INFO: driver and spawned workers
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
+
+
+def _err(line: str) -> None:
+    print(f"[lvuq run] {line}", file=sys.stderr, flush=True)
+
+
+def _run_options(args) -> dict:
+    return dict(store=args.store, workers=args.workers, threads_per_worker=args.threads_per_worker,
+                scheduler=args.scheduler, scheduler_file=args.scheduler_file, cluster=args.cluster,
+                cluster_config=args.cluster_config, retry_failed=args.retry_failed,
+                analysis=not args.no_analysis, report_dir=args.report_dir, dry_run=args.dry_run,
+                dashboard_address=args.dashboard_address, progress=_err)
+
+
 def _cmd_run(args) -> int:
-    from lvuq.sweep.runner import run_study_cli
+    """``lvuq run``: progress on stderr, tables and report path on stdout."""
+    _quiet_distributed(args)
+    if Path(args.study).is_dir():
+        return _run_collection(args)
+    from lvuq.workflow.report import format_tables
+    from lvuq.workflow.run import run_study
 
-    return run_study_cli(args)
+    summary = run_study(args.study, **_run_options(args))
+    if args.dry_run:
+        _err(f"dry run: {len(summary['todo'])} of {summary['n_samples']} samples would run "
+             f"(store {summary['store']})")
+        _print_json(summary["rows"], indent=1)
+        return 0
+    c = summary["counts"]
+    _err(f"study {summary['study']!r}: {c['ok']} ok, {c['failed']} failed, {c['pending'] + c['running']} "
+         f"not done, {summary['wall_time']:.1f} s; store {summary['store']}")
+    if "analysis" in summary:
+        print(format_tables(summary["analysis"]))
+        print(f"report: {summary['report']}")
+    return 1 if summary["lost"] else 0
 
 
+def _run_collection(args) -> int:
+    """``lvuq run FOLDER``: progress on stderr; the studies (dry run) or the report path on stdout."""
+    from lvuq.workflow.collection import run_collection
+    from lvuq.workflow.report import format_tables
+
+    out = run_collection(args.study, **_run_options(args))
+    if args.dry_run:
+        for s in out["studies"]:
+            _err(f"{s['study']}: {s['to_run']} of {s['n_samples']} samples to run {s['to_run_by_role']}")
+        _err(f"dry run: {out['to_run']} of {out['n_samples']} samples in {len(out['studies'])} studies would run")
+        _print_json(out, indent=1)
+        return 0
+    lost = sum(len(s.get("lost", [])) for s in out["studies"])
+    for s in out["studies"]:
+        c = s["counts"]
+        _err(f"{s['study']}: {c['ok']} ok, {c['failed']} failed, {c['pending'] + c['running']} not done")
+    if "report" in out:
+        for s in out["studies"]:
+            if "analysis" in s:
+                print(f"## {s['study']}\n\n{format_tables(s['analysis'])}\n")
+        print(f"report: {out['report']}")
+    return 1 if lost else 0
+
+
+# ------------------------------------------------------------- status/query
 def _cmd_status(args) -> int:
-    from lvuq.sweep.query import status_cli
+    from lvuq.sweep import store as st
+    from lvuq.sweep.query import status_counts
+    from lvuq.sweep.samples import ROLES
 
-    return status_cli(args)
+    studies = [args.study] if args.study else st.list_studies(args.store)
+    out = {s: status_counts(args.store, s) for s in studies}
+    if args.format == "json":
+        _print_json(out)
+        return 0
+    if not studies:
+        print(f"{args.store}: no studies")
+    w = max(len(r) for r in ROLES + ("total",))
+    for s, c in out.items():
+        print(f"study {s} ({c['model']}): {c['n_samples']} samples")
+        print("  " + "role".ljust(w) + "".join(f"{x:>9}" for x in st.STATUS))
+        for r, row in c["by_role"].items():
+            print("  " + r.ljust(w) + "".join(f"{row[x]:>9}" for x in st.STATUS))
+        print("  " + "total".ljust(w) + "".join(f"{c['counts'][x]:>9}" for x in st.STATUS))
+    return 0
 
 
 def _cmd_query(args) -> int:
-    from lvuq.sweep.query import query_cli
+    """``lvuq query``: CSV or JSON records on stdout (full float precision, NaN -> null)."""
+    from lvuq.jsonsafe import to_json
+    from lvuq.sweep.query import records
 
-    return query_cli(args)
+    df = records(args.store, args.study, role=args.role, status=args.status)
+    if args.format == "json":
+        _print_json(to_json(df.to_dict(orient="records")), indent=1)
+    else:
+        df.to_csv(sys.stdout, index=False)
+    return 0
 
 
 # ------------------------------------------------------------ analyze/report
 def _cmd_analyze(args) -> int:
-    from lvuq.uq.analysis import analyze_cli
+    """``lvuq analyze``: JSON (without the density grids) or Markdown on stdout."""
+    from lvuq.workflow.analysis import analyze_study
+    from lvuq.workflow.report import format_moments, format_selection, format_tables
 
-    return analyze_cli(args)
+    analysis = analyze_study(args.store, args.study, sparse=args.sparse)
+    if args.format == "markdown":
+        sys.stdout.write("\n\n".join([format_tables(analysis), format_moments(analysis),
+                                       format_selection(analysis)]) + "\n")
+        return 0
+    _print_json({k: ({kk: vv for kk, vv in v.items() if kk != "density"} if k != "_study" and isinstance(v, dict)
+                     and "density" in v else v) for k, v in analysis.items()})
+    return 0
 
 
 def _cmd_report(args) -> int:
-    from lvuq.uq.report import report_cli
+    """``lvuq report``: writes the report and prints its path."""
+    from lvuq.workflow.report import write_report
 
-    return report_cli(args)
+    print(write_report(args.store, args.study, args.out))
+    return 0
 
 
 # ------------------------------------------------------------------------ kl
-def _cmd_kl(args) -> int:
-    from lvuq.fibers.kl_cli import kl_cli
+def _positive(option: str, value) -> float:
+    if value is None or not math.isfinite(value) or value <= 0:
+        raise InputError(f"lvuq kl: {option} = {value!r}: must be a positive number")
+    return float(value)
 
-    return kl_cli(args)
+
+def _cmd_kl(args) -> int:
+    """``lvuq kl``: the KL basis summary as JSON; ``--vtu`` / ``--png`` pictures of sample fields."""
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.fibers.kl import compute_kl
+    from lvuq.fibers.klplots import plot_fiber_samples, write_samples_vtu
+
+    sigma = _positive("--sigma", args.sigma)
+    length = _positive("--length", args.length)
+    tol = None if args.tol is None else _positive("--tol", args.tol)
+    if tol is not None and tol >= 1:
+        raise InputError(f"lvuq kl: --tol = {tol!r}: must be below 1 (relative residual trace)")
+    png_lengths = [_positive("--png-lengths", v) for v in (args.png_lengths or [length])]
+    if args.samples < 0:
+        raise InputError(f"lvuq kl: --samples = {args.samples!r}: must be >= 0")
+    if not Path(args.mesh).is_file():
+        raise InputError(f"lvuq kl: MESH = {args.mesh!r}: no such file")
+    mesh = read_mesh(args.mesh)
+    basis = compute_kl(mesh, sigma, length, tol=tol)
+    doc = {"mesh": str(args.mesh), **basis.summary()}
+    if args.vtu:
+        write_samples_vtu(mesh, basis, args.vtu, n_samples=args.samples, rng=args.seed)
+        doc["vtu"] = str(args.vtu)
+    if args.png:
+        plot_fiber_samples(mesh, lengths=png_lengths, sigma=sigma, n_samples=max(args.samples, 1),
+                           path=args.png, rng=args.seed, tol=tol, bases={length: basis})
+        doc["png"] = str(args.png)
+    _print_json(doc)
+    return 0
 
 
 # ------------------------------------------------------------------- cluster
@@ -214,8 +343,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("lvuq: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `lvuq query ... | head`: stop quietly
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
 

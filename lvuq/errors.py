@@ -15,7 +15,9 @@ __all__ = [
     "ProblemFileError",
     "StudyFileError",
     "StoreError",
+    "AnalysisError",
     "ConvergenceError",
+    "did_you_mean",
 ]
 
 
@@ -41,6 +43,25 @@ class StudyFileError(InputError):
 
 class StoreError(InputError):
     """A store or study that does not exist or does not match the request."""
+
+
+class AnalysisError(InputError):
+    """Samples that cannot support the analysis asked for (e.g. too few usable samples)."""
+
+
+def did_you_mean(value: object, allowed) -> str:
+    """The one wording of every "unknown name" message: ``"did you mean 'x'? allowed: a, b"``.
+
+    >>> did_you_mean("elemnt", ["element", "mesh"])
+    "did you mean 'element'? allowed: element, mesh"
+    >>> did_you_mean(3, ["a"])
+    'allowed: a'
+    """
+    import difflib
+
+    allowed = [str(a) for a in allowed]
+    hint = difflib.get_close_matches(value, allowed, n=1) if isinstance(value, str) else []
+    return (f"did you mean {hint[0]!r}? " if hint else "") + f"allowed: {', '.join(allowed)}"
 
 
 class ConvergenceError(LvuqError, RuntimeError):

@@ -1,19 +1,30 @@
-"""Validation helpers for TOML input files (problem and study files).
+"""The one checker of lvuq's TOML input files (problem, study and cluster files).
 
-Every check raises the given :class:`lvuq.errors.InputError` subclass with one
-line naming the file, the dotted key, the bad value and what is allowed.
+Every problem raises the given :class:`lvuq.errors.InputError` subclass with
+one line in one style: ``<file>: <dotted key> = <bad value>: <what is
+allowed>``, e.g. ``study.toml: design.rule = 'haltonn': did you mean
+'halton'? allowed: halton, sobol, random``. :class:`Checker` holds the checks;
+the module functions are the same checks for callers without a Checker.
 """
 
 from __future__ import annotations
 
-import difflib
+import math
 import tomllib
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from lvuq.errors import InputError
+from lvuq.errors import InputError, did_you_mean
 
-__all__ = ["load_toml", "check_keys", "get_number", "get_table", "get_list"]
+__all__ = ["Checker", "load_toml", "check_keys", "get_number", "get_table", "get_list", "show"]
+
+MISSING = "<missing>"
+
+
+def show(v: Any) -> str:
+    """A bad value as it appears in a message (repr, cut at 80 characters)."""
+    s = v if v is MISSING else repr(v)
+    return s if len(s) <= 80 else s[:77] + "..."
 
 
 def load_toml(path: Path, error: type[InputError]) -> dict:
@@ -30,71 +41,120 @@ def load_toml(path: Path, error: type[InputError]) -> dict:
         raise error(f"{path}: not a text file: {exc}") from None
 
 
-def check_keys(table: Mapping, allowed: Iterable[str], where: str, path: Path,
-               error: type[InputError]) -> None:
-    """Refuse keys of ``table`` that are not ``allowed`` (with a "did you mean").
+def _dotted(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+class Checker:
+    """Checks of the tables of one file; every failure is ``error`` with one line.
 
     >>> from lvuq.errors import ProblemFileError
+    >>> ck = Checker(Path("p.toml"), ProblemFileError)
     >>> try:
-    ...     check_keys({"elemnt": "P1"}, ["element", "mesh"], "", Path("p.toml"), ProblemFileError)
+    ...     ck.keys({"elemnt": "P1"}, "", ["element", "mesh"])
     ... except ProblemFileError as e:
     ...     print(e)
-    p.toml: unknown key 'elemnt' (did you mean 'element'?); allowed: element, mesh
+    p.toml: elemnt = 'P1': unknown key; did you mean 'element'? allowed: element, mesh
     """
-    allowed = list(allowed)
-    for key in table:
-        if key not in allowed:
-            hint = difflib.get_close_matches(key, allowed, n=1)
-            dym = f" (did you mean {hint[0]!r}?)" if hint else ""
-            name = f"{where}.{key}" if where else key
-            raise error(f"{path}: unknown key {name!r}{dym}; allowed: {', '.join(allowed)}")
+
+    def __init__(self, path: Path, error: type[InputError]):
+        self.path, self.error = Path(path), error
+
+    def fail(self, key: str, value: Any, allowed: str):
+        raise self.error(f"{self.path}: {key} = {show(value)}: {allowed}")
+
+    def keys(self, table: Mapping, where: str, allowed: Iterable[str]) -> None:
+        allowed = list(allowed)
+        for k in table:
+            if k not in allowed:
+                self.fail(_dotted(where, k), table[k], f"unknown key; {did_you_mean(k, allowed)}")
+
+    def table(self, table: Mapping, key: str, where: str = "") -> dict:
+        v = table.get(key, {})
+        if v is None:
+            return {}
+        if not isinstance(v, dict):
+            self.fail(_dotted(where, key), v, "must be a table")
+        return v
+
+    def list(self, table: Mapping, key: str, where: str = "") -> list:
+        v = table.get(key)
+        if v is None:
+            return []
+        if not isinstance(v, list):
+            self.fail(_dotted(where, key), v, "must be a list")
+        return v
+
+    def number(self, table: Mapping, key: str, where: str = "", default: float | None = None, *,
+               positive: bool = False, nonnegative: bool = False, integer: bool = False,
+               minimum: float | None = None) -> float:
+        name = _dotted(where, key)
+        v = table.get(key, default)
+        if v is None:
+            self.fail(name, MISSING, "a number is required")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            self.fail(name, v, "must be a finite number")
+        if integer and not isinstance(v, int):
+            self.fail(name, v, "must be an integer")
+        if positive and not v > 0:
+            self.fail(name, v, "must be > 0")
+        if nonnegative and not v >= 0:
+            self.fail(name, v, "must be >= 0")
+        if minimum is not None and v < minimum:
+            self.fail(name, v, f"must be >= {minimum}")
+        return v
+
+    def integer(self, table: Mapping, key: str, where: str = "", default: int | None = None,
+                minimum: int = 0) -> int:
+        v = table.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            self.fail(_dotted(where, key), MISSING if v is None else v, f"must be an integer >= {minimum}")
+        return int(v)
+
+    def boolean(self, table: Mapping, key: str, where: str = "", default: bool | None = None) -> bool:
+        v = table.get(key, default)
+        if not isinstance(v, bool):
+            self.fail(_dotted(where, key), MISSING if v is None else v, "must be true or false")
+        return v
+
+    def string(self, table: Mapping, key: str, where: str = "", default: str | None = None,
+               what: str = "a string is required") -> str:
+        v = table.get(key, default)
+        if not isinstance(v, str):
+            self.fail(_dotted(where, key), MISSING if v is None else v, what)
+        return v
+
+    def choice(self, table: Mapping, key: str, where: str, choices: Iterable, default: Any = None):
+        choices = list(choices)
+        v = table.get(key, default)
+        if v not in choices:
+            self.fail(_dotted(where, key), MISSING if v is None else v, did_you_mean(v, choices))
+        return v
+
+
+def check_keys(table: Mapping, allowed: Iterable[str], where: str, path: Path,
+               error: type[InputError]) -> None:
+    """Refuse keys of ``table`` that are not ``allowed`` (:meth:`Checker.keys`)."""
+    Checker(path, error).keys(table, where, allowed)
 
 
 def get_table(table: Mapping, key: str, where: str, path: Path, error: type[InputError],
               default: Any = None) -> dict:
-    """A sub-table (dict) or ``default`` when absent."""
-    value = table.get(key, default)
-    if value is None:
+    """A sub-table (dict), or ``default`` (an empty table) when absent."""
+    if table.get(key) is None:
         return {} if default is None else default
-    if not isinstance(value, dict):
-        raise error(f"{path}: key {_dotted(where, key)!r} must be a table, got {value!r}")
-    return value
+    return Checker(path, error).table(table, key, where)
 
 
 def get_list(table: Mapping, key: str, where: str, path: Path, error: type[InputError],
              default: Any = None) -> list:
-    value = table.get(key, default)
-    if value is None:
-        return []
-    if not isinstance(value, list):
-        raise error(f"{path}: key {_dotted(where, key)!r} must be a list, got {value!r}")
-    return value
+    """A list, or an empty list when absent."""
+    return Checker(path, error).list(table, key, where)
 
 
 def get_number(table: Mapping, key: str, where: str, path: Path, error: type[InputError], *,
                default: float | None = None, positive: bool = False, nonnegative: bool = False,
                integer: bool = False, minimum: float | None = None) -> float:
     """A number from ``table[key]`` with range checks; missing and no default is an error."""
-    name = _dotted(where, key)
-    if key not in table:
-        if default is None:
-            raise error(f"{path}: missing key {name!r}")
-        return default
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise error(f"{path}: key {name!r} must be a number, got {value!r}")
-    if integer and not isinstance(value, int):
-        raise error(f"{path}: key {name!r} must be an integer, got {value!r}")
-    if value != value:  # NaN
-        raise error(f"{path}: key {name!r} must be a number, got nan")
-    if positive and not value > 0:
-        raise error(f"{path}: key {name!r} must be > 0, got {value!r}")
-    if nonnegative and not value >= 0:
-        raise error(f"{path}: key {name!r} must be >= 0, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise error(f"{path}: key {name!r} must be >= {minimum}, got {value!r}")
-    return value
-
-
-def _dotted(where: str, key: str) -> str:
-    return f"{where}.{key}" if where else key
+    return Checker(path, error).number(table, key, where, default, positive=positive,
+                                       nonnegative=nonnegative, integer=integer, minimum=minimum)

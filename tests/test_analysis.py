@@ -8,11 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from conftest_uq import make_store
+from helpers import make_store
 from lvuq.cli import main
-from lvuq.errors import StoreError
+from lvuq.errors import AnalysisError, StoreError
 from lvuq.sweep.analytic import ishigami, ishigami_exact, ishigami_inputs
-from lvuq.uq.analysis import analyze_data, analyze_study, load_study_data, load_surrogate, write_surrogates
+from lvuq.uq.analysis import analyze_data
+from lvuq.workflow.analysis import analyze_study, load_study_data, load_surrogate, write_surrogates
 
 KEYS = {"order", "n_samples", "validation_error", "loo_error", "mean", "std", "cov", "pi95",
         "skewness", "kurtosis", "qmc_std", "qmc_rel_diff", "sobol_main", "sobol_total", "candidates"}
@@ -34,7 +35,7 @@ def ish_analysis(ish_store):
 
 def test_json_format_and_accuracy(ish_analysis):
     a = ish_analysis
-    assert set(a) == {"y", "_study"}
+    assert set(a) == {"y", "_study", "_inputs"}
     e = a["y"]
     assert KEYS <= set(e)
     json.dumps(a, allow_nan=False)  # strict JSON: NaN became null
@@ -76,7 +77,7 @@ def test_every_candidate_is_recorded_and_short_ones_skipped(ish_analysis):
 
 
 def test_surrogate_round_trip_through_the_store(ish_store, ish_analysis):
-    data, _ = load_study_data(ish_store, "ish")
+    data, _, _ = load_study_data(ish_store, "ish")
     _, surrogates = analyze_data(data)
     s = surrogates["y"]
     write_surrogates(ish_store, "ish", surrogates)
@@ -126,10 +127,10 @@ def test_lognormal_study_and_loo_selection_without_validation(tmp_path):
     assert a["prod"]["qmc_std"] is None and a["_study"]["counts"]["validation"]["ok"] == 0
 
 
-def test_too_few_samples_is_a_clear_store_error(tmp_path, capsys):
+def test_too_few_samples_is_a_clear_analysis_error(tmp_path, capsys):
     path = make_store(tmp_path / "s.zarr", "few", ishigami_inputs(), ishigami, orders=(3,),
                       oversampling=(1,), validation=0, qmc=0, failed=[0])
-    with pytest.raises(StoreError, match="too few for every candidate"):
+    with pytest.raises(AnalysisError, match="too few for every candidate"):
         analyze_study(path, "few")
     assert main(["analyze", "--store", str(path), "--study", "few"]) == 2
 
@@ -159,8 +160,8 @@ def test_end_to_end_ishigami_study_through_the_runner(tmp_path, capsys):
         assert e["sobol_total"][name] == pytest.approx(exact["total"][name], abs=0.05)
     # the stored surrogate reproduces the reported validation error on the stored samples
     s = load_surrogate(store, "ish", "y")
-    data, _ = load_study_data(store, "ish")
-    val = (data.role == 1) & data.usable
+    data, _, _ = load_study_data(store, "ish")
+    val = data.validation & data.usable
     y = data.y[val, 0]
     err = np.mean((y - s.evaluate(data.x[val])) ** 2) / np.var(y, ddof=1)
     assert err == pytest.approx(e["validation_error"], rel=1e-10)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
+import numpy as np
 
 from lvuq.cli import main
-from lvuq.sweep.studyfile import n_terms
+from lvuq.uq.pce import n_terms
 
 ROOT = Path(__file__).resolve().parents[1]
 COARSE = ROOT / "meshes" / "lv-coarse.msh"
@@ -79,11 +79,16 @@ def test_small_collection_runs_resumes_and_reports(tmp_path, capsys):
     # the larger field std spreads the cavity volume more
     analyses = json.loads((report.parent / "analyses.json").read_text())
     assert analyses["b-s0.5"]["cavity_volume"]["std"] > analyses["b-s0.1"]["cavity_volume"]["std"]
-    # resume: nothing left to run
+    # resume: nothing left to run, nothing recomputed
+    from lvuq.sweep.store import read_arrays
+
+    before = {s: read_arrays(store, s, ["finished_at"])["finished_at"] for s in ("b-s0.1", "b-s0.5", "ish")}
     code = main(["run", str(folder), "--store", str(store), "--no-analysis"])
     _, err = capsys.readouterr()
     assert code == 0
-    assert "samples to run" not in err and err.count("nothing to run") == 0
+    assert "samples to run" not in err and err.count("nothing to run") == 3, err
+    for s, t in before.items():
+        np.testing.assert_array_equal(read_arrays(store, s, ["finished_at"])["finished_at"], t)
 
 
 def test_duplicate_study_names_in_a_collection_are_refused(tmp_path, capsys):

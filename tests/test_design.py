@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest_sweep import write_study
+from helpers import write_study
 from scipy import stats
 from scipy.stats import qmc
 
-from lvuq.sweep.design import ROLES, design_rows, role_points, unit_points
-from lvuq.sweep.studyfile import load_study
+from lvuq.sweep.samples import ROLES, unit_points
+from lvuq.workflow.design import design_rows, role_points
+from lvuq.workflow.studyfile import load_study
 
 NORMALS = """
 [inputs.x1]

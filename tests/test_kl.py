@@ -240,7 +240,7 @@ def test_cli_bad_input(tmp_path, lv, capsys, argv, word):
 def test_cli_vtu_and_png(tmp_path, lv, capsys):
     import meshio
 
-    from lvuq.fibers.kl_cli import MODEL_A_FIBER_ANGLES
+    from lvuq.fibers.ldrb import DEFAULT_ANGLES as MODEL_A_FIBER_ANGLES
     from lvuq.fibers.ldrb import ldrb
     from lvuq.fibers.perturbation import rotate_frame
 

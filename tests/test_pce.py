@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from lvuq.sweep.distributions import make_distribution, make_joint, to_inputs
+from lvuq.uq.distributions import make_distribution, make_joint, to_inputs
 from lvuq.uq.sparse import fit_sparse
-from lvuq.uq.pce import (Surrogate, basis_matrix, fit_ols, fit_surrogate, loo_error,
-                         multi_indices, n_terms, recurrence_coefficients, relative_error)
+from lvuq.uq.pce import Surrogate, basis_matrix, fit_surrogate, multi_indices, n_terms, recurrence_coefficients
+from lvuq.uq.regression import fit_ols, loo_error, relative_error
 
 MIXED = [
     {"name": "bff", "distribution": "normal", "mean": 6.6, "std": 0.99},

@@ -8,18 +8,18 @@ import json
 
 import numpy as np
 import pytest
-from conftest_sweep import cluster_address, ishigami_y, write_study  # noqa: F401
+from helpers import ishigami_y, write_study
 
 from lvuq.cli import main
 from lvuq.sweep.query import load_results, open_dataset
-from lvuq.sweep.runner import run_study
+from lvuq.workflow.run import run_study
 
 COLUMNS = ["sample", "role", "role_index", "status", "x1", "x2", "x3", "y", "error", "wall_time",
            "newton_iterations", "attempts"]
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory, cluster_address):  # noqa: F811
+def finished(tmp_path_factory, cluster_address):
     tmp = tmp_path_factory.mktemp("query")
     p = write_study(tmp, name="q", design="orders = [1, 2]\noversampling = [1, 2]\nvalidation = 5\nqmc = 7",
                     model_opts="fail_if = { x3 = 2.0 }")

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from conftest_uq import make_store
+from helpers import make_store
 from lvuq.cli import main
 from lvuq.sweep.analytic import ishigami, ishigami_inputs
-from lvuq.uq.report import format_selection, format_tables, write_report
+from lvuq.workflow.report import format_selection, format_tables, write_report
 
 
 def _two_qois(x):
@@ -39,7 +39,7 @@ def test_write_report_has_both_tables_and_figures(store, tmp_path):
         assert p.stat().st_size > 5000 and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"]({p.name})" in text
     doc = json.loads((tmp_path / "rep" / "analysis.json").read_text())
-    assert set(doc) == {"y", "wall volume", "_study"}
+    assert set(doc) == {"y", "wall volume", "_study", "_inputs"}
 
 
 def test_format_tables_shows_pce_and_qmc_std():

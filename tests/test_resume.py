@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
-from conftest_sweep import (ENV1, call_counts, cli_env, cluster_address, ishigami_y, run_cli,  # noqa: F401
+from helpers import (ENV1, call_counts, cli_env, ishigami_y, run_cli,
                             store_rows, write_study)
 
 from lvuq.sweep import store as st
-from lvuq.sweep.runner import run_study
+from lvuq.workflow.run import run_study
 
 DESIGN = "orders = [1, 2]\noversampling = [1, 2]\nvalidation = 8\nqmc = 12"  # 20 + 8 + 12 = 40 samples
 N = 40
@@ -56,7 +56,7 @@ def _compare(store: Path, ref: Path, study: str) -> None:
     np.testing.assert_allclose(a["y"][:, 0], ishigami_y(a["x"]), rtol=1e-14, atol=1e-14)
 
 
-def test_resume_after_driver_sigkill(tmp_path, cluster_address):  # noqa: F811
+def test_resume_after_driver_sigkill(tmp_path, cluster_address):
     logs = tmp_path / "calls"
     p = write_study(tmp_path, name="kill", design=DESIGN, model_opts=f'delay = 0.06\ncall_log = "{logs}"')
     ref = tmp_path / "ref.zarr"

@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-from conftest_sweep import call_counts, cluster_address, ishigami_y, store_rows, write_study  # noqa: F401
+from helpers import call_counts, ishigami_y, store_rows, write_study
 
 from lvuq.cli import main
 from lvuq.sweep import store as st
-from lvuq.sweep.design import design_rows
-from lvuq.sweep.runner import run_study
-from lvuq.sweep.studyfile import load_study
+from lvuq.workflow.design import design_rows
+from lvuq.workflow.run import run_study
+from lvuq.workflow.studyfile import load_study
 
 DESIGN = "orders = [1, 2]\noversampling = [1, 2]\nvalidation = 4\nqmc = 6"  # 20 + 4 + 6 = 30 samples
 
 
-def test_run_records_every_sample(tmp_path, cluster_address):  # noqa: F811
+def test_run_records_every_sample(tmp_path, cluster_address):
     p = write_study(tmp_path, design=DESIGN)
     store = tmp_path / "st.zarr"
     out = run_study(p, store=store, scheduler=cluster_address, analysis=False)
@@ -28,7 +27,7 @@ def test_run_records_every_sample(tmp_path, cluster_address):  # noqa: F811
     assert np.all(a["attempts"] == 1)
 
 
-def test_failures_are_retried_once_then_recorded(tmp_path, cluster_address):  # noqa: F811
+def test_failures_are_retried_once_then_recorded(tmp_path, cluster_address):
     logs = tmp_path / "calls"
     p = write_study(tmp_path, name="fails", design=DESIGN,
                     model_opts=f'fail_if = {{ x1 = 1.5 }}\nfail_if_not_careful = {{ x2 = 2.0 }}\ncall_log = "{logs}"')
@@ -61,7 +60,7 @@ def test_failures_are_retried_once_then_recorded(tmp_path, cluster_address):  # 
     assert np.array_equal(b["finished_at"][~fails], stamp[~fails])
 
 
-def test_running_samples_are_resubmitted_and_done_ones_never(tmp_path, cluster_address):  # noqa: F811
+def test_running_samples_are_resubmitted_and_done_ones_never(tmp_path, cluster_address):
     logs = tmp_path / "calls"
     p = write_study(tmp_path, name="guard", design=DESIGN, model_opts=f'call_log = "{logs}"')
     store = tmp_path / "st.zarr"
@@ -117,7 +116,7 @@ def test_dry_run_writes_nothing(tmp_path, capsys):
     assert not store.exists()
 
 
-def test_cli_run_and_refusal(tmp_path, cluster_address, capsys):  # noqa: F811
+def test_cli_run_and_refusal(tmp_path, cluster_address, capsys):
     p = write_study(tmp_path, name="cli", design=DESIGN)
     store = tmp_path / "st.zarr"
     assert main(["run", str(p), "--store", str(store), "--scheduler", cluster_address, "--no-analysis"]) == 0
@@ -137,7 +136,7 @@ def test_cli_run_and_refusal(tmp_path, cluster_address, capsys):  # noqa: F811
     assert after["role_index"][30:].tolist() == [6, 7, 8, 9]
 
 
-def test_analysis_runs_after_the_samples(tmp_path, cluster_address, capsys):  # noqa: F811
+def test_analysis_runs_after_the_samples(tmp_path, cluster_address, capsys):
     p = write_study(tmp_path, name="ana", design="orders = [1, 2]\noversampling = [2]\nvalidation = 5\nqmc = 20")
     store = tmp_path / "st.zarr"
     lines = []
@@ -154,7 +153,7 @@ def test_analysis_runs_after_the_samples(tmp_path, cluster_address, capsys):  # 
     assert "surrogates" in st.open_study(store, "ana")
 
 
-def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address):  # noqa: F811
+def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address):
     """Model B plumbing with the real KL module: eta inputs, basis stored once, fiber angle on workers."""
     from pathlib import Path
 
@@ -172,12 +171,14 @@ def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address
     names = [f"eta_{k}" for k in range(1, basis.n_kl + 1)]
     assert dry["n_samples"] == basis.n_kl + 1 + 1 + 2 and set(names) <= set(dry["rows"][0])
     assert not store.exists()
-    from lvuq.sweep.runner import _with_kl
+    from lvuq.workflow.run import _with_kl, prepare
 
     study, new_basis = _with_kl(load_study(p), store)
     assert study.input_names == names and study.random_field["n_kl"] == basis.n_kl
-    st.prepare_study(store, study, kl=new_basis)
-    ev, modes, attrs = st.read_kl(str(store), "mb")
+    prepare(store, study, kl=new_basis)
+    from lvuq.sweep.attachments import read_kl
+
+    ev, modes, attrs = read_kl(str(store), "mb")
     np.testing.assert_array_equal(ev, basis.eigenvalues)
     np.testing.assert_array_equal(modes, basis.modes)
     assert attrs["n_kl"] == basis.n_kl and attrs["sigma"] == 0.1
@@ -214,7 +215,7 @@ std = 0.99
 """
 
 
-def test_lv_study_matches_direct_solves(tmp_path, cluster_address):  # noqa: F811
+def test_lv_study_matches_direct_solves(tmp_path, cluster_address):
     """The LV path: forward map per worker, QoIs equal to direct solves at the stored inputs."""
     from pathlib import Path
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from lvuq.sweep.analytic import ishigami, ishigami_exact, ishigami_inputs, sobol_g, sobol_g_exact, sobol_g_inputs
-from lvuq.sweep.design import unit_points
-from lvuq.sweep.distributions import make_joint, to_inputs
+from lvuq.sweep.samples import unit_points
+from lvuq.uq.distributions import make_joint, to_inputs
 from lvuq.uq.pce import fit_surrogate, multi_indices, n_terms
 from lvuq.uq.sobol import sobol_indices, sobol_mapping
 

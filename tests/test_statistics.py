@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lvuq.sweep.distributions import to_inputs
+from lvuq.uq.distributions import to_inputs
 from lvuq.uq.pce import fit_surrogate
 from lvuq.uq.qmc import qmc_check
 from lvuq.uq.statistics import exact_moments, sample_surrogate, surrogate_statistics

@@ -8,12 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-from conftest_sweep import write_study
+from helpers import write_study
 
 from lvuq.errors import StoreError
 from lvuq.sweep import store as st
-from lvuq.sweep.design import design_rows
-from lvuq.sweep.studyfile import load_study
+from lvuq.sweep.attachments import has_kl, read_kl, write_kl
+from lvuq.workflow.run import prepare
+from lvuq.workflow.design import design_rows
+from lvuq.workflow.studyfile import load_study
 
 DESIGN = "orders = [1]\noversampling = [2]\nvalidation = 2\nqmc = 3"
 
@@ -26,7 +28,7 @@ def _study(tmp_path, sub="s", **kw):
 def test_created_layout(tmp_path):
     s = _study(tmp_path)
     store = tmp_path / "st.zarr"
-    attrs = st.prepare_study(store, s)
+    attrs = prepare(store, s)
     assert attrs["spec_hash"] == s.spec_hash() and attrs["n_samples"] == 8 + 2 + 3
     assert attrs["design"]["counts"] == {"collocation": 8, "validation": 2, "qmc": 3}
     assert attrs["inputs"] == list(map(dict, s.inputs)) and attrs["qois"] == ["y"]
@@ -53,7 +55,7 @@ def test_created_layout(tmp_path):
 def test_worker_writes_only_its_own_chunks(tmp_path):
     s = _study(tmp_path)
     store = tmp_path / "st.zarr"
-    st.prepare_study(store, s)
+    prepare(store, s)
     before = {p.relative_to(store) for p in store.rglob("*") if p.is_file()}
     st.mark_running(store, "ish", 5, 13)
     assert st.read_status(store, "ish")[5] == st.RUNNING
@@ -74,19 +76,19 @@ def test_worker_writes_only_its_own_chunks(tmp_path):
 def test_changed_study_is_refused_and_extension_accepted(tmp_path):
     store = tmp_path / "st.zarr"
     s = _study(tmp_path, "a")
-    st.prepare_study(store, s)
+    prepare(store, s)
     st.write_sample_result(store, "ish", 0, 13, y=[3.0], ok=True)
     old = st.read_arrays(store, "ish")
     changed = _study(tmp_path, "b", model_opts="a = 5.0")
     with pytest.raises(StoreError) as exc:
-        st.prepare_study(store, changed)
+        prepare(store, changed)
     msg = str(exc.value)
     assert "\n" not in msg and "model.a" in msg and "extending" in msg
     shrunk = _study(tmp_path, "c", design="orders = [1]\noversampling = [2]\nvalidation = 1\nqmc = 3")
     with pytest.raises(StoreError, match="design.validation asks for 1"):
-        st.prepare_study(store, shrunk)
+        prepare(store, shrunk)
     grown = _study(tmp_path, "d", design="orders = [1, 2]\noversampling = [2]\nvalidation = 4\nqmc = 3")
-    attrs = st.prepare_study(store, grown)
+    attrs = prepare(store, grown)
     assert attrs["n_samples"] == 20 + 4 + 3 and attrs["design"]["orders"] == [1, 2]
     new = st.read_arrays(store, "ish")
     for k in ("x", "role", "role_index", "status"):
@@ -96,14 +98,14 @@ def test_changed_study_is_refused_and_extension_accepted(tmp_path):
     assert new["role_index"][13:].tolist() == list(range(8, 20)) + [2, 3]
     assert np.all(new["status"][13:] == st.PENDING)
     # running the same (grown) study again changes nothing
-    assert st.prepare_study(store, grown)["n_samples"] == 27
+    assert prepare(store, grown)["n_samples"] == 27
 
 
 def test_interrupted_creation_is_redone(tmp_path):
     store = tmp_path / "st.zarr"
     root = zarr.open_group(store=zarr.storage.LocalStore(store), mode="a")
     root.create_group("ish").create_array("x", shape=(2,), dtype="float64")  # no spec_hash: incomplete
-    attrs = st.prepare_study(store, _study(tmp_path))
+    attrs = prepare(store, _study(tmp_path))
     assert attrs["n_samples"] == 13
 
 
@@ -111,21 +113,21 @@ def test_missing_store_and_study(tmp_path):
     with pytest.raises(StoreError, match="not a lvuq store"):
         st.read_status(tmp_path / "none.zarr", "x")
     store = tmp_path / "st.zarr"
-    st.prepare_study(store, _study(tmp_path))
+    prepare(store, _study(tmp_path))
     with pytest.raises(StoreError, match="studies in this store: ish"):
         st.read_status(store, "other")
     (tmp_path / "plain").mkdir()
     with pytest.raises(StoreError, match="not a Zarr store"):
-        st.prepare_study(tmp_path / "plain", _study(tmp_path))
+        prepare(tmp_path / "plain", _study(tmp_path))
 
 
 def test_kl_roundtrip(tmp_path):
     store = tmp_path / "st.zarr"
-    st.prepare_study(store, _study(tmp_path))
+    prepare(store, _study(tmp_path))
     ev = np.array([3.0, 2.0, 0.5, 0.1])  # all computed eigenvalues; 3 modes kept
     modes = np.arange(30.0).reshape(10, 3)
-    st.write_kl(store, "ish", ev, modes, {"sigma": 0.1, "length": 3.0})
-    assert st.has_kl(store, "ish")
-    e, m, attrs = st.read_kl(str(store), "ish")
+    write_kl(store, "ish", ev, modes, {"sigma": 0.1, "length": 3.0})
+    assert has_kl(store, "ish")
+    e, m, attrs = read_kl(str(store), "ish")
     assert np.array_equal(e, ev) and np.array_equal(m, modes) and attrs["n_kl"] == 3
     assert Path(store, "ish", "kl", "modes", "zarr.json").is_file()

@@ -6,11 +6,13 @@ import math
 from pathlib import Path
 
 import pytest
-from conftest_sweep import write_study
+from helpers import write_study
 
 from lvuq.cli import main
 from lvuq.errors import StudyFileError
-from lvuq.sweep.studyfile import LV_QOIS, MODEL_A, load_study, n_terms
+from lvuq.lv.model import LV_QOIS, MODEL_A
+from lvuq.uq.pce import n_terms
+from lvuq.workflow.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 MESH = ROOT / "meshes" / "lv-coarse.msh"
@@ -25,12 +27,12 @@ def test_workflows_parse():
         assert s.random_field is not None and s.fixed == {k: v[1] for k, v in MODEL_A.items()}
     a = load_study(ROOT / "workflows" / "paper" / "model-a.toml")
     assert a.n_collocation == 4 * n_terms(3, 9) and a.design.validation == 50 and a.design.qmc == 200
-    if MESH.is_file():
-        demo = load_study(ROOT / "workflows" / "demo.toml")
-        assert demo.input_names == list(MODEL_A) and demo.fixed == {}
-        assert demo.n_collocation == 2 * n_terms(2, 9) == 110
-        assert demo.n_samples == 110 + 20 + 50
-        assert Path(demo.options["mesh"]) == MESH
+    assert MESH.is_file(), f"the bundled mesh {MESH} is missing (regenerate: lvuq mesh generate --out meshes)"
+    demo = load_study(ROOT / "workflows" / "demo.toml")
+    assert demo.input_names == list(MODEL_A) and demo.fixed == {}
+    assert demo.n_collocation == 2 * n_terms(2, 9) == 110
+    assert demo.n_samples == 110 + 20 + 50
+    assert Path(demo.options["mesh"]) == MESH
 
 
 def test_lv_defaults_are_model_a_means(tmp_path):

@@ -16,7 +16,7 @@ import numpy as np
 
 from lvuq.errors import InputError
 
-__all__ = ["Element", "element", "LOCAL_EDGES", "LOCAL_FACES", "p2_dofmap"]
+__all__ = ["ELEMENTS", "Element", "element", "LOCAL_EDGES", "LOCAL_FACES", "p2_dofmap"]
 
 LOCAL_EDGES = np.array([[0, 1], [1, 2], [0, 2], [0, 3], [1, 3], [2, 3]])
 #: Local face i is opposite vertex i.
@@ -77,6 +77,8 @@ class Element:
 
 
 _ELEMENTS = {"P1": Element("P1", 4, 1), "P2": Element("P2", 10, 2)}
+#: Names of the displacement elements (the one list every input file checks against).
+ELEMENTS: tuple[str, ...] = tuple(_ELEMENTS)
 
 
 def element(name: str) -> Element:

@@ -71,7 +71,7 @@ from lvuq.fem.mesh import Mesh, facet_plane, orient_facets
 from lvuq.fem.scalar import p1_gradients, p1_stiffness
 from lvuq.fibers.fields import FiberField
 
-__all__ = ["ldrb", "with_angles", "laplace_dirichlet", "vertex_gradients", "DEGENERATE_SIN"]
+__all__ = ["DEFAULT_ANGLES", "ldrb", "with_angles", "laplace_dirichlet", "vertex_gradients", "DEGENERATE_SIN"]
 
 log = logging.getLogger(__name__)
 
@@ -150,8 +150,14 @@ def _frames(gpsi: np.ndarray, gphi: np.ndarray, axis: np.ndarray):
     return e0, e1, e2
 
 
-def ldrb(mesh: Mesh, alpha_endo: float = 50.0, alpha_epi: float = -40.0,
-         beta_endo: float = -65.0, beta_epi: float = 25.0) -> FiberField:
+#: Helix and sheet angles (degrees, Bayer et al.'s signs): the Model A means of SPEC 2.1, the one
+#: home of these numbers (the LV model's inputs, problem files and pictures take them from here).
+DEFAULT_ANGLES = {"alpha_endo": 50.0, "alpha_epi": -40.0, "beta_endo": -65.0, "beta_epi": 25.0}
+
+
+def ldrb(mesh: Mesh, alpha_endo: float = DEFAULT_ANGLES["alpha_endo"],
+         alpha_epi: float = DEFAULT_ANGLES["alpha_epi"], beta_endo: float = DEFAULT_ANGLES["beta_endo"],
+         beta_epi: float = DEFAULT_ANGLES["beta_epi"]) -> FiberField:
     """LDRB fiber field of an LV mesh (facets BASE, ENDO, EPI; vertices ENDOPT, EPIPT).
 
     Parameters
@@ -188,8 +194,9 @@ def ldrb(mesh: Mesh, alpha_endo: float = 50.0, alpha_epi: float = -40.0,
     return with_angles(axes, alpha_endo, alpha_epi, beta_endo, beta_epi)
 
 
-def with_angles(field: FiberField, alpha_endo: float = 50.0, alpha_epi: float = -40.0,
-                beta_endo: float = -65.0, beta_epi: float = 25.0) -> FiberField:
+def with_angles(field: FiberField, alpha_endo: float = DEFAULT_ANGLES["alpha_endo"],
+                alpha_epi: float = DEFAULT_ANGLES["alpha_epi"], beta_endo: float = DEFAULT_ANGLES["beta_endo"],
+                beta_epi: float = DEFAULT_ANGLES["beta_epi"]) -> FiberField:
     """The LDRB field for other angles on the axes of an LDRB ``field`` (no Laplace solves).
 
     ``ldrb(mesh, *angles)`` equals ``with_angles(ldrb(mesh), *angles)``; use it

@@ -32,8 +32,10 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from lvuq.sweep import store as _store
+from lvuq.sweep.attachments import read_kl
 
-__all__ = ["Evaluation", "task_spec", "evaluate", "run_sample", "clear_caches"]
+__all__ = ["Evaluation", "LV_MAP_OPTIONS", "clear_caches", "evaluate", "lv_map_kwargs", "preflight",
+           "run_sample", "task_spec"]
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +63,7 @@ class Evaluation:
 
 def task_spec(study, store_path: str | Path, n_samples: int) -> dict:
     """The small, picklable description of a study that each task carries."""
-    from lvuq.sweep.studyfile import MODEL_A
+    from lvuq.lv.model import MODEL_A
 
     if study.model == "lv":
         model_inputs = list(MODEL_A)
@@ -106,29 +108,62 @@ def _analytic(task: Mapping, values: Mapping[str, float], careful: bool) -> Eval
     return Evaluation([y], True, "", 0, time.perf_counter() - t0)
 
 
+#: ``[model]`` options of the LV model passed on to :class:`lvuq.lv.model.LVForwardMap` when given.
+LV_MAP_OPTIONS = ("units", "groups", "follower")
+
+
+def lv_map_kwargs(opts: Mapping) -> dict:
+    """Keyword arguments of :class:`lvuq.lv.model.LVForwardMap` for a study's ``[model]`` options."""
+    kw = {"element": opts["element"], "pressure": float(opts["pressure"]),
+          "base_spring": float(opts["base_spring"])}
+    kw.update({k: opts[k] for k in LV_MAP_OPTIONS if k in opts})
+    return kw
+
+
 def _forward_map(opts: Mapping):
     from lvuq.lv.model import LVForwardMap
 
     # one forward map (and warm-start state) per worker thread: solves need not be thread-safe
-    key = (opts["mesh"], opts["element"], float(opts["pressure"]), float(opts["base_spring"]),
-           threading.get_ident())
+    kw = lv_map_kwargs(opts)
+    key = (opts["mesh"], repr(sorted(kw.items())), threading.get_ident())
     fm = _FORWARD_MAPS.get(key)
     if fm is None:
         from lvuq.sweep.workerenv import tune_malloc
 
         tune_malloc()  # undo the nanny's aggressive trimming for the solver's big buffers
         log.info("building the LV forward map for %s (%s)", opts["mesh"], opts["element"])
-        fm = LVForwardMap(opts["mesh"], element=opts["element"], pressure=opts["pressure"],
-                          base_spring=opts["base_spring"])
+        fm = LVForwardMap(opts["mesh"], **kw)
         _FORWARD_MAPS[key] = fm
     return key, fm
+
+
+def preflight(task: Mapping) -> None:
+    """Build the study's model once (in the driver) so that an unrunnable study fails at once.
+
+    Raises :class:`~lvuq.errors.InputError` (one line naming the mesh file and
+    what is wrong) when the LV forward map cannot be built: mesh missing or not
+    a mesh, LV groups absent and not derivable, fibers not computable.
+    """
+    if task["model"] != "lv":
+        return
+    from lvuq.errors import InputError
+    from lvuq.lv.model import LVForwardMap
+
+    opts = task["options"]
+    try:
+        LVForwardMap(opts["mesh"], **lv_map_kwargs(opts))
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever stops the model is bad input for the user
+        reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+        raise InputError(f"{opts['mesh']}: cannot build the LV model: {reason}") from exc
 
 
 def fiber_angle(task: Mapping, values: Mapping[str, float]) -> np.ndarray | None:
     """The KL random fiber-angle field (n_vertices,) rad at the sample's eta, or None."""
     if not task["random_field"]:
         return None
-    eig, modes, _ = _store.read_kl(task["store"], task["study"], task.get("spec_hash", ""))
+    eig, modes, _ = read_kl(task["store"], task["study"], task.get("spec_hash", ""))
     n_kl = modes.shape[1]
     eta = np.array([values[f"eta_{k}"] for k in range(1, n_kl + 1)])
     return modes @ (np.sqrt(np.maximum(eig[:n_kl], 0.0)) * eta)

@@ -1,33 +1,44 @@
-"""lvuq.uq: post-processing of studies (PCE surrogates, model selection,
-statistics, Sobol indices, QMC check, report).
+"""lvuq.uq: the maths of uncertainty quantification on arrays and distributions.
 
-Importing the package loads only numpy: chaospy, numpoly, scipy, zarr and
-matplotlib are imported inside the functions that use them.
+Input distributions, PCE surrogates (least squares and sparse), model
+selection, statistics, Sobol indices and the QMC check. It imports no other
+lvuq layer (only :mod:`lvuq.errors` and :mod:`lvuq.jsonsafe`); importing the
+package loads numpy only: chaospy, numpoly and scipy are imported by the
+functions that use them.
 """
 
-from lvuq.uq.analysis import analyze_study, load_surrogate
-from lvuq.uq.pce import Surrogate, fit_ols, fit_surrogate, multi_indices, n_terms
-from lvuq.uq.sparse import fit_sparse
-from lvuq.uq.qmc import qmc_check
-from lvuq.uq.report import format_tables, write_report
+from lvuq.uq.analysis import INERT_THRESHOLD, analyze_data, inert_inputs
+from lvuq.uq.distributions import DISTRIBUTIONS, make_distribution, make_joint, to_inputs
+from lvuq.uq.pce import Surrogate, collocation_count, fit_surrogate, multi_indices, n_terms
+from lvuq.uq.qmc import qmc_check, std_ci95
+from lvuq.uq.regression import fit_ols, loo_error, relative_error
 from lvuq.uq.selection import StudyData, select_surrogates
-from lvuq.uq.sobol import sobol_indices
+from lvuq.uq.sobol import sobol_indices, sobol_mapping
+from lvuq.uq.sparse import fit_sparse
 from lvuq.uq.statistics import surrogate_statistics
 
 __all__ = [
-    "Surrogate",
+    "DISTRIBUTIONS",
+    "INERT_THRESHOLD",
     "StudyData",
-    "analyze_study",
+    "Surrogate",
+    "analyze_data",
+    "collocation_count",
     "fit_ols",
     "fit_sparse",
     "fit_surrogate",
-    "format_tables",
-    "load_surrogate",
+    "inert_inputs",
+    "loo_error",
+    "make_distribution",
+    "make_joint",
     "multi_indices",
     "n_terms",
     "qmc_check",
+    "relative_error",
     "select_surrogates",
     "sobol_indices",
+    "sobol_mapping",
+    "std_ci95",
     "surrogate_statistics",
-    "write_report",
+    "to_inputs",
 ]

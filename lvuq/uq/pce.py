@@ -40,17 +40,18 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from lvuq.uq.regression import fit_ols, relative_error
+from lvuq.uq.sparse import fit_sparse
+
 __all__ = [
     "Surrogate",
     "basis_matrix",
-    "fit_ols",
+    "collocation_count",
     "fit_surrogate",
     "gauss_rule",
-    "loo_error",
     "multi_indices",
     "n_terms",
     "recurrence_coefficients",
-    "relative_error",
     "univariate_basis",
 ]
 
@@ -65,6 +66,18 @@ def n_terms(order: int, d: int) -> int:
     969
     """
     return math.comb(int(order) + int(d), int(d))
+
+
+def collocation_count(order: int, d: int, ratio: float) -> int:
+    """Collocation samples N_s = ceil(ratio * M) of candidate (order, ratio) in d inputs.
+
+    The design (how many samples a study draws) and the model selection (which
+    nested samples a candidate uses) both count with this function.
+
+    >>> collocation_count(2, 9, 1.5)
+    83
+    """
+    return math.ceil(float(ratio) * n_terms(order, d) - 1e-9)
 
 
 def multi_indices(order: int, d: int) -> np.ndarray:
@@ -85,7 +98,7 @@ def recurrence_coefficients(inputs: Sequence[Mapping], order: int) -> np.ndarray
     orthogonal polynomials: A_k = [0], B_k = [1] (B_0 = 1), from chaospy."""
     import chaospy
 
-    from lvuq.sweep.distributions import make_distribution
+    from lvuq.uq.distributions import make_distribution
 
     out = np.empty((2, len(inputs), int(order) + 1))
     for j, spec in enumerate(inputs):
@@ -145,8 +158,8 @@ def gauss_rule(rec: np.ndarray, n_points: Sequence[int]) -> tuple[list, list]:
         Number of points per input (d,); exact for polynomials of degree
         <= 2 n_points[j] - 1 in input j.
 
-    >>> from lvuq.sweep.analytic import sobol_g_inputs
-    >>> t, w = gauss_rule(recurrence_coefficients(sobol_g_inputs(1), 2), [2])
+    >>> u01 = [{"name": "x1", "distribution": "uniform", "lower": 0.0, "upper": 1.0}]
+    >>> t, w = gauss_rule(recurrence_coefficients(u01, 2), [2])
     >>> t[0].round(4).tolist(), w[0].round(4).tolist()
     ([0.2113, 0.7887], [0.5, 0.5])
     """
@@ -160,57 +173,6 @@ def gauss_rule(rec: np.ndarray, n_points: Sequence[int]) -> tuple[list, list]:
     return nodes, weights
 
 
-def relative_error(y: np.ndarray, yhat: np.ndarray) -> np.ndarray:
-    """Variance-normalised mean squared error mean((y - yhat)^2) / var(y, ddof=1), per column."""
-    y = np.asarray(y, dtype=float)
-    if y.shape[0] < 2:
-        return np.full(y.shape[1:], np.nan)
-    var = np.var(y, axis=0, ddof=1)
-    return np.mean((y - yhat) ** 2, axis=0) / np.where(var > 0, var, np.nan)
-
-
-def loo_error(y: np.ndarray, yhat: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Closed-form relative LOO error from the hat-matrix diagonal h (n,), per column."""
-    y = np.asarray(y, dtype=float)
-    one_minus_h = 1.0 - np.asarray(h)
-    if y.shape[0] < 2 or np.min(one_minus_h) < 1e-10:
-        return np.full(y.shape[1:], np.nan)
-    res = (y - yhat) / (one_minus_h if y.ndim == 1 else one_minus_h[:, None])
-    var = np.var(y, axis=0, ddof=1)
-    return np.mean(res**2, axis=0) / np.where(var > 0, var, np.nan)
-
-
-def fit_ols(psi: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least squares on the basis matrix with its hat-matrix diagonal.
-
-    Parameters
-    ----------
-    psi
-        Basis matrix (n, M), n >= M.
-    y
-        Data (n,) or (n, q) (several right-hand sides share one QR).
-
-    Returns
-    -------
-    coefficients (M,) or (M, q), and loo_error () or (q,).
-    """
-    from scipy.linalg import qr, solve_triangular
-
-    q, r = qr(psi, mode="economic")
-    diag = np.abs(np.diag(r))
-    if diag.size and diag.min() < 1e-12 * diag.max():
-        log.warning("ill-conditioned basis matrix (%d x %d); using the pseudo-inverse",
-                    *psi.shape)
-        coef, *_ = np.linalg.lstsq(psi, y, rcond=None)
-        u, s, _ = np.linalg.svd(psi, full_matrices=False)
-        u = u[:, s > 1e-12 * s.max()]
-        h = np.sum(u**2, axis=1)
-    else:
-        coef = solve_triangular(r, q.T @ y)
-        h = np.sum(q**2, axis=1)
-    return coef, loo_error(y, psi @ coef, h)
-
-
 @dataclass
 class Surrogate:
     """A fitted PCE: y(x) = sum_a c_a Psi_a(x) on the inputs' orthonormal basis.
@@ -222,7 +184,7 @@ class Surrogate:
     coefficients
         (terms,) float.
     inputs
-        Input mappings (``lvuq.sweep.distributions``), in column order.
+        Input mappings (:mod:`lvuq.uq.distributions`), in column order.
     order
         Total degree N of the candidate basis.
     n_samples
@@ -313,8 +275,6 @@ def fit_surrogate(x: np.ndarray, y: np.ndarray, inputs: Sequence[Mapping], order
                              f"many samples, got {x.shape[0]}")
         coef, loo = fit_ols(psi, y)
     else:
-        from lvuq.uq.sparse import fit_sparse
-
         sel, coef, loo, corrected = fit_sparse(psi, y, method)
         alphas = alphas[sel]
     s = Surrogate(alphas, coef, [dict(i) for i in inputs], int(order), int(x.shape[0]),

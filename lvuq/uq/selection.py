@@ -23,66 +23,68 @@ from typing import Sequence
 
 import numpy as np
 
-from lvuq.errors import StoreError
+from lvuq.errors import AnalysisError
+from lvuq.uq.pce import (Surrogate, basis_matrix, collocation_count, multi_indices, n_terms,
+                         recurrence_coefficients)
+from lvuq.uq.regression import fit_ols, relative_error
 from lvuq.uq.sparse import fit_sparse
-from lvuq.uq.pce import (Surrogate, basis_matrix, fit_ols, multi_indices,
-                         n_terms, recurrence_coefficients, relative_error)
 
 __all__ = ["StudyData", "select_surrogates"]
 
 log = logging.getLogger(__name__)
 
-COLLOCATION, VALIDATION, QMC = 0, 1, 2
-OK = 2
-
-
 @dataclasses.dataclass
 class StudyData:
-    """The samples of one study as numpy arrays (see docs/store.md).
+    """The samples of one study as numpy arrays, in the roles of the analysis.
 
     Attributes
     ----------
     x
         Inputs (n, d).
     y
-        QoIs (n, q), NaN where not done.
-    role, role_index, status
-        (n,) int codes: role 0 collocation, 1 validation, 2 qmc; status 2 ok, 3 failed.
+        QoIs (n, q), NaN where not done or failed.
+    usable
+        (n,) bool: the sample was computed and every QoI is finite.
+    collocation_index
+        (n,) int: position in the nested collocation sequence, -1 for the
+        samples of other roles.
+    validation, qmc
+        (n,) bool: held-out validation samples, direct QMC samples.
     inputs
-        Input mappings in column order.
+        Input mappings (:mod:`lvuq.uq.distributions`) in column order.
     qois
         QoI names in column order.
     orders, oversampling
         The design's candidate orders N and ratios r.
     name
-        Study name.
-    error
-        (n,) failure reasons (optional).
+        Study name (for messages).
     """
 
     x: np.ndarray
     y: np.ndarray
-    role: np.ndarray
-    role_index: np.ndarray
-    status: np.ndarray
+    usable: np.ndarray
+    collocation_index: np.ndarray
+    validation: np.ndarray
+    qmc: np.ndarray
     inputs: list
     qois: list
     orders: Sequence[int]
     oversampling: Sequence[float]
     name: str = ""
-    error: np.ndarray | None = None
 
     def __post_init__(self):
-        self.x = np.asarray(self.x, dtype=float).reshape(len(self.role), -1)
-        self.y = np.asarray(self.y, dtype=float).reshape(len(self.role), -1)
-        self.role = np.asarray(self.role).astype(np.int64)
-        self.role_index = np.asarray(self.role_index).astype(np.int64)
-        self.status = np.asarray(self.status).astype(np.int64)
+        n = len(self.collocation_index)
+        self.x = np.asarray(self.x, dtype=float).reshape(n, -1)
+        self.y = np.asarray(self.y, dtype=float).reshape(n, -1)
+        self.usable = np.asarray(self.usable, dtype=bool) & np.all(np.isfinite(self.y), axis=1)
+        self.collocation_index = np.asarray(self.collocation_index).astype(np.int64)
+        self.validation = np.asarray(self.validation, dtype=bool)
+        self.qmc = np.asarray(self.qmc, dtype=bool)
 
     @property
-    def usable(self) -> np.ndarray:
-        """(n,) bool: status ok and every QoI finite."""
-        return (self.status == OK) & np.all(np.isfinite(self.y), axis=1)
+    def collocation(self) -> np.ndarray:
+        """(n,) bool: collocation samples."""
+        return self.collocation_index >= 0
 
     @property
     def input_names(self) -> list[str]:
@@ -115,8 +117,8 @@ def select_surrogates(data: StudyData, sparse: str = "none") -> dict[str, dict]:
     """
     d = len(data.inputs)
     usable = data.usable
-    coll = data.role == COLLOCATION
-    val = (data.role == VALIDATION) & usable
+    coll = data.collocation
+    val = data.validation & usable
     use_validation = int(val.sum()) >= 2
     q = data.y.shape[1]
     methods = ["ols"] + ([sparse] if sparse not in (None, "none") else [])
@@ -127,15 +129,15 @@ def select_surrogates(data: StudyData, sparse: str = "none") -> dict[str, dict]:
         m = n_terms(order, d)
         alphas = multi_indices(order, d)
         psi_all = basis_matrix(data.x[coll & usable], alphas, rec)
-        idx_all = data.role_index[coll & usable]
+        idx_all = data.collocation_index[coll & usable]
         psi_val = basis_matrix(data.x[val], alphas, rec)
         y_all = data.y[coll & usable]
         y_val = data.y[val]
         for ratio in sorted(set(float(r) for r in data.oversampling)):
-            limit = math.ceil(ratio * m - 1e-9)  # exactly as the design counts them (studyfile)
+            limit = collocation_count(order, d, ratio)
             rows = idx_all < limit
             n_use = int(rows.sum())
-            n_range = int((coll & (data.role_index < limit)).sum())
+            n_range = int((coll & (data.collocation_index < limit)).sum())
             for method in methods:
                 base = {"order": order, "oversampling": ratio, "n_terms": m, "n_samples": n_use,
                         "n_masked": n_range - n_use, "method": method, "terms": None,
@@ -177,7 +179,7 @@ def select_surrogates(data: StudyData, sparse: str = "none") -> dict[str, dict]:
         cands, surr = per_qoi[k], fits[k]
         fitted = [i for i, s in enumerate(surr) if s is not None]
         if not fitted:
-            raise StoreError(
+            raise AnalysisError(
                 f"study {data.name!r}: QoI {name!r} has {int((coll & usable).sum())} usable "
                 f"collocation samples, too few for every candidate (orders {list(data.orders)}, "
                 f"oversampling {list(data.oversampling)}); run more samples or fix the failures")

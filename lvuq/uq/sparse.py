@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from lvuq.uq.pce import fit_ols
+from lvuq.uq.regression import fit_ols
 
 __all__ = ["SPARSE_METHODS", "fit_sparse"]
 

@@ -32,7 +32,7 @@ def sample_surrogate(surrogate: Surrogate, n: int, rng=None) -> np.ndarray:
     rng
         numpy Generator or seed (``numpy.random.default_rng(rng)``).
     """
-    from lvuq.sweep.distributions import to_inputs
+    from lvuq.uq.distributions import to_inputs
 
     rng = np.random.default_rng(rng)
     u = rng.random((int(n), len(surrogate.inputs)))

@@ -1,78 +1,31 @@
-"""``lvuq kl``: the KL basis of the random fiber field on a mesh, and pictures.
+"""Pictures of random fiber fields (what ``lvuq kl --vtu/--png`` writes).
 
-``lvuq kl MESH --sigma S --length L --format json [--tol T] [--vtu OUT.vtu]
-[--png OUT.png] [--png-lengths L1 L2 ...] [--samples N] [--seed K]`` prints
-the basis summary (n_kl, all eigenvalues, error-variance distribution,
-rank, timings) as JSON.  ``--vtu`` writes sample perturbed fiber fields (LDRB
-at the Model A means rotated by sample fields) as point data; ``--png``
+:func:`write_samples_vtu` writes sample perturbed fiber fields (LDRB at the
+default angles rotated by sample fields) as point data; :func:`plot_fiber_samples`
 draws the epicardial fiber directions of a few samples, one column per
-correlation length (``--png-lengths``, default the ``--length`` given).
+correlation length.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import sys
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from lvuq.errors import InputError
 from lvuq.fem.mesh import Mesh
 from lvuq.fibers.kl import KLBasis, compute_kl, sample_fields
 from lvuq.fibers.perturbation import rotate_frame
 
-__all__ = ["MODEL_A_FIBER_ANGLES", "kl_cli", "write_samples_vtu", "plot_fiber_samples",
-           "epicardial_chart"]
+__all__ = ["write_samples_vtu", "plot_fiber_samples", "epicardial_chart"]
 
 log = logging.getLogger(__name__)
-
-MODEL_A_FIBER_ANGLES = {"alpha_endo": 50.0, "alpha_epi": -40.0, "beta_endo": -65.0, "beta_epi": 25.0}
-"""LDRB angles (degrees) at the Model A means (SPEC 2.1)."""
-
-
-def _positive(option: str, value) -> float:
-    if value is None or not np.isfinite(value) or value <= 0:
-        raise InputError(f"lvuq kl: {option} {value!r} must be a positive number")
-    return float(value)
-
-
-def kl_cli(args) -> int:
-    """Handler of ``lvuq kl`` (argparse namespace in, exit code out)."""
-    from lvuq.fem.mesh import read_mesh
-
-    sigma = _positive("--sigma", args.sigma)
-    length = _positive("--length", args.length)
-    tol = None if args.tol is None else _positive("--tol", args.tol)
-    if tol is not None and tol >= 1:
-        raise InputError(f"lvuq kl: --tol {tol!r} must be below 1 (relative residual trace)")
-    png_lengths = [_positive("--png-lengths", v) for v in (getattr(args, "png_lengths", None) or [length])]
-    if args.samples < 0:
-        raise InputError(f"lvuq kl: --samples {args.samples!r} must be >= 0")
-    if not Path(args.mesh).is_file():
-        raise InputError(f"lvuq kl: MESH {args.mesh!r}: no such file")
-    mesh = read_mesh(args.mesh)
-    basis = compute_kl(mesh, sigma, length, tol=tol)
-    doc = {"mesh": str(args.mesh), **basis.summary()}
-    if args.vtu:
-        write_samples_vtu(mesh, basis, args.vtu, n_samples=args.samples, rng=args.seed)
-        doc["vtu"] = str(args.vtu)
-    if args.png:
-        bases = {length: basis}
-        plot_fiber_samples(mesh, lengths=png_lengths, sigma=sigma, n_samples=max(args.samples, 1),
-                           path=args.png, rng=args.seed, tol=tol, bases=bases)
-        doc["png"] = str(args.png)
-    json.dump(doc, sys.stdout, indent=2)
-    sys.stdout.write("\n")
-    return 0
-
 
 def _ldrb_mean(mesh: Mesh):
     from lvuq.fibers.ldrb import ldrb
 
-    return ldrb(mesh, **MODEL_A_FIBER_ANGLES)
+    return ldrb(mesh)  # the default angles: the Model A means
 
 
 def write_samples_vtu(mesh: Mesh, basis: KLBasis, path: str | Path, *, n_samples: int = 3,
@@ -153,8 +106,8 @@ def plot_fiber_samples(mesh: Mesh, lengths: Sequence[float] = (10.0, 5.0, 3.0), 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sigma = _positive("sigma", sigma)
-    lengths = [_positive("length", v) for v in lengths]
+    sigma = float(sigma)
+    lengths = [float(v) for v in lengths]
     base = _ldrb_mean(mesh)
     verts, angle, height, frame = epicardial_chart(mesh)
     pick = np.random.default_rng(12345).permutation(verts.size)[:max_segments]

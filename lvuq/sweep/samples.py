@@ -1,4 +1,4 @@
-"""Deterministic, nested sample designs of a study.
+"""Deterministic, nested sample sequences of a study, one per role.
 
 Every sample has a role - collocation (PCE fit), validation (model selection)
 or qmc (direct QMC verification) - and a ``role_index``, its position in its
@@ -20,7 +20,8 @@ study's rule, in ``d`` = number of uncertain inputs dimensions:
 - The first point (index 0, the origin for unscrambled sequences, which the
   inverse CDF of a normal maps to -inf) is skipped: role_index k is point k + 1.
 - Unit-cube points are mapped to input values by inverse CDFs
-  (:func:`lvuq.sweep.distributions.to_inputs`).
+  (:func:`lvuq.uq.distributions.to_inputs`) in :mod:`lvuq.workflow.design`,
+  which also counts the samples of each role.
 
 Every sequence is nested: more samples extend a study (role_index n, n+1, ...)
 and never move the existing ones. The collocation sequence has length
@@ -32,13 +33,10 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from typing import Mapping
 
 import numpy as np
 
-from lvuq.sweep.distributions import to_inputs
-
-__all__ = ["ROLES", "DesignRows", "role_counts", "role_points", "unit_points", "design_rows"]
+__all__ = ["ROLES", "DesignRows", "unit_points"]
 
 ROLES = ("collocation", "validation", "qmc")
 _EPS = 2.0**-53
@@ -54,12 +52,6 @@ class DesignRows:
 
     def __len__(self) -> int:
         return int(self.role.shape[0])
-
-
-def role_counts(study) -> dict[str, int]:
-    """Number of samples of each role that the study's design asks for."""
-    return {"collocation": study.n_collocation, "validation": study.design.validation,
-            "qmc": study.design.qmc}
 
 
 def unit_points(rule: str, d: int, role: int, start: int, stop: int, seed: int = 0,
@@ -90,30 +82,3 @@ def unit_points(rule: str, d: int, role: int, start: int, stop: int, seed: int =
     else:
         raise ValueError(f"unknown design rule {rule!r}; allowed: halton, sobol, random")
     return np.clip(u, _EPS, 1.0 - _EPS)
-
-
-def role_points(study, role: str, start: int, stop: int) -> np.ndarray:
-    """Input values of samples ``start..stop-1`` of one role, shape (n, d)."""
-    des = study.design
-    u = unit_points(des.rule, len(study.inputs), ROLES.index(role), start, stop, des.seed, des.scramble)
-    return to_inputs(u, study.inputs)
-
-
-def design_rows(study, have: Mapping[str, int] | None = None) -> DesignRows:
-    """The samples to append to a design that already has ``have[role]`` samples of each role.
-
-    Roles are appended in the order collocation, validation, qmc; with
-    ``have=None`` this is the whole design of a new study.
-    """
-    have = dict(have or {})
-    xs, roles, idx = [], [], []
-    for code, (role, want) in enumerate(role_counts(study).items()):
-        start = int(have.get(role, 0))
-        if want > start:
-            xs.append(role_points(study, role, start, want))
-            roles.append(np.full(want - start, code, dtype=np.int8))
-            idx.append(np.arange(start, want, dtype=np.int64))
-    d = len(study.inputs)
-    if not xs:
-        return DesignRows(np.empty((0, d)), np.empty(0, np.int8), np.empty(0, np.int64))
-    return DesignRows(np.concatenate(xs), np.concatenate(roles), np.concatenate(idx))

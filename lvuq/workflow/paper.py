@@ -19,6 +19,10 @@ from typing import Mapping
 
 import numpy as np
 
+from lvuq.sweep.store import read_attrs
+from lvuq.workflow.plots import plot_qoi
+from lvuq.workflow.report import format_tables
+
 __all__ = ["model_b_tables", "plot_model_b_densities", "write_paper_report"]
 
 log = logging.getLogger(__name__)
@@ -103,9 +107,6 @@ def plot_model_b_densities(cases: list[tuple[Mapping, dict]], path: Path, qois=D
 
 def write_paper_report(store_path: str | Path, analyses: Mapping[str, dict], out_dir: str | Path) -> Path:
     """Write ``report.md`` of a collection of studies; ``analyses``: study name -> analysis document."""
-    from lvuq.sweep.store import read_attrs
-    from lvuq.uq.plots import plot_qoi
-    from lvuq.uq.report import format_tables
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

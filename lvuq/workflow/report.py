@@ -12,10 +12,12 @@ from __future__ import annotations
 import json
 import logging
 import re
-import sys
 from pathlib import Path
 
-__all__ = ["format_moments", "format_selection", "format_tables", "report_cli", "write_report"]
+from lvuq.workflow.analysis import analyze_study
+from lvuq.workflow.plots import plot_qoi
+
+__all__ = ["format_moments", "format_selection", "format_tables", "write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -57,13 +59,20 @@ def format_tables(analysis: dict) -> str:
 
 def format_moments(analysis: dict) -> str:
     """Skewness, excess kurtosis and the QMC comparison per QoI (Markdown)."""
-    lines = ["| Quantity | skewness | kurtosis (excess) | QMC samples | std rel. diff (pce - qmc) / qmc |",
-             "|---|---|---|---|---|"]
+    lines = ["| Quantity | skewness | kurtosis (excess) | QMC samples | QMC std [95% CI] "
+             "| std rel. diff (pce - qmc) / qmc | PCE std in CI |", "|---|---|---|---|---|---|---|"]
     for q in _qois(analysis):
         e = analysis[q]
         diff = e.get("qmc_rel_diff")
+        lo, hi = (e.get("qmc_std_ci95") or [None, None])[:2]
+        inside = {True: "yes", False: "no"}.get(e.get("pce_std_in_ci"), "-")
         lines.append(f"| {q} | {_g(e.get('skewness'), '.3f')} | {_g(e.get('kurtosis'), '.3f')} | "
-                     f"{e.get('n_qmc', 0)} | {'-' if diff is None else format(diff, '+.2%')} |")
+                     f"{e.get('n_qmc', 0)} | {_g(e.get('qmc_std'))} [{_g(lo)}, {_g(hi)}] | "
+                     f"{'-' if diff is None else format(diff, '+.2%')} | {inside} |")
+    inert = (analysis.get("_inputs") or {}).get("inert_inputs")
+    if inert:
+        thr = analysis["_inputs"].get("inert_threshold", 0.01)
+        lines += ["", f"Could be fixed (total Sobol index < {thr:g} for every QoI): {', '.join(inert)}."]
     return "\n".join(lines)
 
 
@@ -98,7 +107,7 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
     out_dir
         Output folder (default ``report-<study>`` next to the store).
     analysis
-        A document from :func:`lvuq.uq.analysis.analyze_study`; computed (and the
+        A document from :func:`lvuq.workflow.analysis.analyze_study`; computed (and the
         surrogates written) when not given.
     sparse
         Passed to ``analyze_study`` when ``analysis`` is None.
@@ -107,9 +116,6 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
     -------
     The path of report.md.
     """
-    from lvuq.uq.analysis import analyze_study
-    from lvuq.uq.plots import plot_qoi
-
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir else store_path.parent / f"report-{study}"
     out.mkdir(parents=True, exist_ok=True)
@@ -145,11 +151,3 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
     path.write_text("\n".join(parts))
     log.info("report written to %s", path)
     return path
-
-
-def report_cli(args) -> int:
-    """Handler of ``lvuq report``: writes the report and prints its path."""
-    path = write_report(args.store, args.study, args.out, sparse=getattr(args, "sparse", "none"))
-    print(path)
-    sys.stdout.flush()
-    return 0

@@ -1,26 +1,79 @@
-"""Test helpers of the lvuq.uq tests: a small study store written with zarr
-directly, following docs/store.md (format 1), independent of lvuq.sweep.store."""
+"""Helpers of the tests (plain functions; the fixtures are in conftest.py).
+
+Study files and CLI subprocesses for the sweep tests, and a small study store
+written with zarr directly, following docs/store.md (format 1), independent
+of lvuq.sweep, for the analysis tests.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import math
+import os
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-
-from lvuq.sweep.design import unit_points
-from lvuq.sweep.distributions import to_inputs
+from lvuq.sweep.samples import unit_points
+from lvuq.uq.distributions import to_inputs
 from lvuq.uq.pce import n_terms
+
+ENV1 = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def write_study(folder: Path, name: str = "ish", model: str = "ishigami", model_opts: str = "",
+                design: str = "orders = [1, 2]\noversampling = [1, 2]\nvalidation = 4\nqmc = 6",
+                extra: str = "", filename: str | None = None) -> Path:
+    """Write a study file into folder and return its path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    text = f'[study]\nname = "{name}"\nmodel = "{model}"\n\n[model]\n{textwrap.dedent(model_opts)}\n\n' \
+           f'{textwrap.dedent(extra)}\n\n[design]\n{textwrap.dedent(design)}\n'
+    path = folder / (filename or f"{name}.toml")
+    path.write_text(text)
+    return path
+
+
+def ishigami_y(x: np.ndarray, a: float = 7.0, b: float = 0.1) -> np.ndarray:
+    """Independent evaluation of the Ishigami function (not lvuq's)."""
+    x1, x2, x3 = x[:, 0], x[:, 1], x[:, 2]
+    return np.sin(x1) + a * np.sin(x2) ** 2 + b * x3**4 * np.sin(x1)
+
+
+def cli_env() -> dict:
+    """Environment for `python -m lvuq.cli` subprocesses."""
+    return dict(os.environ, **ENV1)
+
+
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    """Run `python -m lvuq.cli ARGS` to completion."""
+    return subprocess.run([sys.executable, "-m", "lvuq.cli", *args], capture_output=True, text=True,
+                          env=cli_env(), timeout=timeout)
+
+
+def store_rows(store: Path, study: str) -> dict:
+    """x, y, role, role_index, status of a study as numpy arrays."""
+    from lvuq.sweep.store import read_arrays
+
+    return read_arrays(store, study, ["x", "y", "role", "role_index", "status", "finished_at", "attempts"])
+
+
+def call_counts(folder: Path) -> dict[int, int]:
+    """sample -> number of evaluations recorded in a call_log folder."""
+    if not folder.is_dir():
+        return {}
+    return {int(p.stem): len(p.read_text().splitlines()) for p in folder.glob("*.log")}
+
 
 ROLE_CODES = {"collocation": 0, "validation": 1, "qmc": 2}
 
 
 def design_samples(inputs: Sequence[dict], orders: Sequence[int], oversampling: Sequence[float],
                    validation: int, qmc: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x (n, d), role (n,), role_index (n,) of a design like lvuq.sweep.design's."""
+    """x (n, d), role (n,), role_index (n,) of a design like lvuq.workflow.design's."""
     d = len(inputs)
     n_coll = max(math.ceil(r * n_terms(o, d)) for o in orders for r in oversampling)
     xs, roles, idx = [], [], []
@@ -45,7 +98,7 @@ def make_store(path: Path, study: str, inputs: Sequence[dict], model: Callable[[
     from zarr.storage import LocalStore
 
     x, role, role_index = design_samples(inputs, orders, oversampling, validation, qmc)
-    n, d, q = x.shape[0], x.shape[1], len(qois)
+    n, q = x.shape[0], len(qois)
     y = np.asarray(model(x), dtype=float).reshape(n, q)
     status = np.full(n, 2, np.int8)
     error = np.full(n, "", dtype=object)

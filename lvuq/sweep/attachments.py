@@ -1,0 +1,102 @@
+"""What a study group carries besides its samples: the KL basis and the surrogates.
+
+``<study>/kl``: the random field's eigenvalues and retained modes (driver
+writes, workers read). ``<study>/surrogates/<qoi>``: multi-indices,
+coefficients and attributes of a chosen surrogate (driver writes). Plain
+arrays and JSON attributes, no pickles; this module knows nothing of
+surrogates beyond their arrays (:mod:`lvuq.workflow.analysis` builds them).
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from lvuq.errors import StoreError
+from lvuq.jsonsafe import to_json
+from lvuq.sweep.store import consolidate, open_store, open_study
+
+__all__ = ["has_kl", "read_kl", "write_kl", "read_surrogate", "surrogate_names", "write_surrogates"]
+
+
+def write_kl(store_path: str | Path, study_name: str, eigenvalues: np.ndarray, modes: np.ndarray,
+             attrs: Mapping | None = None) -> None:
+    """Store a KL basis in ``<study>/kl`` (driver only).
+
+    ``eigenvalues (rank,)``: all computed, decreasing (rad^2 cm^3); ``modes
+    (n_vertices, n_kl)``: the retained eigenfunctions at the vertices; ``n_kl`` in
+    the attributes. No pickles.
+    """
+    root = open_store(store_path, "a")
+    g = root.require_group(study_name).require_group("kl")
+    ev = np.asarray(eigenvalues, dtype=float)
+    md = np.asarray(modes, dtype=float)
+    g.create_array("eigenvalues", shape=ev.shape, dtype="float64", dimension_names=["eigen"], overwrite=True)
+    g.create_array("modes", shape=md.shape, dtype="float64", dimension_names=["vertex", "kl"],
+                   chunks=(min(md.shape[0], 65536), md.shape[1]), overwrite=True)
+    g["eigenvalues"][:] = ev
+    g["modes"][:] = md
+    g.attrs.update(dict(attrs or {}, n_kl=int(md.shape[1])))
+
+
+def has_kl(store_path: str | Path, study_name: str) -> bool:
+    """Whether the study group holds a complete KL basis."""
+    if not (Path(store_path) / "zarr.json").is_file():
+        return False
+    root = open_store(store_path, "r")
+    if study_name not in root or "spec_hash" not in root[study_name].attrs:  # no or an unfinished group
+        return False
+    return "kl" in root[study_name] and "n_kl" in root[study_name]["kl"].attrs
+
+
+@functools.lru_cache(maxsize=8)
+def read_kl(store_path: str, study_name: str, spec_hash: str = "") -> tuple[np.ndarray, np.ndarray, dict]:
+    """(eigenvalues (rank,), modes (n_vertices, n_kl), attrs) of a stored KL basis; cached per process.
+
+    ``spec_hash`` is part of the cache key, so a long-lived worker never reuses
+    the basis of a deleted and recreated study of the same name.
+    """
+    g = open_study(store_path, study_name)["kl"]
+    return np.asarray(g["eigenvalues"][:]), np.asarray(g["modes"][:]), dict(g.attrs)
+
+
+
+def write_surrogates(store_path: str | Path, study: str,
+                     surrogates: Mapping[str, tuple[np.ndarray, np.ndarray, Mapping]]) -> None:
+    """Write ``{qoi: (multi_indices (terms, d), coefficients (terms,), attrs)}`` to
+    ``<study>/surrogates/<qoi>`` (driver side; replaces old ones). The attributes are
+    written last: a surrogate whose writing was interrupted has none and is not read."""
+    g = open_study(store_path, study, mode="a")
+    sg = g.require_group("surrogates")
+    for name, (alphas, coef, attrs) in surrogates.items():
+        if name in sg:
+            del sg[name]
+        q = sg.create_group(name)
+        alphas, coef = np.asarray(alphas, dtype=np.int64), np.asarray(coef, dtype=float)
+        q.create_array("multi_indices", shape=alphas.shape, dtype="int64", dimension_names=["term", "input"])
+        q.create_array("coefficients", shape=coef.shape, dtype="float64", dimension_names=["term"])
+        q["multi_indices"][:] = alphas
+        q["coefficients"][:] = coef
+        q.attrs.update(to_json(dict(attrs)))
+    consolidate(store_path, study)
+
+
+def surrogate_names(store_path: str | Path, study: str) -> list[str]:
+    """QoIs with a completely written surrogate (attributes present), sorted."""
+    g = open_study(store_path, study)
+    if "surrogates" not in g:
+        return []
+    return sorted(k for k, q in g["surrogates"].groups() if "inputs" in q.attrs)
+
+
+def read_surrogate(store_path: str | Path, study: str, qoi: str) -> tuple[np.ndarray, np.ndarray, dict]:
+    """``(multi_indices, coefficients, attrs)`` of the surrogate of one QoI."""
+    known = surrogate_names(store_path, study)
+    if qoi not in known:
+        raise StoreError(f"{store_path}/{study}: no surrogate for QoI {qoi!r}; surrogates: "
+                         f"{', '.join(known) or 'none (run lvuq analyze first)'}")
+    q = open_study(store_path, study)["surrogates"][qoi]
+    return np.asarray(q["multi_indices"][:]), np.asarray(q["coefficients"][:]), dict(q.attrs)

@@ -1,0 +1,136 @@
+"""Analysis of one study in the store: read its samples, analyse them, keep the surrogates.
+
+:func:`analyze_study` returns the JSON document of ``lvuq analyze`` (SPEC
+4.9): the per-QoI entries of :func:`lvuq.uq.analysis.analyze_data` plus the
+top-level keys ``_inputs`` (inputs that could be fixed) and ``_study`` (name,
+model, inputs, sample counts per role and status, failure reasons). It also
+writes the chosen surrogates to ``<study>/surrogates/<qoi>`` through the
+store's API (:mod:`lvuq.sweep.attachments`, driver side), which
+:func:`load_surrogate` reads back.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from lvuq.jsonsafe import to_json
+from lvuq.sweep import attachments
+from lvuq.sweep import store as st
+from lvuq.sweep.samples import ROLES
+from lvuq.uq.analysis import analyze_data
+from lvuq.uq.pce import Surrogate
+from lvuq.uq.selection import StudyData
+
+__all__ = ["analyze_study", "fit_study", "load_study_data", "load_surrogate", "sample_summary", "store_surrogates",
+           "write_surrogates"]
+
+log = logging.getLogger(__name__)
+
+_COLLOCATION, _VALIDATION, _QMC = (ROLES.index(r) for r in ("collocation", "validation", "qmc"))
+
+
+def _study_data(arr: dict, attrs: dict, name: str) -> StudyData:
+    design = attrs.get("design", {})
+    role = np.asarray(arr["role"])
+    return StudyData(x=arr["x"], y=arr["y"], usable=np.asarray(arr["status"]) == st.OK,
+                     collocation_index=np.where(role == _COLLOCATION, arr["role_index"], -1),
+                     validation=role == _VALIDATION, qmc=role == _QMC,
+                     inputs=list(attrs["inputs"]), qois=list(attrs.get("qois") or arr["qoi"]),
+                     orders=list(design.get("orders", [1, 2, 3])),
+                     oversampling=list(design.get("oversampling", [1, 2, 3, 4])), name=name)
+
+
+def load_study_data(store_path: str | Path, study: str) -> tuple[StudyData, dict, dict]:
+    """The samples of one study (:class:`StudyData`), the group attributes and the raw
+    ``role``/``status``/``error`` arrays (for the counts of :func:`sample_summary`)."""
+    attrs = st.read_attrs(store_path, study)
+    arr = st.read_arrays(store_path, study, ["x", "y", "role", "role_index", "status", "error"])
+    return _study_data(arr, attrs, study), attrs, arr
+
+
+def sample_summary(arr: dict, top: int = 5) -> dict:
+    """Counts per role and status, failures, samples not done and the most frequent failure reasons."""
+    role, status, y = np.asarray(arr["role"]), np.asarray(arr["status"]), np.asarray(arr["y"])
+    usable = (status == st.OK) & np.all(np.isfinite(y.reshape(len(status), -1)), axis=1)
+    counts = {}
+    for code, r in enumerate(ROLES):
+        m = role == code
+        counts[r] = {s: int(np.sum(m & (status == k))) for k, s in enumerate(st.STATUS)}
+        counts[r]["nonfinite"] = int(np.sum(m & (status == st.OK) & ~usable))
+    failed = status == st.FAILED
+    msgs = [str(e).splitlines()[0][:200] if str(e) else "(no reason)" for e in np.asarray(arr["error"])[failed]]
+    return {"n_samples": int(len(status)), "counts": counts, "failed": int(failed.sum()),
+            "not_done": int(np.sum((status == st.PENDING) | (status == st.RUNNING))),
+            "failure_reasons": dict(collections.Counter(msgs).most_common(top))}
+
+
+def fit_study(store_path: str | Path, study: str, sparse: str = "none", rng=0) -> tuple[dict, dict]:
+    """The analysis document and the chosen surrogates of a study; writes nothing.
+
+    Safe to run as a Dask task: the driver then writes the surrogates with
+    :func:`store_surrogates` (only the driver changes the store's metadata).
+    """
+    data, attrs, arr = load_study_data(store_path, study)
+    summary = sample_summary(arr)
+    if summary["failed"]:
+        log.warning("study %s: %d failed samples are masked", study, summary["failed"])
+    if summary["not_done"]:
+        log.warning("study %s: %d samples are not done yet; analysing the rest", study, summary["not_done"])
+    out, surrogates = analyze_data(data, sparse=sparse, rng=rng)
+    out["_study"] = to_json({"name": study, "model": attrs.get("model"), "inputs": data.input_names,
+                             "qois": list(data.qois), "sparse": sparse, **summary})
+    return out, surrogates
+
+
+def write_surrogates(store_path: str | Path, study: str, surrogates: dict[str, Surrogate],
+                     qoi_attrs: dict | None = None) -> None:
+    """Write surrogates to ``<study>/surrogates/<qoi>`` (driver side; replaces old ones)."""
+    items = {}
+    for name, s in surrogates.items():
+        attrs = {"qoi": name, "order": s.order, "n_samples": s.n_samples, "method": s.method,
+                 "inputs": s.inputs, "mean": s.mean, "variance": s.variance}
+        attrs.update(s.errors)
+        attrs.update((qoi_attrs or {}).get(name, {}))
+        items[name] = (s.multi_indices, s.coefficients, attrs)
+    attachments.write_surrogates(store_path, study, items)
+
+
+def store_surrogates(store_path: str | Path, study: str, analysis: dict, surrogates: dict) -> None:
+    """Write the surrogates of :func:`fit_study` into the study group (driver side)."""
+    write_surrogates(store_path, study, surrogates,
+                     {n: {"oversampling": analysis[n].get("oversampling")} for n in surrogates})
+
+
+def load_surrogate(store_path: str | Path, study: str, qoi: str) -> Surrogate:
+    """The surrogate of one QoI written by :func:`analyze_study`."""
+    alphas, coef, a = attachments.read_surrogate(store_path, study, qoi)
+    errors = {k: (float("nan") if a.get(k) is None else float(a[k]))
+              for k in ("loo_error", "validation_error", "loo_corrected") if k in a}
+    return Surrogate(alphas, coef, list(a["inputs"]), int(a["order"]), int(a["n_samples"]), errors, a["method"])
+
+
+def analyze_study(store_path: str | Path, study: str, sparse: str = "none", write: bool = True,
+                  rng=0) -> dict:
+    """Analyse one study of a store (SPEC 3, 4.9); see the module docstring.
+
+    Parameters
+    ----------
+    store_path
+        The Zarr store.
+    study
+        Study (group) name.
+    sparse
+        ``"none"``, ``"omp"`` or ``"lars"`` (see :func:`lvuq.uq.selection.select_surrogates`).
+    write
+        Write the chosen surrogates into the store (driver side only).
+    rng
+        Seed of the surrogate samples.
+    """
+    out, surrogates = fit_study(store_path, study, sparse=sparse, rng=rng)
+    if write:
+        store_surrogates(store_path, study, out, surrogates)
+    return out

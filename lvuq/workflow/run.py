@@ -1,0 +1,207 @@
+"""Running (and resuming) one study: ``lvuq run STUDY.toml``.
+
+The driver reads the study file (nothing is written for a bad one), checks
+the cluster options and builds the model once (:func:`lvuq.sweep.models.preflight`:
+an unrunnable study exits before a store or cluster exists), computes the KL
+basis of a random-field study, creates or extends the study group in the
+store, runs the samples that the store does not record as done
+(:func:`lvuq.sweep.runner.run_samples`), then the analysis as a Dask task
+(:func:`lvuq.workflow.analysis.fit_study`), stores the surrogates and writes
+the report, unless disabled.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from lvuq.errors import StoreError
+from lvuq.sweep import store as st
+from lvuq.sweep.attachments import has_kl
+from lvuq.sweep.models import preflight, task_spec
+from lvuq.sweep.prepare import prepare_study
+from lvuq.sweep.runner import cluster_client, run_samples, todo_samples
+from lvuq.sweep.samples import ROLES
+from lvuq.workflow.analysis import fit_study, store_surrogates
+from lvuq.workflow.design import StudyDesign, design_rows
+from lvuq.workflow.report import write_report
+from lvuq.workflow.study import Study
+from lvuq.workflow.studyfile import load_study
+
+__all__ = ["analysis_task", "default_store", "plan", "prepare", "run_study"]
+
+log = logging.getLogger(__name__)
+
+
+def default_store(study_path: str | Path) -> Path:
+    """The default store: ``lvuq-store.zarr`` next to the study file."""
+    return Path(study_path).resolve().parent / "lvuq-store.zarr"
+
+
+def _with_kl(study: Study, store: Path):
+    """The study with its KL inputs (and the basis to store, if newly computed)."""
+    if study.random_field is None:
+        return study, None
+    if has_kl(store, study.name):
+        n_kl = int(st.open_study(store, study.name)["kl"].attrs["n_kl"])
+        return study.with_kl(n_kl), None
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.fibers.kl import compute_kl
+
+    rf = study.random_field
+    t0 = time.perf_counter()
+    kwargs = {"tol": rf["tol"]} if "tol" in rf else {}
+    basis = compute_kl(read_mesh(study.options["mesh"]), rf["sigma"], rf["length"], **kwargs)
+    log.info("KL basis: n_kl = %d in %.1f s", basis.n_kl, time.perf_counter() - t0)
+    return study.with_kl(int(basis.n_kl)), basis
+
+
+def prepare(store: str | Path, study: Study, kl=None) -> dict:
+    """Create or extend the study group for the study's own design (driver only); returns its attributes."""
+    return prepare_study(store, study, study.spec_hash(), StudyDesign(study), kl=kl)
+
+
+def plan(study: Study, store: Path, retry_failed: bool = False) -> dict:
+    """What a run would do, without writing: existing statuses and new rows (dry run)."""
+    spec_hash = study.spec_hash()
+    if (store / "zarr.json").is_file() and study.name in st.list_studies(store):
+        attrs = st.read_attrs(store, study.name)
+        if attrs["spec_hash"] != spec_hash:
+            raise StoreError(f"{store}/{study.name}: the study file {study.path} differs from the stored "
+                             "study; only extending [design] is allowed")
+        a = st.read_arrays(store, study.name, ["status", "role", "role_index", "x"])
+        have = {r: int(attrs["design"]["counts"][r]) for r in ROLES}
+        new = design_rows(study, have)
+    else:
+        a = {"status": np.empty(0, np.int8), "role": np.empty(0, np.int8),
+             "role_index": np.empty(0, np.int64), "x": np.empty((0, len(study.inputs)))}
+        new = design_rows(study)
+    status = np.concatenate([a["status"], np.zeros(len(new), np.int8)])
+    return {"status": status, "role": np.concatenate([a["role"], new.role]),
+            "role_index": np.concatenate([a["role_index"], new.role_index]),
+            "x": np.concatenate([a["x"], new.x]), "todo": todo_samples(status, retry_failed)}
+
+
+def _dry_run(study: Study, store: Path, retry_failed: bool, summary: dict) -> dict:
+    p = plan(study, store, retry_failed)
+    summary.update(n_samples=int(p["status"].shape[0]), todo=p["todo"].tolist(), dry_run=True,
+                   inputs=list(study.input_names),
+                   rows=[{"sample": int(i), "role": ROLES[p["role"][i]], "role_index": int(p["role_index"][i]),
+                          "status": st.STATUS[p["status"][i]],
+                          **dict(zip(study.input_names, map(float, p["x"][i])))} for i in p["todo"]])
+    return summary
+
+
+def run_study(study_path: str | Path, store: str | Path | None = None, workers: int = 2,
+              threads_per_worker: int = 1, scheduler: str | None = None, scheduler_file: str | None = None,
+              retry_failed: bool = False, analysis: bool = True, report_dir: str | Path | None = None,
+              dry_run: bool = False, cluster: str = "local", cluster_config: str | None = None,
+              progress: Callable[[str], None] | None = None, client=None,
+              dashboard_address: str | None = None, checked: bool = False) -> dict:
+    """Run or resume one study; returns a summary dict.
+
+    Parameters
+    ----------
+    study_path
+        The study file (TOML, SPEC 4.8).
+    store
+        Zarr store directory (default :func:`default_store`).
+    workers, threads_per_worker
+        Size of the default local cluster (worker processes, threads each).
+    scheduler, scheduler_file
+        Use an existing Dask cluster instead (address or scheduler file).
+    retry_failed
+        Also rerun samples recorded as failed.
+    analysis, report_dir
+        Run the analysis as a Dask task after the samples and write the report
+        (default folder ``report-<study>`` next to the store).
+    dry_run
+        Only list the samples that would run (``summary["todo"]``); writes nothing.
+    cluster, cluster_config, dashboard_address
+        ``"local"`` or ``"slurm"`` (with a cluster file), see :mod:`lvuq.sweep.clusters`.
+    progress
+        Called with one line of progress text (default: the module logger).
+    client
+        A connected :class:`distributed.Client` to use (and leave open) instead
+        of connecting; the cluster options are then ignored.
+    checked
+        The model was already built once by the caller (a collection checks all first).
+
+    Returns
+    -------
+    dict with ``study``, ``store``, ``spec_hash``, ``n_samples``, ``counts``
+    (status -> n), ``submitted``, ``lost`` (sample indices left not done - pending or running - by
+    KilledWorker), ``failed`` (sample -> reason of this run), ``wall_time`` (s),
+    ``sample_time`` (s, submission to last sample result),
+    ``dashboard``, and ``analysis`` / ``report`` when run.
+    """
+    t_start = time.perf_counter()
+    report = progress or log.info
+    study = load_study(study_path)  # a bad study file raises before anything is written
+    connect_opts = dict(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
+                        threads_per_worker=threads_per_worker, cluster_config=cluster_config,
+                        dashboard_address=dashboard_address)
+    if client is None and not dry_run:  # so do bad cluster options
+        from lvuq.sweep.clusters import check_options
+
+        check_options(**{k: v for k, v in connect_opts.items() if v is not None})
+    store = Path(store).resolve() if store else default_store(study.path)
+    if not (dry_run or checked):
+        preflight(task_spec(study, store, 0))  # an unrunnable model: one line, nothing written
+    study, basis = _with_kl(study, store)
+    spec_hash = study.spec_hash()
+    summary = {"study": study.name, "store": str(store), "spec_hash": spec_hash}
+    if dry_run:
+        return _dry_run(study, store, retry_failed, summary)
+    attrs = prepare(store, study, kl=basis)
+    n = int(attrs["n_samples"])
+    arrays = st.read_arrays(store, study.name, ["status", "x"])
+    todo = todo_samples(arrays["status"], retry_failed)
+    n_running = int(np.sum(arrays["status"][todo] == st.RUNNING))
+    if n_running:
+        report(f"{n_running} samples left 'running' by an interrupted run: submitting them again")
+    summary.update(n_samples=n, submitted=int(todo.size), lost=[], failed={})
+    if not todo.size:
+        report(f"study {study.name!r}: all {n} samples already recorded; nothing to run")
+    if todo.size or analysis:
+        with cluster_client(client=client, **connect_opts) as cl:
+            if todo.size:
+                summary["dashboard"] = cl.dashboard_link
+                report(f"study {study.name!r}: {todo.size} of {n} samples to run; dashboard {cl.dashboard_link}")
+                t0 = time.perf_counter()
+                run_samples(cl, study, spec_hash, task_spec(study, store, n), todo, arrays["x"], summary, report)
+                summary["sample_time"] = time.perf_counter() - t0
+            if analysis:
+                _analysis(cl, study, store, report_dir, summary, report)
+    final = st.read_status(store, study.name)
+    summary["counts"] = {name: int(np.sum(final == code)) for code, name in enumerate(st.STATUS)}
+    summary["wall_time"] = time.perf_counter() - t_start
+    return summary
+
+
+def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict]:
+    """The analysis as a Dask task: ``(analysis dict, surrogates)``; writes nothing.
+
+    The surrogates are written by the driver (:func:`_analysis`), which keeps
+    the rule that only the driver changes the store's metadata.
+    """
+    return fit_study(store_path, study_name)
+
+
+def _analysis(client, study, store, report_dir, summary, report) -> None:
+    status = st.read_status(store, study.name)
+    pending = int(np.sum((status == st.PENDING) | (status == st.RUNNING)))
+    if pending:
+        report(f"analysis skipped: {pending} samples are not done yet")
+        return
+    t0 = time.perf_counter()
+    out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
+    store_surrogates(store, study.name, out, surrogates)
+    summary["analysis"] = out
+    dest = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
+    summary["report"] = str(write_report(str(store), study.name, dest, analysis=out))
+    report(f"analysis and report in {time.perf_counter() - t0:.1f} s: {summary['report']}")

@@ -1,0 +1,140 @@
+"""A validated study: what to run (model, inputs, design) and how it is identified.
+
+:class:`Study` is what :func:`lvuq.workflow.studyfile.load_study` returns and
+what the sweep layer stores (``spec()``) and identifies (``spec_hash()``).
+:meth:`Study.unhashed` is the one home of the rule which parts of a spec may
+change without making it another study.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Mapping
+
+from lvuq.jsonsafe import to_json
+from lvuq.lv.qoi import QOI_NAMES
+from lvuq.uq.pce import collocation_count
+
+__all__ = ["DesignSpec", "Study", "NOT_HASHED_MODEL_KEYS"]
+
+#: Testing aids of ``[model]`` that do not change results (left out of the spec hash).
+NOT_HASHED_MODEL_KEYS = ("delay", "call_log")
+#: ``[design]`` keys that only extend a study (left out of the spec hash).
+EXTENDING_DESIGN_KEYS = ("orders", "oversampling", "validation", "qmc")
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignSpec:
+    """The ``[design]`` table: PCE orders, oversampling ratios and sample counts."""
+
+    orders: tuple[int, ...] = (1, 2, 3)
+    oversampling: tuple[float, ...] = (1, 2, 3, 4)
+    rule: str = "halton"
+    validation: int = 50
+    qmc: int = 200
+    seed: int = 0
+    scramble: bool = True
+
+    def n_collocation(self, d: int) -> int:
+        """Length of the nested collocation sequence for d uncertain inputs."""
+        return max(collocation_count(n, d, r) for n in self.orders for r in self.oversampling)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A validated study.
+
+    Attributes
+    ----------
+    path : the study file (absolute). name : the group in the store.
+    model : "lv", "ishigami" or "sobol_g". options : the ``[model]`` table with
+    defaults filled in and paths resolved (absolute). inputs : uncertain input
+    mappings in column order (format of :mod:`lvuq.uq.distributions`).
+    fixed : name -> value of inputs held fixed. random_field : ``{"sigma",
+    "length", "tol"}`` (rad, cm) or None; once the KL basis is known also
+    ``"n_kl"`` (and the ``eta_k`` are in ``inputs``). design : the design table.
+    """
+
+    path: Path
+    name: str
+    model: str
+    options: Mapping[str, Any]
+    inputs: tuple[Mapping[str, Any], ...]
+    fixed: Mapping[str, float]
+    random_field: Mapping[str, Any] | None
+    design: DesignSpec
+
+    @property
+    def input_names(self) -> list[str]:
+        return [s["name"] for s in self.inputs]
+
+    @property
+    def qois(self) -> list[str]:
+        return list(QOI_NAMES) if self.model == "lv" else ["y"]
+
+    @property
+    def n_collocation(self) -> int:
+        return self.design.n_collocation(len(self.inputs))
+
+    @property
+    def n_samples(self) -> int:
+        return self.n_collocation + self.design.validation + self.design.qmc
+
+    def with_kl(self, n_kl: int) -> "Study":
+        """This study with the KL coefficients eta_1..eta_n added as standard normals."""
+        if self.random_field is None:
+            raise ValueError("study has no [random_field]")
+        base = [s for s in self.inputs if not s["name"].startswith("eta_")]
+        eta = [{"name": f"eta_{k}", "distribution": "normal", "mean": 0.0, "std": 1.0}
+               for k in range(1, n_kl + 1)]
+        rf = dict(self.random_field, n_kl=int(n_kl))
+        return dataclasses.replace(self, inputs=tuple(base + eta), random_field=rf)
+
+    def spec(self) -> dict:
+        """The whole study as a JSON-able dict (paths resolved)."""
+        return {
+            "study": {"name": self.name, "model": self.model},
+            "model": to_json(dict(self.options)),
+            "fixed": dict(self.fixed),
+            "inputs": [dict(s) for s in self.inputs],
+            "random_field": None if self.random_field is None else dict(self.random_field),
+            "design": to_json(dataclasses.asdict(self.design)),
+        }
+
+    @staticmethod
+    def unhashed(spec: Mapping) -> dict:
+        """A copy of ``spec`` without the parts that may change within one study.
+
+        Left out: ``design.orders/oversampling/validation/qmc`` (changing them
+        only extends a study), the testing aids ``model.delay``/``model.call_log``,
+        the KL ``n_kl`` and ``eta`` inputs (they follow from the rest).
+        """
+        spec = json.loads(json.dumps(spec))
+        for k in EXTENDING_DESIGN_KEYS:
+            spec.get("design", {}).pop(k, None)
+        for k in NOT_HASHED_MODEL_KEYS:
+            spec.get("model", {}).pop(k, None)
+        spec["inputs"] = [s for s in spec.get("inputs", []) if not s["name"].startswith("eta_")]
+        if spec.get("random_field"):
+            spec["random_field"].pop("n_kl", None)
+        return spec
+
+    def spec_hash(self) -> str:
+        """sha256 of the canonical :meth:`unhashed` spec; the mesh is hashed by content,
+        so a moved project keeps its studies."""
+        spec = self.unhashed(self.spec())
+        if "mesh" in spec["model"]:
+            spec["model"]["mesh"] = _file_sha256(Path(spec["model"]["mesh"]))
+        text = json.dumps(spec, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

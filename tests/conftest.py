@@ -1,0 +1,22 @@
+"""Fixtures shared by the whole test suite.
+
+``cluster_address``: one real LocalCluster of 2 worker processes (1 thread
+each, BLAS threads pinned to one) for the whole session; tests that must
+break a cluster (kill workers) start their own.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from helpers import ENV1
+
+
+@pytest.fixture(scope="session")
+def cluster_address():
+    """A LocalCluster of 2 worker processes, 1 thread each, for the whole session."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      env=dict(ENV1)) as lc:
+        yield lc.scheduler_address
