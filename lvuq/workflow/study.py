@@ -22,8 +22,8 @@ __all__ = ["DesignSpec", "Study", "NOT_HASHED_MODEL_KEYS"]
 
 #: Testing aids of ``[model]`` that do not change results (left out of the spec hash).
 NOT_HASHED_MODEL_KEYS = ("delay", "call_log")
-#: ``[design]`` keys that only extend a study (left out of the spec hash).
-EXTENDING_DESIGN_KEYS = ("orders", "oversampling", "validation", "qmc")
+#: ``[design]`` keys that only extend a study or do not change results (left out of the spec hash).
+EXTENDING_DESIGN_KEYS = ("orders", "oversampling", "validation", "qmc", "batch", "target_error", "max_samples")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +37,17 @@ class DesignSpec:
     qmc: int = 200
     seed: int = 0
     scramble: bool = True
+    #: samples per Dask task; None = automatic (sized from the measured cost of the first samples)
+    batch: int | None = None
+    #: adaptive design (issue 12): stop when every QoI's selected surrogate error <= target_error
+    target_error: float | None = None
+    #: adaptive design: at most this many model runs in all roles
+    max_samples: int | None = None
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether collocation samples are added in batches until ``target_error`` (or the budget)."""
+        return self.target_error is not None
 
     def n_collocation(self, d: int) -> int:
         """Length of the nested collocation sequence for d uncertain inputs."""

@@ -237,10 +237,16 @@ def _design(ck: Checker, t: dict) -> DesignSpec:
                 f"must be a non-empty list of numbers from 1 to {MAX_OVERSAMPLING}")
     rule = ck.choice(t, "rule", "design", RULES, d.rule)
     scramble = ck.boolean(t, "scramble", "design", d.scramble)
+    batch = ck.integer(t, "batch", "design", None, 1) if "batch" in t else None
+    target = float(ck.number(t, "target_error", "design", positive=True)) if "target_error" in t else None
+    budget = ck.integer(t, "max_samples", "design", None, 1) if "max_samples" in t else None
+    if budget is not None and target is None:
+        ck.fail("design.max_samples", budget, "a budget needs design.target_error (an adaptive design)")
     return DesignSpec(orders=orders, oversampling=tuple(sorted(set(over))), rule=rule,
                       validation=ck.integer(t, "validation", "design", d.validation, 0),
                       qmc=ck.integer(t, "qmc", "design", d.qmc, 0),
-                      seed=ck.integer(t, "seed", "design", d.seed, 0), scramble=scramble)
+                      seed=ck.integer(t, "seed", "design", d.seed, 0), scramble=scramble,
+                      batch=batch, target_error=target, max_samples=budget)
 
 
 #: Length units of a mesh (``[model] units``); lvuq works in cm.
