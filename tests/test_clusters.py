@@ -15,6 +15,7 @@ from lvuq.errors import InputError
 from lvuq.sweep.clusters import (
     SlurmOptions,
     check_versions,
+    close_cluster,
     connect,
     load_cluster_config,
     slurm_cluster,
@@ -39,14 +40,16 @@ memory = "16GB"
 jobs = 3
 lifetime_margin = 600
 job_extra_directives = ["--constraint=skylake"]
+interface = "lo"
 """)
     opts = load_cluster_config(cfg)
     assert opts.jobs == 3 and opts.cores == 4
-    cluster = slurm_cluster(opts)
+    # interface "lo": the scheduler built for the script listens on loopback only
+    cluster = slurm_cluster(opts, shared_temp_directory=str(tmp_path))
     try:
         script = cluster.job_script()
     finally:
-        cluster.close()
+        close_cluster(cluster)
     assert "#SBATCH -p compute" in script
     assert "#SBATCH -A cardio" in script
     assert "#SBATCH -t 02:00:00" in script
