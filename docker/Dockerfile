@@ -19,5 +19,7 @@ RUN python -m pip install -e .
 
 # The store lives on a volume shared by the driver and every worker.
 VOLUME ["/data"]
+# 8786: the scheduler (run code as this container's user: keep it on a private network or use
+# TLS); 8787: its dashboard (task names, logs, paths: publish it on loopback, see compose.yml).
 EXPOSE 8786 8787
 CMD ["dask", "scheduler"]

@@ -374,3 +374,10 @@ def test_cli_job_script_bad_file_exits_2(tmp_path, capsys, text):
     assert captured.out == ""
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and str(cfg) in lines[0]
+
+
+def test_compose_publishes_nothing_but_the_dashboard_on_loopback():
+    yaml = pytest.importorskip("yaml")
+    doc = yaml.safe_load((Path(__file__).resolve().parents[1] / "docker" / "compose.yml").read_text())
+    published = [(name, p) for name, svc in doc["services"].items() for p in svc.get("ports", [])]
+    assert published == [("scheduler", "127.0.0.1:8787:8787")]
