@@ -31,7 +31,9 @@ from typing import Mapping
 
 import numpy as np
 
-from lvuq.errors import InputError, MeshError
+from lvuq.errors import InputError, MeshError, did_you_mean
+from lvuq.fem.elements import ELEMENTS
+from lvuq.fibers.ldrb import DEFAULT_ANGLES
 from lvuq.lv.qoi import QOI_NAMES
 
 __all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "check_lv_mesh", "model_a_means"]
@@ -46,10 +48,10 @@ MODEL_A: dict[str, tuple[str, float, float, str]] = {
     "bfx": ("normal", 2.6, 0.39, "-"),
     "K": ("lognormal", 10.0, 1.5, "kPa"),
     "C": ("lognormal", 1.1, 0.165, "kPa"),
-    "alpha_endo": ("normal", 50.0, 7.5, "degree"),
-    "alpha_epi": ("normal", -40.0, 6.0, "degree"),
-    "beta_endo": ("normal", -65.0, 9.75, "degree"),
-    "beta_epi": ("normal", 25.0, 3.75, "degree"),
+    "alpha_endo": ("normal", DEFAULT_ANGLES["alpha_endo"], 7.5, "degree"),
+    "alpha_epi": ("normal", DEFAULT_ANGLES["alpha_epi"], 6.0, "degree"),
+    "beta_endo": ("normal", DEFAULT_ANGLES["beta_endo"], 9.75, "degree"),
+    "beta_epi": ("normal", DEFAULT_ANGLES["beta_epi"], 3.75, "degree"),
 }
 LV_INPUTS: tuple[str, ...] = tuple(MODEL_A)
 LV_QOIS: tuple[str, ...] = QOI_NAMES  # SPEC 1.6 / 4.9, in column order
@@ -135,8 +137,8 @@ class LVForwardMap:
         from lvuq.lv.qoi import LVGeometry, lv_qois
         from lvuq.mechanics.linsolve import make_linear_solver
 
-        if element not in ("P1", "P2"):
-            raise InputError(f"LV model: element {element!r} is unknown; allowed: P1, P2")
+        if element not in ELEMENTS:
+            raise InputError(f"LV model: element = {element!r}: {did_you_mean(element, ELEMENTS)}")
         if not pressure >= 0:
             raise InputError(f"LV model: pressure must be >= 0 kPa, got {pressure!r}")
         if not base_spring >= 0:
