@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+import scipy.sparse as sp
 
 from lvuq.errors import ConvergenceError, InputError
 from lvuq.mechanics.linsolve import LinearSolver, make_linear_solver
@@ -102,6 +103,13 @@ def _split(out) -> tuple[np.ndarray, np.ndarray | None]:
     if isinstance(out, tuple):
         return out[0], out[1]
     return out, None
+
+
+def _abs_matrix(A):
+    """``|A|`` entrywise; for CSR without copying the structure."""
+    if isinstance(A, sp.csr_matrix):
+        return sp.csr_matrix((np.abs(A.data), A.indices, A.indptr), shape=A.shape, copy=False)
+    return abs(A)
 
 
 def _converged(rn: float, floor: float, tol: float, hist: NewtonHistory, u_norm: float, opts: NewtonOptions) -> bool:
@@ -194,7 +202,7 @@ def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, ref
             raise ConvergenceError(f"Newton: linear solve failed at iteration {it}: {exc}", hist) from None
         if not np.all(np.isfinite(du)):
             raise ConvergenceError(f"Newton: linear solve gave non-finite values at iteration {it}", hist)
-        A_abs = abs(A)
+        A_abs = _abs_matrix(A)
         u[free] += du
         hist.increments.append(float(np.linalg.norm(du)))
     raise ConvergenceError(

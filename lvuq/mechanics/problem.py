@@ -137,6 +137,18 @@ def _choose_kernels(kernels: str) -> str:
     return "numpy"
 
 
+def _robin_entries(space: Space, name: str, fs: FacetSpace, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """The spring matrix ``k int phi_a phi_b delta_ij dA`` as (positions in the pattern data, values), cached."""
+    key = ("robin", name, fs.triangles.shape, hash(fs.triangles.tobytes()), k)
+    if key not in space.cache:
+        _, pos = _facet_data(space, name, fs.triangles)
+        mass = np.einsum("fqa,fqb,fq->fab", fs.values, fs.values, fs.da)  # (nf, nb, nb)
+        local = k * np.einsum("fab,ij->faibj", mass, np.eye(3))
+        keys, inv = np.unique(pos.ravel(), return_inverse=True)
+        space.cache[key] = (keys, np.bincount(inv, weights=local.ravel()))
+    return space.cache[key]
+
+
 def _facet_data(space: Space, name: str, triangles: np.ndarray) -> tuple[FacetSpace, np.ndarray]:
     """The facet space of a group and the CSR positions of its local matrices, cached on the space."""
     key = ("facets", name, triangles.shape, hash(np.ascontiguousarray(triangles).tobytes()))
@@ -221,11 +233,14 @@ class MechanicsProblem:
         values = np.zeros(n)
         mask = np.zeros(n, dtype=bool)
         normals = []
-        self._robin_data = None
+        robin = []
         for bc in bcs:
             if isinstance(bc, Dirichlet):
                 tri = mesh.facet_group(bc.boundary)
-                nodes = space.facet_nodes(tri)
+                key = ("facet_nodes", bc.boundary, tri.shape, hash(np.ascontiguousarray(tri).tobytes()))
+                nodes = space.cache.get(key)
+                if nodes is None:
+                    nodes = space.cache[key] = space.facet_nodes(tri)
                 if bc.normal:
                     if callable(bc.value) or float(bc.value) != 0.0:
                         raise InputError(f"Dirichlet on {bc.boundary!r}: normal=True constrains u . N = 0; value must be 0")
@@ -250,12 +265,9 @@ class MechanicsProblem:
             elif isinstance(bc, Robin):
                 if not bc.stiffness >= 0:
                     raise InputError(f"Robin on {bc.boundary!r}: stiffness {bc.stiffness!r} not allowed; must be >= 0")
-                fs, pos = _facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
+                fs, _ = _facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
                 self.robins.append((fs, float(bc.stiffness)))
-                mass = np.einsum("fqa,fqb,fq->fab", fs.values, fs.values, fs.da)  # (nf, nb, nb)
-                local = bc.stiffness * np.einsum("fab,ij->faibj", mass, np.eye(3))
-                d = np.bincount(pos.ravel(), weights=local.ravel(), minlength=space.pattern.nnz)
-                self._robin_data = d if self._robin_data is None else self._robin_data + d
+                robin.append(_robin_entries(space, bc.boundary, fs, float(bc.stiffness)))
             else:
                 raise InputError(f"boundary condition {bc!r} not known; use Dirichlet, Pressure or Robin")
         self.basis, mask = normal_constraint_basis(normals, mask, values)
@@ -264,7 +276,15 @@ class MechanicsProblem:
         self.fixed = np.flatnonzero(mask)
         self.free = np.flatnonzero(~mask)
         self._fixed_values = values[self.fixed]
-        self._robin_matrix = None if self._robin_data is None else space.pattern.matrix(self._robin_data)
+        self._robin = None  # (positions in the pattern data, values, matrix, |matrix|)
+        if robin:
+            pos = np.concatenate([p for p, _ in robin])
+            keys, inv = np.unique(pos, return_inverse=True)
+            vals = np.bincount(inv, weights=np.concatenate([v for _, v in robin]))
+            rows, cols = np.divmod(space.pattern.keys[keys], n)
+            R = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+            self._robin = (keys, vals, R, abs(R))
+        self._robin_matrix = None if self._robin is None else self._robin[2]
 
     @property
     def n_dofs(self) -> int:
@@ -337,10 +357,10 @@ class MechanicsProblem:
                 r += assemble_vector(fs.dofs, loc, n)
                 if magnitude:
                     r_abs += assemble_vector(fs.dofs, np.abs(loc), n)
-        if self._robin_matrix is not None:
-            r += self._robin_matrix @ u
+        if self._robin is not None:
+            r += self._robin[2] @ u
             if magnitude:
-                r_abs += abs(self._robin_matrix) @ np.abs(u)
+                r_abs += self._robin[3] @ np.abs(u)
         self.timers["assembly"] += time.perf_counter() - t0
         return (r, r_abs) if magnitude else r
 
@@ -380,8 +400,8 @@ class MechanicsProblem:
                 if follower:
                     loc = ref.facet_tangent(fs, u, p * load_factor)
                     data += np.bincount(pos.ravel(), weights=loc.ravel(), minlength=space.pattern.nnz)
-        if self._robin_data is not None:
-            data += self._robin_data
+        if self._robin is not None:
+            data[self._robin[0]] += self._robin[1]
         self.timers["assembly"] += time.perf_counter() - t0
         return data
 
@@ -404,8 +424,9 @@ class MechanicsProblem:
         t0 = time.perf_counter()
         take, _, _, inverse = pattern.free_structure(free)
         data = self._tangent_into(np.ascontiguousarray(u, dtype=float), load_factor, inverse, take.size)
-        if self._robin_data is not None:
-            data += self._robin_data[take]
+        if self._robin is not None:
+            at = inverse[self._robin[0]]
+            data[at[at >= 0]] += self._robin[1][at >= 0]
         self.timers["assembly"] += time.perf_counter() - t0
         return pattern.block_matrix(data, free)
 
