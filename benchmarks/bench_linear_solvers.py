@@ -1,17 +1,34 @@
-"""Compare the linear solvers of lvuq.mechanics on the LV problem; prints JSON.
+"""The linear solvers of lvuq.mechanics per element and mesh size, measured side by side; prints JSON.
 
 Usage::
 
-    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_linear_solvers.py [MESH] [--element P1]
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_linear_solvers.py
+        [--cases lv-coarse:P1,lv-medium:P1,...] [--solvers pardiso-reuse,pardiso,lu-reuse,lu,amg] [--repeat 2]
 
-MESH defaults to meshes/lv-medium.msh (LDRB fibers, SPEC 1.2 boundary
-conditions: ENDO pressure 2 kPa, BASE spring 1 kPa/cm + z clamped, Model A
-mean material); without it, a sphere-octant shell of similar size. For each
-solver: a cold solve (new solver object, load stepping from zero), a warm
-solve of a neighbouring sample (+-10% parameters) from the first solution,
-once with the kept solver object (a worker solving many samples) and once
-with a new one; plus the raw cost of one system (factor / setup, solve,
-Krylov iterations) and of the assembly.
+Cases (default: all of them): the LV meshes ``lv-coarse``, ``lv-medium``,
+``lv-fine`` with P1 and ``lv-coarse``, ``lv-medium`` with P2 (LDRB fibers,
+SPEC 1.2 boundary conditions: ENDO pressure 2 kPa, BASE spring 1 kPa/cm + z
+clamped, Model A mean material, 4 initial load steps as
+:class:`lvuq.lv.model.LVForwardMap`), and ``beam:P2``, the Land et al.
+problem 1 beam (K = 1000 kPa, 10 load steps) on the unstructured gmsh mesh of
+``benchmarks/bench_skfem_beam.py`` (20,121 dofs). Each case runs in its own
+process; the solvers of a case take turns (round robin, ``--repeat``
+rounds, best time kept) so that they see the same machine load. Per solver:
+
+- ``cold``: a new solver object, load stepping from zero (the first solve of a worker);
+- ``warm_kept``: a neighbouring sample (+-10% parameters) from the cold
+  solution with the same solver object (its analysis and factors kept, as a
+  worker solving many samples does);
+- ``warm_new``: the same with a new solver object;
+- ``one_system``: the tangent at full load: the first solve (ordering /
+  analysis + factorisation or AMG setup + solve), a refactorisation of the
+  same pattern (``factor_s``, direct solvers) and a solve with the factors kept.
+
+Solvers (see :mod:`lvuq.mechanics.linsolve`): ``pardiso-reuse`` and
+``pardiso`` (MKL PARDISO, analysis once per pattern; with / without GMRES on
+kept factors), ``lu-reuse`` and ``lu`` (SuperLU on a METIS ordering),
+``amg`` (pyamg smoothed aggregation + GMRES). ``lu`` and ``amg`` are left out
+of the largest cases unless named in ``--solvers`` (minutes per solve).
 """
 
 from __future__ import annotations
@@ -19,142 +36,161 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, Robin, make_linear_solver, solve
-
 ROOT = Path(__file__).resolve().parents[1]
+CASES = ["lv-coarse:P1", "lv-medium:P1", "lv-fine:P1", "lv-coarse:P2", "lv-medium:P2", "beam:P2"]
+SOLVERS = ["pardiso-reuse", "pardiso", "lu-reuse", "lu", "amg"]
+SLOW = {"lv-fine:P1": {"lu"}, "lv-coarse:P2": {"lu", "amg"}, "lv-medium:P2": {"lu", "amg", "pardiso"}, "beam:P2": {"lu", "amg"}}
 
 
-def lv_problem(path: Path, material: Guccione, element: str, fibers=None):
+def lv_problem(path: Path, material, element: str, fibers=None):
+    """The SPEC 1.2 LV problem on a mesh file; returns (problem, fibers)."""
     from lvuq.fem.mesh import read_mesh
+    from lvuq.fibers.ldrb import ldrb
+    from lvuq.mechanics import Dirichlet, MechanicsProblem, Pressure, Robin
 
     mesh = read_mesh(path)
     if fibers is None:
-        try:
-            from lvuq.fibers.ldrb import ldrb
-
-            fib = ldrb(mesh)
-            fibers = (fib.f, fib.s, fib.n)
-        except ImportError:
-            fibers = ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+        fib = ldrb(mesh)
+        fibers = (fib.f, fib.s, fib.n)
     bcs = [Dirichlet("BASE", (2,)), Robin("BASE", 1.0), Pressure("ENDO", 2.0)]
     return MechanicsProblem(mesh, material, fibers, element, bcs), fibers
 
 
-def sphere_problem(material: Guccione, element: str, fibers=None):
-    from lvuq.fem.generate import sphere_octant
+def beam_problem(material, mesh=None):
+    """Land et al. problem 1 on the unstructured gmsh beam (size 0.25); returns (problem, mesh)."""
+    from lvuq.fem.testmeshes import gmsh_box
+    from lvuq.mechanics import Dirichlet, MechanicsProblem, Pressure
 
-    mesh = sphere_octant(30, 8, 1.0, 1.5)
-    fibers = fibers or ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    bcs = [Dirichlet("X0", (0,)), Dirichlet("Y0", (1,)), Dirichlet("Z0", (2,)), Pressure("INNER", 2.0), Robin("OUTER", 1.0)]
-    return MechanicsProblem(mesh, material, fibers, element, bcs), fibers
-
-
-def best_of(f, n=5):
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+    mesh = mesh or gmsh_box(0.25)
+    axes = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
+    return MechanicsProblem(mesh, material, axes, "P2", [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)]), mesh
 
 
-def summary(sol):
+def summary(sol) -> dict:
     return {
         "converged": sol.converged,
         "wall_time": round(sol.wall_time, 3),
         "assembly_time": round(sol.assembly_time, 3),
         "linear_time": round(sol.linear_time, 3),
         "newton_iterations": sol.newton_iterations,
-        "load_factors": [round(x, 4) for x in sol.load_factors],
         "total_iterations": sol.total_iterations,
         "factorizations": sol.linear_stats["factorizations"],
         "krylov_iterations": sol.linear_stats["krylov_iterations"],
-        "warm_start": sol.warm_start,
     }
+
+
+def _best(old: dict | None, new: dict) -> dict:
+    return new if old is None or (new["converged"], -new["wall_time"]) > (old["converged"], -old["wall_time"]) else old
+
+
+def one_system(name: str, problem, u) -> dict:
+    from lvuq.mechanics import make_linear_solver
+
+    A = problem.jacobian(u, 1.0, problem.free)
+    b = -problem.residual(problem.apply_dirichlet(np.zeros(problem.n_dofs), 1.0), 1.0)[problem.free]
+    solver = make_linear_solver(name)
+    solver.bind(problem)
+    t0 = time.perf_counter()
+    x = solver.solve(A, b, 1e-8)
+    first = time.perf_counter() - t0
+    out = {"first_solve_s": round(first, 4), "relative_residual": float(np.linalg.norm(A @ x - b) / np.linalg.norm(b))}
+    if hasattr(solver, "_factor_of"):
+        t0 = time.perf_counter()
+        factor = solver._factor_of(A)
+        out["factor_s"] = round(time.perf_counter() - t0, 4)
+        t0 = time.perf_counter()
+        factor.solve(b)
+        out["substitution_s"] = round(time.perf_counter() - t0, 4)
+    else:
+        t0 = time.perf_counter()
+        solver.solve(A, b, 1e-8)
+        out["repeat_solve_s"] = round(time.perf_counter() - t0, 4)
+        out["krylov_iterations"] = solver.stats["krylov_iterations"]
+    return out
+
+
+def run_case(case: str, solvers: list[str], repeat: int) -> dict:
+    from lvuq.mechanics import Guccione, solve
+
+    mesh, element = case.split(":")
+    if mesh == "beam":
+        base = Guccione(C=2.0, K=1000.0, bff=8.0, bxx=2.0, bfx=4.0)
+        near = Guccione(C=2.2, K=900.0, bff=8.8, bxx=1.9, bfx=3.6)
+        pb, m = beam_problem(base)
+        pb_near, _ = beam_problem(near, m)
+        load_steps = 10
+    else:
+        base = Guccione.model_a_mean()
+        near = Guccione(C=base.C * 1.1, K=base.K * 0.9, bff=base.bff * 1.1, bxx=base.bxx * 0.95, bfx=base.bfx * 0.9)
+        pb, fibers = lv_problem(ROOT / "meshes" / f"{mesh}.msh", base, element)
+        pb_near, _ = lv_problem(ROOT / "meshes" / f"{mesh}.msh", near, element, fibers)
+        load_steps = 4
+    out = {"case": case, "n_vertices": pb.mesh.n_vertices, "n_cells": pb.mesh.n_cells, "n_dofs": pb.n_dofs,
+           "load_steps": load_steps, "solvers": {}}
+    from lvuq.mechanics import make_linear_solver
+
+    best: dict[str, dict] = {name: {} for name in solvers}
+    u_ref = None
+    for _ in range(repeat):
+        for name in solvers:
+            solver = make_linear_solver(name)
+            cold = solve(pb, load_steps=load_steps, linear_solver=solver)
+            warm_kept = solve(pb_near, u0=cold.u, linear_solver=solver)
+            warm_new = solve(pb_near, u0=cold.u, linear_solver=make_linear_solver(name))
+            rec = best[name]
+            rec["cold"] = _best(rec.get("cold"), summary(cold))
+            rec["warm_kept"] = _best(rec.get("warm_kept"), summary(warm_kept))
+            rec["warm_new"] = _best(rec.get("warm_new"), summary(warm_new))
+            if cold.converged:
+                if u_ref is None:
+                    u_ref = cold.u
+                rec["max_abs_diff_u"] = float(np.abs(cold.u - u_ref).max())
+                rec["one_system"] = one_system(name, pb, cold.u)
+    out["solvers"] = best
+    return out
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("mesh", nargs="?", default=str(ROOT / "meshes" / "lv-medium.msh"))
-    parser.add_argument("--element", default="P1")
-    parser.add_argument("--solvers", default="amg,lu-reuse,lu")
-    parser.add_argument("--load-steps", type=int, default=10)
-    args = parser.parse_args(argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--solvers", default=None, help=f"comma-separated, default {','.join(SOLVERS)} (fewer on large cases)")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.case:
+        print(json.dumps(run_case(args.case, args.solvers.split(","), args.repeat)))
+        return 0
+    from lvuq.mechanics import pardiso
 
-    base = Guccione.model_a_mean()
-    near = Guccione(C=base.C * 1.1, K=base.K * 0.9, bff=base.bff * 1.1, bxx=base.bxx * 0.95, bfx=base.bfx * 0.9)
-    if Path(args.mesh).exists():
+    results = []
+    for case in args.cases.split(","):
+        names = args.solvers.split(",") if args.solvers else [s for s in SOLVERS if s not in SLOW.get(case, ())]
+        if not pardiso.available():
+            names = [s for s in names if not s.startswith("pardiso")]
         t0 = time.perf_counter()
-        pb, fibers = lv_problem(Path(args.mesh), base, args.element)
-        setup = time.perf_counter() - t0
-        pb_near, _ = lv_problem(Path(args.mesh), near, args.element, fibers)
-        case = f"lv:{Path(args.mesh).name}"
-    else:
-        t0 = time.perf_counter()
-        pb, fibers = sphere_problem(base, args.element)
-        setup = time.perf_counter() - t0
-        pb_near, _ = sphere_problem(near, args.element, fibers)
-        case = "sphere_octant(30, 8)"
-
-    out = {
-        "case": case,
-        "element": args.element,
-        "n_vertices": pb.mesh.n_vertices,
-        "n_cells": pb.mesh.n_cells,
-        "n_dofs": pb.n_dofs,
-        "n_free": int(pb.free.size),
-        "python": platform.python_version(),
-        "problem_setup_s": round(setup, 3),
-        "solvers": {},
-    }
-    u_ref = None
-    for name in args.solvers.split(","):
-        solver = make_linear_solver(name)
-        cold = solve(pb, load_steps=args.load_steps, linear_solver=solver)
-        warm_kept = solve(pb_near, u0=cold.u, linear_solver=solver)
-        warm_new = solve(pb_near, u0=cold.u, linear_solver=name)
-        u_ref = cold.u if u_ref is None else u_ref
-        # one system: the tangent at the loaded state
-        A = pb.jacobian(cold.u, 1.0, pb.free)
-        b = -pb.residual(pb.apply_dirichlet(np.zeros(pb.n_dofs), 1.0), 1.0)[pb.free]
-        fresh = make_linear_solver(name)
-        fresh.bind(pb)
-        t0 = time.perf_counter()
-        x = fresh.solve(A, b, 1e-8)
-        first = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        fresh.solve(A, b, 1e-8)
-        again = time.perf_counter() - t0
-        out["solvers"][name] = {
-            "cold": summary(cold),
-            "warm_kept_solver": summary(warm_kept),
-            "warm_new_solver": summary(warm_new),
-            "max_abs_diff_u_vs_first_solver": float(np.abs(cold.u - u_ref).max()),
-            "one_system": {
-                "first_solve_s (factor/setup + solve)": round(first, 4),
-                "repeat_solve_s (reuse)": round(again, 4),
-                "relative_residual": float(np.linalg.norm(A @ x - b) / np.linalg.norm(b)),
-                "krylov_iterations": fresh.stats["krylov_iterations"],
-            },
-        }
-    u = u_ref
-    out["assembly"] = {
-        "jacobian_free_block_s": round(best_of(lambda: pb.jacobian(u, 1.0, pb.free)), 4),
-        "residual_s": round(best_of(lambda: pb.residual(u, 1.0)), 4),
-    }
+        proc = subprocess.run([sys.executable, __file__, "--case", case, "--solvers", ",".join(names),
+                               "--repeat", str(args.repeat)], capture_output=True, text=True)
+        if proc.returncode != 0:
+            results.append({"case": case, "error": proc.stderr.strip().splitlines()[-3:]})
+        else:
+            results.append(json.loads(proc.stdout))
+        results[-1]["case_seconds"] = round(time.perf_counter() - t0, 1)
+        print(f"{case}: {results[-1]['case_seconds']} s", file=sys.stderr, flush=True)
     try:
         import pymetis  # noqa: F401
 
-        out["ordering"] = "metis nested dissection (pymetis)"
+        ordering = "metis nested dissection (pymetis)"
     except ImportError:
-        out["ordering"] = "SuperLU MMD_AT_PLUS_A (pymetis not installed)"
-    json.dump(out, sys.stdout, indent=2)
+        ordering = "SuperLU MMD_AT_PLUS_A (pymetis not installed)"
+    json.dump({"python": platform.python_version(), "machine": platform.machine(), "superlu_ordering": ordering,
+               "pardiso": pardiso.available(), "cases": results}, sys.stdout, indent=1)
     print()
     return 0
 

@@ -4,7 +4,7 @@ Imports only numpy and scipy (pyamg / pymetis lazily, when chosen / installed).
 """
 
 from lvuq.mechanics.guccione import Guccione, first_piola, second_piola, strain_energy, tangent
-from lvuq.mechanics.linsolve import AMGKrylov, DirectLU, LinearSolver, ReusedLU, make_linear_solver
+from lvuq.mechanics.linsolve import AMGKrylov, DirectLU, LinearSolver, ReusedLU, choose_linear_solver, make_linear_solver
 from lvuq.mechanics.newton import NewtonHistory, Solution, newton, solve
 from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
 
@@ -27,4 +27,5 @@ __all__ = [
     "ReusedLU",
     "AMGKrylov",
     "make_linear_solver",
+    "choose_linear_solver",
 ]

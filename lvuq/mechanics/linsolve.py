@@ -1,21 +1,28 @@
 """Linear solvers for the Newton tangent systems.
 
 All solvers share one small interface: ``bind(problem)`` (once per problem:
-dof coordinates for the near-null space), ``solve(A, b) -> x`` and a
-``stats`` dict (solves, factorizations, krylov iterations, seconds).
+dof coordinates for the near-null space; state is kept while the free dofs
+are the same), ``reset()``, ``solve(A, b, rtol) -> x`` and a ``stats`` dict
+(solves, factorizations, krylov iterations, seconds).
 
-- :class:`DirectLU` ("lu"): SuperLU on every system.
-- :class:`ReusedLU` ("lu-reuse"): an LU factorisation of an
-  earlier tangent preconditions GMRES on the current one; the matrix is
-  refactored only when GMRES needs more than ``max_krylov`` iterations. The
-  factorisation survives across Newton iterations, load steps and solves of
-  neighbouring problems (a worker can keep one solver for many samples).
-- :class:`AMGKrylov` ("amg", the default of :func:`~lvuq.mechanics.newton.solve`
-  for P1; "lu-reuse" is its default for P2): pyamg smoothed aggregation with the rigid-body
+- :class:`DirectLU` ("lu" with SuperLU, "pardiso" with MKL PARDISO): a
+  factorisation of every system.
+- :class:`ReusedLU` ("lu-reuse", "pardiso-reuse"): the factors of an
+  earlier tangent precondition GMRES on the current one; the matrix is
+  refactored when GMRES needed many iterations or took longer than a
+  factorisation. The factors survive across Newton iterations, load steps
+  and solves of neighbouring problems (a worker keeps one solver for many
+  samples).
+- :class:`AMGKrylov` ("amg"): pyamg smoothed aggregation with the rigid-body
   near-null space as a GMRES preconditioner, its hierarchy likewise reused
   until the iteration count grows.
 
-The choice of the default is measured in ``benchmarks/bench_linear_solvers.py``.
+The symbolic work is done once per sparsity pattern (one mesh and set of
+Dirichlet dofs): the METIS nested-dissection ordering for SuperLU, the whole
+analysis phase (ordering and symbolic factorisation) for PARDISO
+(:mod:`lvuq.mechanics.pardiso`). :func:`choose_linear_solver` gives the
+measured fastest per element and size ("auto" in :func:`make_linear_solver`);
+the measurements are ``benchmarks/bench_linear_solvers.py``.
 """
 
 from __future__ import annotations
@@ -29,7 +36,10 @@ import scipy.sparse.linalg as spla
 
 from lvuq.errors import InputError
 
-__all__ = ["LinearSolver", "DirectLU", "ReusedLU", "AMGKrylov", "make_linear_solver", "rigid_body_modes", "nested_dissection"]
+__all__ = [
+    "LinearSolver", "DirectLU", "ReusedLU", "AMGKrylov", "make_linear_solver", "choose_linear_solver",
+    "rigid_body_modes", "nested_dissection",
+]
 
 log = logging.getLogger(__name__)
 
@@ -117,22 +127,64 @@ class _Factor:
         return x
 
 
+class _PardisoFactor:
+    """The current factors of one :class:`~lvuq.mechanics.pardiso.Pardiso` handle (analysis kept per pattern)."""
+
+    def __init__(self, handle, A: sp.csr_matrix):
+        self.shape = A.shape
+        self.handle = handle
+        handle.factor(A)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self.handle.solve(b)
+
+
+def _pardiso_backend() -> str:
+    from lvuq.mechanics import pardiso
+
+    return "pardiso" if pardiso.available() else "superlu"
+
+
 class _Ordered(LinearSolver):
-    """Keeps the nested-dissection ordering of the (fixed) sparsity pattern."""
+    """A direct factorisation whose symbolic part is kept for the (fixed) sparsity pattern.
+
+    ``backend="superlu"``: SuperLU on the METIS nested-dissection ordering,
+    computed once per pattern; ``backend="pardiso"``: MKL PARDISO, whose
+    analysis (METIS ordering and symbolic factorisation) runs once per
+    pattern and only the numerical factorisation per matrix.
+    """
 
     ordering = "metis"
+    backend = "superlu"
 
     def reset(self) -> None:
         self._perm_key = None
         self._perm = None
 
-    def _factor_of(self, A: sp.csr_matrix) -> _Factor:
+    def _factor_of(self, A: sp.csr_matrix):
+        self.stats["factorizations"] += 1
+        if self.backend == "pardiso":
+            if getattr(self, "_handle", None) is None:
+                from lvuq.mechanics.pardiso import Pardiso
+
+                self._handle = Pardiso()
+            return _PardisoFactor(self._handle, A)
         key = (A.shape, A.nnz)
         if getattr(self, "_perm_key", None) != key:
             self._perm = nested_dissection(A) if self.ordering == "metis" else None
             self._perm_key = key
-        self.stats["factorizations"] += 1
         return _Factor(A, self._perm)
+
+
+def _check_backend(backend: str) -> str:
+    if backend not in ("superlu", "pardiso"):
+        raise InputError(f"linear solver backend {backend!r} not known; allowed: superlu, pardiso")
+    if backend == "pardiso":
+        from lvuq.mechanics import pardiso
+
+        if not pardiso.available():
+            raise InputError("linear solver backend 'pardiso' needs MKL (pip install mkl): libmkl_rt not found")
+    return backend
 
 
 class DirectLU(_Ordered):
@@ -140,9 +192,11 @@ class DirectLU(_Ordered):
 
     name = "lu"
 
-    def __init__(self, ordering: str = "metis"):
+    def __init__(self, ordering: str = "metis", backend: str = "superlu"):
         super().__init__()
         self.ordering = ordering
+        self.backend = _check_backend(backend)
+        self.name = "lu" if backend == "superlu" else "pardiso"
 
     def _solve(self, A, b, rtol):
         return self._factor_of(A).solve(b)
@@ -159,6 +213,12 @@ class _Counter:
 class ReusedLU(_Ordered):
     """GMRES preconditioned by the LU factors of an earlier matrix.
 
+    The factors are kept while they pay: the matrix is refactored before the
+    next system when the last GMRES needed more than ``refactor_after``
+    iterations or, with ``balance``, took longer than the last factorisation
+    (so a cheap factorisation, PARDISO's on a small mesh, is redone sooner
+    than an expensive one).
+
     Parameters
     ----------
     rtol
@@ -169,36 +229,50 @@ class ReusedLU(_Ordered):
         GMRES iterations allowed before giving up on the old factors (the
         current matrix is then factored and solved directly).
     ordering
-        ``"metis"`` (nested dissection, needs pymetis) or ``"mmd"`` (SuperLU's own).
+        ``"metis"`` (nested dissection, needs pymetis) or ``"mmd"`` (SuperLU's own); SuperLU only.
+    backend
+        ``"superlu"`` or ``"pardiso"`` (MKL, :mod:`lvuq.mechanics.pardiso`).
+    balance
+        Also refactor when GMRES took longer than the last factorisation.
     """
 
     name = "lu-reuse"
 
-    def __init__(self, rtol: float = 1e-12, refactor_after: int = 15, max_krylov: int = 40, ordering: str = "metis"):
+    def __init__(self, rtol: float = 1e-12, refactor_after: int = 30, max_krylov: int = 40, ordering: str = "metis",
+                 backend: str = "superlu", balance: bool = True):
         super().__init__()
         self.rtol, self.refactor_after, self.max_krylov = rtol, refactor_after, max_krylov
         self.ordering = ordering
+        self.backend = _check_backend(backend)
+        self.balance = balance
+        self.name = "lu-reuse" if backend == "superlu" else "pardiso-reuse"
         self._lu = None
+        self._factor_seconds = np.inf
 
     def reset(self) -> None:
         super().reset()
         self._lu = None
 
+    def _factor_and_solve(self, A, b):
+        t0 = time.perf_counter()
+        self._lu = self._factor_of(A)
+        self._factor_seconds = time.perf_counter() - t0
+        return self._lu.solve(b)
+
     def _solve(self, A, b, rtol):
         if self._lu is None or self._lu.shape != A.shape:
-            self._lu = self._factor_of(A)
-            return self._lu.solve(b)
+            return self._factor_and_solve(A, b)
+        t0 = time.perf_counter()
         M = spla.LinearOperator(A.shape, self._lu.solve)
         count = _Counter()
         x, info = spla.gmres(
-            A, b, M=M, rtol=rtol, atol=0.0, restart=self.max_krylov, maxiter=3, callback=count, callback_type="pr_norm"
+            A, b, M=M, rtol=rtol, atol=0.0, restart=self.max_krylov, maxiter=1, callback=count, callback_type="pr_norm"
         )
         self.stats["krylov_iterations"] += count.n
-        if info != 0 or count.n > self.max_krylov:
+        if info != 0:
             log.debug("reused LU: GMRES did not converge in %d iterations; refactoring", count.n)
-            self._lu = self._factor_of(A)
-            return self._lu.solve(b)
-        if count.n > self.refactor_after:
+            return self._factor_and_solve(A, b)
+        if count.n > self.refactor_after or (self.balance and time.perf_counter() - t0 > self._factor_seconds):
             self._lu = None  # refactor at the next system
         return x
 
@@ -251,11 +325,52 @@ class AMGKrylov(LinearSolver):
         return x
 
 
-_SOLVERS = {"lu": DirectLU, "lu-reuse": ReusedLU, "amg": AMGKrylov}
+_SOLVERS = {
+    "lu": DirectLU,
+    "lu-reuse": ReusedLU,
+    "amg": AMGKrylov,
+    "pardiso": lambda **o: DirectLU(backend="pardiso", **o),
+    "pardiso-reuse": lambda **o: ReusedLU(backend="pardiso", **o),
+}
 
 
-def make_linear_solver(name: str = "amg", **options) -> LinearSolver:
-    """A linear solver by name: ``"amg"`` (default), ``"lu-reuse"`` or ``"lu"``."""
+def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
+    """The measured fastest linear solver for an element and problem size (a name for :func:`make_linear_solver`).
+
+    ``"pardiso-reuse"`` (MKL PARDISO, analysis once per mesh, GMRES on kept
+    factors while that is cheaper than refactoring) for P1 and P2 at every
+    size measured (3.6k to 100k dofs) when MKL is installed, else
+    ``"lu-reuse"`` (the same with SuperLU on a METIS ordering). AMG-GMRES
+    lost on every case: the Guccione tangents near full load (stiff fibre
+    direction, near-incompressibility) need hundreds of Krylov iterations.
+    The numbers are in the README and ``benchmarks/bench_linear_solvers.py``.
+
+    Parameters
+    ----------
+    element
+        ``"P1"`` or ``"P2"``.
+    n_dofs
+        Number of dofs of the problem (all of them).
+
+    Examples
+    --------
+    >>> choose_linear_solver("P2", 20_121) in ("pardiso-reuse", "lu-reuse")
+    True
+    """
+    if element not in ("P1", "P2"):
+        raise InputError(f"choose_linear_solver: element {element!r} not known; allowed: P1, P2")
+    return "pardiso-reuse" if _pardiso_backend() == "pardiso" else "lu-reuse"
+
+
+def make_linear_solver(name: str = "auto", *, element: str = "P1", n_dofs: int = 0, **options) -> LinearSolver:
+    """A linear solver by name: ``"auto"`` (default: :func:`choose_linear_solver` for ``element`` and
+    ``n_dofs``), ``"pardiso-reuse"``, ``"pardiso"``, ``"lu-reuse"``, ``"lu"`` or ``"amg"``."""
+    if name == "auto":
+        name = choose_linear_solver(element, n_dofs)
     if name not in _SOLVERS:
-        raise InputError(f"linear solver {name!r} not known; allowed: {', '.join(_SOLVERS)}")
+        import difflib
+
+        hint = difflib.get_close_matches(name, ["auto", *_SOLVERS], n=1)
+        did_you_mean = f" (did you mean {hint[0]!r}?)" if hint else ""
+        raise InputError(f"linear solver {name!r} not known{did_you_mean}; allowed: auto, {', '.join(_SOLVERS)}")
     return _SOLVERS[name](**options)

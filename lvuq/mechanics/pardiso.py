@@ -1,0 +1,206 @@
+"""A thin ctypes binding of MKL PARDISO with the phases kept apart.
+
+PARDISO splits a sparse direct solve into analysis (fill-reducing ordering
+and symbolic factorisation, phase 11), numerical factorisation (phase 22)
+and forward/backward substitution (phase 33). The Newton tangents of one
+mesh share one sparsity pattern, so :class:`Pardiso` runs the analysis once
+per pattern and only the numerical factorisation per matrix; the pattern is
+checked (shape, nnz, a hash of the indices) before every factorisation.
+
+The library is ``libmkl_rt`` from the ``mkl`` wheel (PyPI); :func:`available`
+says whether it can be loaded. Threads follow MKL's usual controls
+(``MKL_NUM_THREADS``, else ``OMP_NUM_THREADS``).
+
+The matrix type is real structurally symmetric (``mtype = 1``): FE tangents
+have a symmetric pattern even when the follower pressure makes their values
+non-symmetric; this type pivots on the diagonal with pivot perturbation
+(``1e-13``) corrected by iterative refinement, as SuperLU with
+``diag_pivot_thresh = 0`` does in :mod:`lvuq.mechanics.linsolve`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import hashlib
+import os
+import sys
+from ctypes.util import find_library
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["Pardiso", "PardisoError", "available"]
+
+_LIB = None
+_LIB_ERROR: str | None = None
+
+_ERRORS = {
+    -1: "input inconsistent", -2: "not enough memory", -3: "reordering problem",
+    -4: "zero pivot, numerical factorization or iterative refinement problem",
+    -5: "unclassified (internal) error", -6: "reordering failed", -7: "diagonal matrix is singular",
+    -8: "32-bit integer overflow problem", -9: "not enough memory for OOC", -10: "error opening OOC files",
+    -11: "read/write error with OOC files", -12: "pardiso_64 called from 32-bit library",
+}
+
+
+class PardisoError(RuntimeError):
+    """A PARDISO error code, with MKL's meaning."""
+
+    def __init__(self, code: int, phase: int):
+        super().__init__(f"PARDISO phase {phase}: error {code} ({_ERRORS.get(code, 'unknown')})")
+        self.code = code
+
+
+def _candidates() -> list[str]:
+    paths = []
+    if os.environ.get("LVUQ_MKL_RT"):
+        paths.append(os.environ["LVUQ_MKL_RT"])
+    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
+        paths += sorted(glob.glob(os.path.join(prefix, "lib", "libmkl_rt.so*")), key=len)
+        paths += sorted(glob.glob(os.path.join(prefix, "Library", "bin", "mkl_rt*.dll")), key=len)
+    found = find_library("mkl_rt")
+    if found:
+        paths.append(found)
+    return paths
+
+
+def _library():
+    global _LIB, _LIB_ERROR
+    if _LIB is None and _LIB_ERROR is None:
+        for path in _candidates():
+            try:
+                lib = ctypes.CDLL(path)
+                lib.pardiso.restype = None
+                _LIB = lib
+                break
+            except (OSError, AttributeError):
+                continue
+        else:
+            _LIB_ERROR = "libmkl_rt not found (pip install mkl, or set LVUQ_MKL_RT)"
+    if _LIB is None:
+        raise ImportError(_LIB_ERROR)
+    return _LIB
+
+
+def available() -> bool:
+    """Whether MKL PARDISO can be loaded."""
+    try:
+        _library()
+    except ImportError:
+        return False
+    return True
+
+
+_int_p = ctypes.POINTER(ctypes.c_int32)
+
+
+class Pardiso:
+    """MKL PARDISO for real matrices with a fixed, structurally symmetric sparsity pattern.
+
+    Methods
+    -------
+    factor(A)
+        Numerical factorisation of the CSR matrix ``A`` (the analysis first,
+        when the pattern is new).
+    solve(b)
+        Solve with the last factors; ``b`` of shape (n,) or (n, k).
+
+    Attributes
+    ----------
+    analyses, factorizations : int
+        How often each phase ran.
+    perturbed_pivots : int
+        Of the last factorisation (``iparm[13]``).
+    """
+
+    def __init__(self, mtype: int = 1, refinement_steps: int = 0):
+        self._lib = _library()
+        self.mtype = int(mtype)
+        self.pt = np.zeros(64, dtype=np.int64)  # internal solver memory pointer
+        self.iparm = np.zeros(64, dtype=np.int32)
+        self.iparm[0] = 1  # no solver defaults: the values below
+        self.iparm[1] = 2  # METIS nested-dissection ordering
+        self.iparm[7] = refinement_steps  # 0: two refinement steps only after perturbed pivots
+        self.iparm[9] = 13  # pivot perturbation 1e-13
+        self.iparm[10] = 1 if mtype == 11 else 0  # scaling (non-symmetric type only)
+        self.iparm[12] = 1 if mtype == 11 else 0  # weighted matching (non-symmetric type only)
+        self.iparm[34] = 1  # zero-based indices
+        self._pattern = None
+        self._n = 0
+        self._data = None
+        self.analyses = 0
+        self.factorizations = 0
+        self.perturbed_pivots = 0
+
+    def _call(self, phase: int, data, b=None, x=None, nrhs: int = 1) -> None:
+        err = ctypes.c_int32(0)
+        indptr, indices = self._pattern[0], self._pattern[1]
+        null = ctypes.c_void_p()
+        self._lib.pardiso(
+            self.pt.ctypes.data_as(ctypes.c_void_p),
+            ctypes.byref(ctypes.c_int32(1)),  # maxfct
+            ctypes.byref(ctypes.c_int32(1)),  # mnum
+            ctypes.byref(ctypes.c_int32(self.mtype)),
+            ctypes.byref(ctypes.c_int32(phase)),
+            ctypes.byref(ctypes.c_int32(self._n)),
+            data.ctypes.data_as(ctypes.c_void_p) if data is not None else null,
+            indptr.ctypes.data_as(_int_p),
+            indices.ctypes.data_as(_int_p),
+            null,  # perm
+            ctypes.byref(ctypes.c_int32(nrhs)),
+            self.iparm.ctypes.data_as(_int_p),
+            ctypes.byref(ctypes.c_int32(0)),  # msglvl
+            b.ctypes.data_as(ctypes.c_void_p) if b is not None else null,
+            x.ctypes.data_as(ctypes.c_void_p) if x is not None else null,
+            ctypes.byref(err),
+        )
+        if err.value != 0:
+            raise PardisoError(err.value, phase)
+
+    def _set_pattern(self, A: sp.csr_matrix) -> None:
+        key = (A.shape, A.nnz, hashlib.blake2b(A.indices.view(np.uint8), digest_size=16).digest())
+        if self._pattern is not None and self._pattern[2] == key:
+            return
+        self.release()
+        self._n = int(A.shape[0])
+        self._pattern = (A.indptr.astype(np.int32), A.indices.astype(np.int32), key)
+        self._call(11, np.ascontiguousarray(A.data, dtype=np.float64))
+        self.analyses += 1
+
+    def factor(self, A: sp.csr_matrix) -> None:
+        """Numerical factorisation of ``A`` (CSR, sorted indices); the analysis is reused for the same pattern."""
+        if not sp.isspmatrix_csr(A):
+            A = sp.csr_matrix(A)
+        if not A.has_sorted_indices:
+            A = A.sorted_indices()
+        self._set_pattern(A)
+        self._data = np.ascontiguousarray(A.data, dtype=np.float64)
+        self._call(22, self._data)
+        self.factorizations += 1
+        self.perturbed_pivots = int(self.iparm[13])
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solve with the last factors."""
+        if self._data is None:
+            raise RuntimeError("Pardiso.solve before factor")
+        b = np.asfortranarray(b, dtype=np.float64)
+        x = np.empty_like(b)
+        self._call(33, self._data, b, x, 1 if b.ndim == 1 else b.shape[1])
+        return x if b.ndim == 1 else np.ascontiguousarray(x)
+
+    def release(self) -> None:
+        """Free PARDISO's memory (factors and analysis)."""
+        if self._pattern is not None:
+            try:
+                self._call(-1, None)
+            except PardisoError:  # pragma: no cover - nothing to free
+                pass
+        self._pattern = None
+        self._data = None
+
+    def __del__(self):
+        try:
+            self.release()
+        except Exception:  # pragma: no cover - interpreter shutdown
+            pass

@@ -1,0 +1,111 @@
+"""Linear solvers: every backend solves the Newton tangent; PARDISO's analysis is done once per pattern."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from lvuq.errors import InputError
+from lvuq.fem.generate import box
+from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, solve
+from lvuq.mechanics import pardiso
+from lvuq.mechanics.linsolve import choose_linear_solver, make_linear_solver
+
+needs_mkl = pytest.mark.skipif(not pardiso.available(), reason="MKL (libmkl_rt) not installed")
+AXES = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
+ALL = ["lu", "lu-reuse", "amg"] + (["pardiso", "pardiso-reuse"] if pardiso.available() else [])
+
+
+def beam(K: float = 100.0, element: str = "P2") -> MechanicsProblem:
+    mesh = box(10, 2, 2, lengths=(10.0, 1.0, 1.0))
+    material = Guccione(C=2.0, K=K, bff=8.0, bxx=2.0, bfx=4.0)
+    return MechanicsProblem(mesh, material, AXES, element, [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)])
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    """A tangent with a follower pressure at a large deflection (non-symmetric values), and its right-hand side."""
+    pb = beam()
+    sol = solve(pb, load_steps=5)
+    assert sol.converged, sol.reason
+    A = pb.jacobian(sol.u, 1.0, pb.free)
+    b = -pb.residual(pb.apply_dirichlet(np.zeros(pb.n_dofs), 1.0), 1.0)[pb.free]
+    return pb, A, b, sol.u
+
+
+def test_tangent_is_nonsymmetric_with_symmetric_pattern(loaded):
+    _, A, _, _ = loaded
+    asym = abs(A - A.T).max() / abs(A).max()
+    assert asym > 1e-8  # follower pressure: PARDISO must not be given a symmetric type
+    P = (A != 0).astype(int)
+    assert (P - P.T).nnz == 0  # structurally symmetric: mtype 1
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_every_solver_solves_the_loaded_tangent(loaded, name):
+    pb, A, b, _ = loaded
+    solver = make_linear_solver(name)
+    solver.bind(pb)
+    x_ref = spla.spsolve(A.tocsc(), b)
+    for _ in range(2):  # the second solve reuses the ordering / analysis / factors / hierarchy
+        x = solver.solve(A, b, 1e-10)
+        assert np.linalg.norm(A @ x - b) <= 1e-9 * np.linalg.norm(b)
+        assert np.abs(x - x_ref).max() <= 1e-6 * np.abs(x_ref).max()
+
+
+@needs_mkl
+def test_pardiso_analysis_once_per_pattern():
+    rng = np.random.default_rng(3)
+    n = 60
+    pattern = sp.random(n, n, density=0.08, random_state=rng) + sp.eye(n)
+    pattern = ((pattern + pattern.T) != 0).astype(float).tocsr()
+    handle = pardiso.Pardiso()
+    for k in range(3):  # same pattern, new non-symmetric values
+        A = pattern.copy()
+        A.data = rng.uniform(-1.0, 1.0, A.nnz)
+        A = A + sp.eye(n) * 10.0
+        A = A.tocsr()
+        A.sort_indices()
+        b = rng.standard_normal(n)
+        handle.factor(A)
+        np.testing.assert_allclose(handle.solve(b), spla.spsolve(A.tocsc(), b), rtol=1e-10, atol=1e-12)
+    assert (handle.analyses, handle.factorizations) == (1, 3)
+    other = (sp.eye(n) * 2.0).tocsr()  # a new pattern: a new analysis
+    handle.factor(other)
+    np.testing.assert_allclose(handle.solve(np.ones(n)), 0.5)
+    assert handle.analyses == 2
+    B = np.ones((n, 2))
+    assert handle.solve(B).shape == (n, 2)
+
+
+@needs_mkl
+def test_pardiso_reuse_keeps_analysis_and_factors_across_samples():
+    pb = beam()
+    solver = make_linear_solver("pardiso-reuse")
+    first = solve(pb, load_steps=5, linear_solver=solver)
+    assert first.converged
+    assert first.linear_stats["factorizations"] < first.linear_stats["solves"]
+    # a neighbouring sample (new problem object, same mesh and Dirichlet dofs) from the first solution
+    near = MechanicsProblem(pb.mesh, Guccione(C=2.1, K=95.0, bff=8.2, bxx=2.0, bfx=4.0), AXES, "P2",
+                            [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)], space=pb.space)
+    second = solve(near, u0=first.u, linear_solver=solver)
+    assert second.converged and second.warm_start == "used"
+    assert solver._handle.analyses == 1  # one analysis for the mesh, over all Newton iterations and both samples
+    ref = solve(near, load_steps=5, linear_solver="lu")
+    assert np.abs(second.u - ref.u).max() < 1e-6 * np.abs(ref.u).max()
+
+
+def test_choose_and_names():
+    for element in ("P1", "P2"):
+        for n in (3_000, 20_000, 100_000):
+            name = choose_linear_solver(element, n)
+            assert name == ("pardiso-reuse" if pardiso.available() else "lu-reuse")
+            assert make_linear_solver(element=element, n_dofs=n).name == name
+    with pytest.raises(InputError, match="did you mean 'pardiso'"):
+        make_linear_solver("pardsio")
+    with pytest.raises(InputError, match="allowed: P1, P2"):
+        choose_linear_solver("Q1")
+    with pytest.raises(InputError, match="backend"):
+        make_linear_solver("lu", backend="mumps")
