@@ -381,3 +381,67 @@ def test_compose_publishes_nothing_but_the_dashboard_on_loopback():
     doc = yaml.safe_load((Path(__file__).resolve().parents[1] / "docker" / "compose.yml").read_text())
     published = [(name, p) for name, svc in doc["services"].items() for p in svc.get("ports", [])]
     assert published == [("scheduler", "127.0.0.1:8787:8787")]
+
+
+FAKE_SBATCH = """#!/bin/bash
+# sbatch stand-in: runs the job script here, in its own process group (the job id)
+d={folder}
+n=$(ls "$d"/job-*.sh 2>/dev/null | wc -l)
+cp "$1" "$d/job-$n.sh"
+setsid bash "$d/job-$n.sh" > "$d/job-$n.log" 2>&1 < /dev/null &
+echo "$!" >> "$d/pids"
+echo "Submitted batch job $!"
+"""
+
+FAKE_SCANCEL = """#!/bin/bash
+for job in "$@"; do kill -TERM -- "-$job" 2>/dev/null; done
+exit 0
+"""
+
+
+@pytest.fixture()
+def fake_slurm(tmp_path, monkeypatch):
+    """sbatch / scancel stand-ins on PATH that run jobs as local process groups; all killed after."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for name, text in (("sbatch", FAKE_SBATCH.format(folder=tmp_path)), ("scancel", FAKE_SCANCEL)):
+        (bin_dir / name).write_text(text)
+        (bin_dir / name).chmod(0o755)
+    for key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "DASK_LOGGING__DISTRIBUTED"):
+        monkeypatch.setenv(key, ENV[key])
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    try:
+        yield tmp_path
+    finally:
+        pids = (tmp_path / "pids").read_text().split() if (tmp_path / "pids").exists() else []
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(int(pid), signal.SIGKILL)
+
+
+def test_slurm_cluster_runs_over_tls_and_refuses_other_clients(fake_slurm):
+    """`--cluster slurm` end to end (fake sbatch): workers join over TLS, a client without the credentials cannot."""
+    from distributed import Client
+    from distributed.security import Security
+
+    cfg = _write(fake_slurm / "cluster.toml", "[slurm]\ninterface = 'lo'\nwalltime = '00:10:00'\n"
+                 "lifetime_margin = 60\njobs = 1\nmemory = '2GB'\n"
+                 f"shared_temp_directory = {str(fake_slurm / 'creds')!r}\n")
+    handle = connect(cluster="slurm", cluster_config=str(cfg), check=False)
+    try:
+        address = handle.cluster.scheduler_address
+        assert address.startswith("tls://127.0.0.1:")
+        handle.client.wait_for_workers(1, timeout=120)
+        assert handle.client.submit(sum, [1, 2, 3], pure=False).result(timeout=60) == 6
+        assert all(w.startswith("tls://127.0.0.1:") for w in handle.client.scheduler_info()["workers"])
+        assert handle.dashboard_link.startswith("http://127.0.0.1:")
+        for kwargs in ({}, {"security": Security.temporary()}):  # no credentials, then someone else's
+            t0 = time.monotonic()
+            with pytest.raises((OSError, TypeError)):
+                Client(address, timeout="10s", **kwargs)
+            assert time.monotonic() - t0 < 10
+        with pytest.raises(OSError):
+            Client(address.replace("tls://", "tcp://"), timeout="10s")
+    finally:
+        handle.close()
+    assert not list((fake_slurm / "creds").glob(".dask-jobqueue.*"))  # the workers' credentials are gone
