@@ -17,8 +17,17 @@ peak memory (ru_maxrss) is its own. Per case:
   started from the nominal solution at full pressure, best of ``--repeat``;
 
 each with the wall time, Newton iterations per load step, the share of time
-in assembly and in linear solves. Targets (SPEC / issue 2): the paper-size
-P1 solve (lv-medium) at most 3 s cold and 1 s warm.
+in assembly and in linear solves, and which element kernels ran (``numba``
+or the ``numpy`` reference; ``LVUQ_KERNELS=numpy`` selects the latter).
+
+``--beam`` adds Land et al. problem 1 (P2, K = 1000 kPa, load_steps = 10) on
+a distorted 40 x 4 x 4 box (19,683 dofs), the stand-in for the unstructured
+gmsh beam of issue 9 (which stalled at a 3e-12 residual before the round-off
+floor of :mod:`lvuq.mechanics.newton`).
+
+Targets (issue 9, one core): lv-medium P1 first solve <= 1.5 s, warm
+neighbour <= 0.25 s; lv-medium P2 first <= 10 s, warm <= 2 s; the beam
+converged to full load in <= 6 s.
 """
 
 from __future__ import annotations
@@ -65,34 +74,68 @@ def run_case(mesh: str, element: str, repeat: int) -> dict:
     return {
         "mesh": mesh, "element": element, "n_vertices": fm.n_vertices, "n_cells": fm.mesh.n_cells,
         "n_dofs": fm.n_dofs, "linear_solver": fm.linear_solver.name, "setup_time": round(setup, 4),
+        "kernels": fm.problem(p).kernels,
         "cold": _record(cold), "cold_repeat": _record(again), "warm": _record(warm),
+        "peak_memory_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+
+
+def run_beam() -> dict:
+    import time
+
+    import numpy as np
+
+    from lvuq.fem.generate import box
+    from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, solve
+
+    t0 = time.perf_counter()
+    mesh = box(40, 4, 4, lengths=(10.0, 1.0, 1.0), distort=0.3, rng=1)
+    mat = Guccione(C=2.0, K=1000.0, bff=8.0, bxx=2.0, bfx=4.0)
+    axes = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
+    pb = MechanicsProblem(mesh, mat, axes, "P2", [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)])
+    setup = time.perf_counter() - t0
+    sol = solve(pb, load_steps=10)
+    tip = pb.deformed_points(sol.u, [[10.0, 0.5, 1.0]])[0]
+    return {
+        "case": "land-beam P2 K=1000 distorted 40x4x4", "n_dofs": pb.n_dofs, "kernels": pb.kernels,
+        "setup_time": round(setup, 4), "converged": sol.converged, "reason": sol.reason,
+        "wall_time": round(sol.wall_time, 3), "assembly_time": round(sol.assembly_time, 3),
+        "linear_time": round(sol.linear_time, 3), "load_factors": [round(x, 4) for x in sol.load_factors],
+        "newton_iterations_per_step": sol.newton_iterations, "failed_steps": sol.failed_steps,
+        "tip_z": round(float(tip[2]), 4),
         "peak_memory_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--meshes", default="coarse,medium,fine")
+    ap.add_argument("--meshes", default="coarse,medium,fine", help="comma-separated; empty for none")
     ap.add_argument("--elements", default="P1,P2")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--beam", action="store_true", help="also the stiff Land beam (P2, ~20k dofs)")
     ap.add_argument("--case", nargs=2, metavar=("MESH", "ELEMENT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.case == ["beam", "P2"]:
+        print(json.dumps(run_beam()))
+        return
     if args.case:
         print(json.dumps(run_case(args.case[0], args.case[1], args.repeat)))
         return
     cases = []
-    for mesh in args.meshes.split(","):
-        for element in args.elements.split(","):
-            if element == "P2" and mesh == "fine" and "fine" not in args.meshes.split(",")[:1]:
-                # P2 on the fine mesh: ~370k dofs, several minutes; only when asked for alone
-                cases.append({"mesh": mesh, "element": element, "skipped": "run with --meshes fine --elements P2"})
-                continue
-            out = subprocess.run([sys.executable, __file__, "--case", mesh, element, "--repeat", str(args.repeat)],
-                                 capture_output=True, text=True)
-            if out.returncode != 0:
-                cases.append({"mesh": mesh, "element": element, "error": out.stderr.strip().splitlines()[-1:]})
-            else:
-                cases.append(json.loads(out.stdout))
+    todo = [(m, e) for m in args.meshes.split(",") if m for e in args.elements.split(",")]
+    if args.beam:
+        todo.append(("beam", "P2"))
+    for mesh, element in todo:
+        if element == "P2" and mesh == "fine" and "fine" not in args.meshes.split(",")[:1]:
+            # P2 on the fine mesh: ~370k dofs, several minutes; only when asked for alone
+            cases.append({"mesh": mesh, "element": element, "skipped": "run with --meshes fine --elements P2"})
+            continue
+        out = subprocess.run([sys.executable, __file__, "--case", mesh, element, "--repeat", str(args.repeat)],
+                             capture_output=True, text=True)
+        if out.returncode != 0:
+            cases.append({"mesh": mesh, "element": element, "error": out.stderr.strip().splitlines()[-1:]})
+        else:
+            cases.append(json.loads(out.stdout))
     print(json.dumps({"machine": platform.machine(), "python": platform.python_version(),
                       "cases": cases}, indent=1))
 
