@@ -4,7 +4,7 @@ Imports only numpy and scipy.
 """
 
 from lvuq.fem.assembly import Pattern, Space, assemble_vector
-from lvuq.fem.boundary import FacetSpace, facet_cells
+from lvuq.fem.boundary import FacetSpace, NodalBasis, facet_cells, plane_normal
 from lvuq.fem.elements import Element, element
 from lvuq.fem.generate import box, sphere_octant
 from lvuq.fem.locate import Located, evaluate, locate
@@ -23,6 +23,8 @@ __all__ = [
     "assemble_vector",
     "FacetSpace",
     "facet_cells",
+    "plane_normal",
+    "NodalBasis",
     "box",
     "sphere_octant",
     "Located",

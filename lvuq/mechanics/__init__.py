@@ -1,11 +1,12 @@
 """Hyperelastic mechanics: Guccione material, problem (residual, Jacobian), Newton, linear solvers.
 
-Imports only numpy and scipy (pyamg / pymetis lazily, when chosen / installed).
+Imports only numpy and scipy (pyamg / pymetis lazily, when chosen / installed;
+numba on the first assembly with the compiled kernels).
 """
 
 from lvuq.mechanics.guccione import Guccione, first_piola, second_piola, strain_energy, tangent
 from lvuq.mechanics.linsolve import AMGKrylov, DirectLU, LinearSolver, ReusedLU, choose_linear_solver, make_linear_solver
-from lvuq.mechanics.newton import NewtonHistory, Solution, newton, solve
+from lvuq.mechanics.newton import NewtonHistory, NewtonOptions, Solution, StepControl, load_stepping, newton, solve
 from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
 
 __all__ = [
@@ -19,6 +20,9 @@ __all__ = [
     "Pressure",
     "Robin",
     "newton",
+    "NewtonOptions",
+    "StepControl",
+    "load_stepping",
     "solve",
     "Solution",
     "NewtonHistory",
