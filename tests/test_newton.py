@@ -10,11 +10,11 @@ from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, Robi
 SYM = [Dirichlet("X0", (0,)), Dirichlet("Y0", (1,)), Dirichlet("Z0", (2,))]
 
 
-def sphere_problem(material=None, pressure=2.0):
-    mesh = sphere_octant(6, 3, 1.0, 1.5)
+def sphere_problem(material=None, pressure=2.0, element="P1"):
+    mesh = sphere_octant(6, 3, 1.0, 1.5) if element == "P1" else sphere_octant(4, 2, 1.0, 1.5)
     fibers = ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
     mat = material or Guccione.model_a_mean()
-    return MechanicsProblem(mesh, mat, fibers, "P1", SYM + [Pressure("INNER", pressure), Robin("OUTER", 1.0)])
+    return MechanicsProblem(mesh, mat, fibers, element, SYM + [Pressure("INNER", pressure), Robin("OUTER", 1.0)])
 
 
 @pytest.mark.parametrize("linear_solver", ["lu", "lu-reuse", "amg"])
@@ -65,18 +65,19 @@ def test_absurd_load_reports_failure_not_exception():
     assert sol.failed_steps >= 1
 
 
-def test_warm_start_from_neighbouring_sample():
+@pytest.mark.parametrize("element", ["P1", "P2"])
+def test_warm_start_from_neighbouring_sample(element):
     base = Guccione.model_a_mean()
-    sol0 = solve(sphere_problem(base))
+    sol0 = solve(sphere_problem(base, element=element))
     assert sol0.converged
     near = Guccione(C=base.C * 1.05, K=base.K * 0.95, bff=base.bff * 1.05, bxx=base.bxx, bfx=base.bfx * 0.95)
-    pb = sphere_problem(near)
+    pb = sphere_problem(near, element=element)
     warm = solve(pb, u0=sol0.u)
     cold = solve(pb)
     assert warm.converged and cold.converged
     assert warm.warm_start == "used" and warm.load_factors == [1.0]
     assert warm.total_iterations <= 4 < cold.total_iterations
-    assert np.abs(warm.u - cold.u).max() < 1e-6 * np.abs(cold.u).max()
+    assert np.abs(warm.u - cold.u).max() < 1e-8 * np.abs(cold.u).max()
 
 
 def test_failed_warm_start_falls_back_and_careful_mode():
