@@ -445,3 +445,26 @@ def test_slurm_cluster_runs_over_tls_and_refuses_other_clients(fake_slurm):
     finally:
         handle.close()
     assert not list((fake_slurm / "creds").glob(".dask-jobqueue.*"))  # the workers' credentials are gone
+
+
+def test_slurm_study_writes_no_credentials_into_store_or_report(fake_slurm, capsys):
+    """`lvuq run --cluster slurm` (fake sbatch) over TLS: the store and the report hold no key or certificate."""
+    cfg = _write(fake_slurm / "cluster.toml", "[slurm]\ninterface = 'lo'\nwalltime = '00:10:00'\n"
+                 "lifetime_margin = 60\njobs = 1\nmemory = '2GB'\n"
+                 f"shared_temp_directory = {str(fake_slurm / 'creds')!r}\n")
+    study = _write(fake_slurm / "s.toml", "[study]\nname = 'tls-study'\nmodel = 'ishigami'\n"
+                   + "".join(f"[inputs.x{i}]\ndistribution = 'uniform'\nlower = -3.0\nupper = 3.0\n"
+                             for i in (1, 2, 3))
+                   + "[design]\norders = [1]\noversampling = [2]\nvalidation = 4\nqmc = 8\n")
+    store, report = fake_slurm / "store.zarr", fake_slurm / "report"
+    code = main(["run", str(study), "--store", str(store), "--report-dir", str(report),
+                 "--cluster", "slurm", "--cluster-config", str(cfg)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    written = [f for folder in (store, report) for f in folder.rglob("*") if f.is_file()]
+    assert any(f.suffix == ".md" for f in written) and len(written) > 10
+    for f in written:
+        data = f.read_bytes()
+        assert b"PRIVATE KEY" not in data and b"BEGIN CERTIFICATE" not in data, f
+    assert "PRIVATE KEY" not in captured.out + captured.err
+    assert not list((fake_slurm / "creds").glob(".dask-jobqueue.*"))
