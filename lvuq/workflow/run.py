@@ -26,6 +26,7 @@ from lvuq.sweep.models import preflight, task_spec
 from lvuq.sweep.prepare import prepare_study
 from lvuq.sweep.runner import cluster_client, run_samples, todo_samples
 from lvuq.sweep.samples import ROLES
+from lvuq.sweep.warmup import warm_up
 from lvuq.workflow.analysis import fit_study, store_surrogates
 from lvuq.workflow.design import StudyDesign, design_rows
 from lvuq.workflow.report import write_report
@@ -96,7 +97,7 @@ def _dry_run(study: Study, store: Path, retry_failed: bool, summary: dict) -> di
     return summary
 
 
-def run_study(study_path: str | Path, store: str | Path | None = None, workers: int = 2,
+def run_study(study_path: str | Path | Study, store: str | Path | None = None, workers: int = 2,
               threads_per_worker: int = 1, scheduler: str | None = None, scheduler_file: str | None = None,
               retry_failed: bool = False, analysis: bool = True, report_dir: str | Path | None = None,
               dry_run: bool = False, cluster: str = "local", cluster_config: str | None = None,
@@ -107,7 +108,7 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     Parameters
     ----------
     study_path
-        The study file (TOML, SPEC 4.8).
+        The study file (TOML, SPEC 4.8), or a validated :class:`Study` (e.g. a scan point).
     store
         Zarr store directory (default :func:`default_store`).
     workers, threads_per_worker
@@ -141,7 +142,8 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     """
     t_start = time.perf_counter()
     report = progress or log.info
-    study = load_study(study_path)  # a bad study file raises before anything is written
+    # a bad study file raises before anything is written; a Study object (a scan point) is already valid
+    study = study_path if isinstance(study_path, Study) else load_study(study_path)
     connect_opts = dict(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
                         threads_per_worker=threads_per_worker, cluster_config=cluster_config,
                         dashboard_address=dashboard_address)
@@ -150,13 +152,66 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
 
         check_options(**{k: v for k, v in connect_opts.items() if v is not None})
     store = Path(store).resolve() if store else default_store(study.path)
-    if not (dry_run or checked):
+    summary = {"study": study.name, "store": str(store)}
+    if dry_run:
+        study, _ = _with_kl(study, store)
+        summary["spec_hash"] = study.spec_hash()
+        return _dry_run(study, store, retry_failed, summary)
+    if not checked:
         preflight(task_spec(study, store, 0))  # an unrunnable model: one line, nothing written
+    _refuse_changed(study, store)
+    if not analysis and _finished(study, store, retry_failed):  # a finished study needs no cluster
+        report(f"study {study.name!r}: all samples already recorded; nothing to run")
+        summary.update(spec_hash=st.read_attrs(store, study.name)["spec_hash"], submitted=0, lost=[], failed={},
+                       n_samples=int(st.read_status(store, study.name).size))
+    else:
+        with cluster_client(client=client, **connect_opts) as cl:
+            warming = _warm_up(cl, study, store)  # overlaps the KL basis and the store preparation
+            _run(cl, study, store, retry_failed, summary, report)
+            del warming
+            if analysis:
+                _analysis(cl, study, store, report_dir, summary, report)
+    final = st.read_status(store, study.name)
+    summary["counts"] = {name: int(np.sum(final == code)) for code, name in enumerate(st.STATUS)}
+    summary["wall_time"] = time.perf_counter() - t_start
+    return summary
+
+
+def _refuse_changed(study: Study, store: Path) -> None:
+    """A changed study file refused before a cluster starts (:func:`prepare` checks it again)."""
+    if (store / "zarr.json").is_file() and study.name in st.list_studies(store):
+        if st.read_attrs(store, study.name)["spec_hash"] != study.spec_hash():
+            prepare(store, study)  # raises the StoreError naming the changed keys; writes nothing
+
+
+def _finished(study: Study, store: Path, retry_failed: bool) -> bool:
+    """Whether the store already holds every sample of the study's design, all done."""
+    if not (store / "zarr.json").is_file() or study.name not in st.list_studies(store):
+        return False
+    if study.random_field is not None and not has_kl(store, study.name):
+        return False
+    full, _ = _with_kl(study, store)
+    attrs = st.read_attrs(store, study.name)
+    have = {r: int(attrs["design"]["counts"][r]) for r in ROLES}
+    if len(design_rows(full, have)):
+        return False
+    return todo_samples(st.read_status(store, study.name), retry_failed).size == 0
+
+
+def _warm_up(client, study: Study, store: Path) -> list:
+    """One warm-up task per worker of the cluster (:func:`lvuq.sweep.warmup.warm_up`); futures, not awaited."""
+    if study.model != "lv":
+        return []
+    task = task_spec(study, store, 0)
+    workers = list(client.scheduler_info().get("workers", {}))
+    return [client.submit(warm_up, task, workers=[w], allow_other_workers=False, pure=False,
+                          key=f"lvuq-warmup-{study.name}-{k}-{time.time_ns()}") for k, w in enumerate(workers)]
+
+
+def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, report) -> None:
+    """KL basis, store, then every sample not done (the cluster is already warming up)."""
     study, basis = _with_kl(study, store)
     spec_hash = study.spec_hash()
-    summary = {"study": study.name, "store": str(store), "spec_hash": spec_hash}
-    if dry_run:
-        return _dry_run(study, store, retry_failed, summary)
     attrs = prepare(store, study, kl=basis)
     n = int(attrs["n_samples"])
     arrays = st.read_arrays(store, study.name, ["status", "x"])
@@ -164,23 +219,15 @@ def run_study(study_path: str | Path, store: str | Path | None = None, workers: 
     n_running = int(np.sum(arrays["status"][todo] == st.RUNNING))
     if n_running:
         report(f"{n_running} samples left 'running' by an interrupted run: submitting them again")
-    summary.update(n_samples=n, submitted=int(todo.size), lost=[], failed={})
+    summary.update(spec_hash=spec_hash, n_samples=n, submitted=int(todo.size), lost=[], failed={})
     if not todo.size:
         report(f"study {study.name!r}: all {n} samples already recorded; nothing to run")
-    if todo.size or analysis:
-        with cluster_client(client=client, **connect_opts) as cl:
-            if todo.size:
-                summary["dashboard"] = cl.dashboard_link
-                report(f"study {study.name!r}: {todo.size} of {n} samples to run; dashboard {cl.dashboard_link}")
-                t0 = time.perf_counter()
-                run_samples(cl, study, spec_hash, task_spec(study, store, n), todo, arrays["x"], summary, report)
-                summary["sample_time"] = time.perf_counter() - t0
-            if analysis:
-                _analysis(cl, study, store, report_dir, summary, report)
-    final = st.read_status(store, study.name)
-    summary["counts"] = {name: int(np.sum(final == code)) for code, name in enumerate(st.STATUS)}
-    summary["wall_time"] = time.perf_counter() - t_start
-    return summary
+        return
+    summary["dashboard"] = client.dashboard_link
+    report(f"study {study.name!r}: {todo.size} of {n} samples to run; dashboard {client.dashboard_link}")
+    t0 = time.perf_counter()
+    run_samples(client, study, spec_hash, task_spec(study, store, n), todo, arrays["x"], summary, report)
+    summary["sample_time"] = time.perf_counter() - t0
 
 
 def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict]:
