@@ -19,8 +19,9 @@ The scikit-fem solve is written plainly as a user would: its own forms
 (``BilinearForm`` / ``LinearForm`` with the consistent tangent derived by
 hand), ``condense`` + ``solve`` (scipy's ``spsolve``, SuperLU) on every Newton
 iteration, 10 equal load steps, Newton to a relative increment of 1e-8.
-lvuq's is :func:`lvuq.mechanics.newton.solve` with ``load_steps=10`` and its
-default linear solver. The JSON holds both wall times, Newton iterations,
+lvuq's is :func:`lvuq.mechanics.newton.solve` with ``load_steps=10`` and
+the linear solver of :func:`lvuq.mechanics.choose_linear_solver` (or
+``--linear-solver``). The JSON holds both wall times, Newton iterations,
 tip deflections (the point (10, 0.5, 1)) and the time ratio.
 """
 
@@ -147,23 +148,31 @@ def skfem_solve(points: np.ndarray, cells: np.ndarray, load_steps: int = 10, tol
     return tip, iterations, seconds
 
 
-def lvuq_solve(mesh, load_steps: int = 10):
+def lvuq_solve(mesh, load_steps: int = 10, linear_solver: str = "auto"):
     """lvuq on the same mesh. Returns (u at TIP, solution, problem, seconds incl. setup)."""
-    from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, solve
+    from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, make_linear_solver, solve
 
     t0 = time.perf_counter()
     axes = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
     problem = MechanicsProblem(mesh, Guccione(**MATERIAL), axes, "P2", [Dirichlet("LEFT"), Pressure("BOTTOM", PRESSURE)])
-    sol = solve(problem, load_steps=load_steps)
+    solver = make_linear_solver(linear_solver, element="P2", n_dofs=problem.n_dofs)
+    sol = solve(problem, load_steps=load_steps, linear_solver=solver)
     seconds = time.perf_counter() - t0
     tip = problem.probe(sol.u, [TIP])[0]
     return tip, sol, problem, seconds
+
+
+def solver_name(name: str, n_dofs: int) -> str:
+    from lvuq.mechanics import choose_linear_solver
+
+    return choose_linear_solver("P2", n_dofs) if name == "auto" else name
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=float, default=0.25, help="gmsh target edge length (cm)")
     ap.add_argument("--load-steps", type=int, default=10)
+    ap.add_argument("--linear-solver", default="auto", help="lvuq's linear solver (default: choose_linear_solver)")
     ap.add_argument("--skip-skfem", action="store_true", help="only lvuq (for quick checks)")
     args = ap.parse_args(argv)
 
@@ -173,14 +182,15 @@ def main(argv=None) -> int:
     out = {"python": platform.python_version(), "mesh": {"size": args.size, "n_vertices": mesh.n_vertices,
                                                          "n_cells": mesh.n_cells}, "material": MATERIAL,
            "pressure_kPa": PRESSURE, "load_steps": args.load_steps}
-    tip, sol, problem, seconds = lvuq_solve(mesh, args.load_steps)
+    tip, sol, problem, seconds = lvuq_solve(mesh, args.load_steps, args.linear_solver)
     out["n_dofs"] = problem.n_dofs
     out["lvuq"] = {
         "converged": sol.converged, "reason": sol.reason, "load_factor": sol.load_factor, "wall_time": round(seconds, 3),
         "solve_time": round(sol.wall_time, 3), "assembly_time": round(sol.assembly_time, 3),
         "linear_time": round(sol.linear_time, 3), "newton_iterations": sol.newton_iterations,
         "total_newton_iterations": sol.total_iterations, "failed_steps": sol.failed_steps,
-        "linear_solver": sol.linear_stats, "tip_displacement": [round(float(x), 6) for x in tip],
+        "linear_solver": solver_name(args.linear_solver, problem.n_dofs), "linear_stats": sol.linear_stats,
+        "tip_displacement": [round(float(x), 6) for x in tip],
     }
     if not args.skip_skfem:
         tip_s, its, seconds_s = skfem_solve(mesh.points, mesh.cells, args.load_steps)
