@@ -1,17 +1,29 @@
-"""Model selection: fit every (order, oversampling) pair of a study's design.
+"""Model selection: fit the candidates of a study's design and choose one surrogate per QoI.
 
-The collocation samples form one nested sequence; the candidate (N, r) uses
-those with ``role_index < r * M(N, d)`` whose status is ok and whose QoIs are
-finite ("usable"). Failed samples are masked and counted per candidate. A
-least-squares candidate with fewer usable samples than terms is skipped with a
-note; sparse candidates (OMP/LARS) need only 3 samples.
+A candidate is an (order N, method) fit on a prefix of the nested collocation
+sequence. Which candidates exist is the design's *candidate rule*:
+
+- :class:`GridCandidates` (a fixed design, the original study's): every pair
+  (N, r) of ``orders`` x ``oversampling``, using the collocation samples with
+  ``role_index < ceil(r M(N, d))``; least squares, and the sparse method asked
+  for (``sparse="omp"|"lars"``) on the same samples.
+- :class:`AdaptiveCandidates` (an adaptive design, issue 12): every order of
+  its ``orders`` that the usable samples support, on *all* of them: least
+  squares when N_s >= ``min_ratio`` M, LARS and OMP when M <= ``terms_per_sample``
+  N_s (sparse fits need fewer samples than terms).
+
+Samples whose status is not ok or whose QoIs are not finite are masked and
+counted per candidate. A candidate without enough usable samples is recorded
+with a note and not fitted.
 
 The chosen candidate per QoI has the smallest validation error (held-out
-validation samples, :func:`lvuq.uq.pce.relative_error`); without validation
-samples the smallest LOO error. Candidates whose criterion is undefined (NaN:
-e.g. the LOO error of an interpolating fit with N_s = M) rank last; if no
-candidate has a finite criterion, the one with the most samples (then the
-highest order) is chosen. Every candidate's errors are recorded.
+validation samples, :func:`lvuq.uq.regression.relative_error`); without
+validation samples the smallest LOO error, the *corrected* LOO error for sparse
+fits (the plain LOO of a greedily selected basis is biased low). Candidates
+whose criterion is undefined (NaN: e.g. the LOO error of an interpolating fit
+with N_s = M) rank last; if no candidate has a finite criterion, the one with
+the most samples (then the highest order) is chosen. Every candidate's errors
+are recorded.
 """
 
 from __future__ import annotations
@@ -27,11 +39,86 @@ from lvuq.errors import AnalysisError
 from lvuq.uq.pce import (Surrogate, basis_matrix, collocation_count, multi_indices, n_terms,
                          recurrence_coefficients)
 from lvuq.uq.regression import fit_ols, relative_error
-from lvuq.uq.sparse import fit_sparse
+from lvuq.uq.sparse import SPARSE_METHODS, fit_sparse
 
-__all__ = ["StudyData", "select_surrogates"]
+__all__ = ["AdaptiveCandidates", "Candidate", "GridCandidates", "StudyData", "criterion",
+           "select_surrogates"]
 
 log = logging.getLogger(__name__)
+
+#: A sparse fit needs at least this many samples (k_max = n - 2 >= 1).
+SPARSE_MIN_SAMPLES = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One fit to try: total degree ``order``, ``method``, on collocation samples with index < ``limit``.
+
+    ``oversampling`` is the design's ratio r of a grid candidate; None for an
+    adaptive one (it is reported as N_s / M once the samples are counted).
+    """
+
+    order: int
+    method: str
+    limit: int
+    oversampling: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class GridCandidates:
+    """The candidates of a fixed design: every (order, ratio) pair, least squares and ``sparse``."""
+
+    orders: tuple[int, ...]
+    oversampling: tuple[float, ...]
+
+    def candidates(self, n_usable: int, d: int, sparse: str = "none") -> list[Candidate]:
+        """Orders, then ratios, then methods (least squares first), in increasing order."""
+        methods = ["ols"] + ([sparse] if sparse not in (None, "none") else [])
+        return [Candidate(order, method, collocation_count(order, d, ratio), ratio)
+                for order in sorted(set(int(o) for o in self.orders))
+                for ratio in sorted(set(float(r) for r in self.oversampling))
+                for method in methods]
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveCandidates:
+    """The candidates of an adaptive design: every order the usable samples support, all samples.
+
+    Attributes
+    ----------
+    orders
+        The orders that may be tried (the design's ``orders`` bound).
+    min_ratio
+        Least squares at order N needs N_s >= min_ratio * M(N, d) usable samples.
+    sparse_methods
+        Sparse methods fitted at every order with M(N, d) <= terms_per_sample * N_s.
+    terms_per_sample
+        How many candidate terms per usable sample a sparse basis may have.
+
+    >>> rule = AdaptiveCandidates(orders=(1, 2, 3, 4), min_ratio=1.5, terms_per_sample=2.0)
+    >>> [(c.order, c.method) for c in rule.candidates(16, 3)]  # M = 4, 10, 20, 35
+    [(1, 'ols'), (1, 'lars'), (1, 'omp'), (2, 'ols'), (2, 'lars'), (2, 'omp'), (3, 'lars'), (3, 'omp')]
+    """
+
+    orders: tuple[int, ...] = tuple(range(1, 13))
+    min_ratio: float = 1.5
+    sparse_methods: tuple[str, ...] = ("lars", "omp")
+    terms_per_sample: float = 4.0
+
+    def candidates(self, n_usable: int, d: int, sparse: str = "none") -> list[Candidate]:
+        """The candidates that ``n_usable`` samples in ``d`` inputs support (``sparse`` adds a method)."""
+        methods = list(self.sparse_methods)
+        if sparse not in (None, "none") and sparse not in methods:
+            methods.append(sparse)
+        out = []
+        for order in sorted(set(int(o) for o in self.orders)):
+            m = n_terms(order, d)
+            if n_usable >= self.min_ratio * m - 1e-9:
+                out.append(Candidate(order, "ols", math.inf))
+            if n_usable >= SPARSE_MIN_SAMPLES and m <= self.terms_per_sample * n_usable:
+                out += [Candidate(order, method, math.inf) for method in methods]
+        return out
+
 
 @dataclasses.dataclass
 class StudyData:
@@ -58,6 +145,9 @@ class StudyData:
         The design's candidate orders N and ratios r.
     name
         Study name (for messages).
+    candidate_rule
+        None for the fixed design's grid of ``orders`` x ``oversampling``
+        (:class:`GridCandidates`), or an :class:`AdaptiveCandidates`.
     """
 
     x: np.ndarray
@@ -71,6 +161,7 @@ class StudyData:
     orders: Sequence[int]
     oversampling: Sequence[float]
     name: str = ""
+    candidate_rule: AdaptiveCandidates | None = None
 
     def __post_init__(self):
         n = len(self.collocation_index)
@@ -90,108 +181,176 @@ class StudyData:
     def input_names(self) -> list[str]:
         return [s["name"] for s in self.inputs]
 
+    @property
+    def rule(self) -> GridCandidates | AdaptiveCandidates:
+        """The candidate rule of the design."""
+        if self.candidate_rule is not None:
+            return self.candidate_rule
+        return GridCandidates(tuple(self.orders), tuple(self.oversampling))
 
-def _criterion(c: dict, use_validation: bool) -> float:
-    v = c["validation_error"] if use_validation else c["loo_error"]
-    return v if v is not None and np.isfinite(v) else math.inf
+    def prefix(self, n_collocation: int) -> "StudyData":
+        """The same study with only the first ``n_collocation`` collocation samples (nested prefix)."""
+        keep = ~self.collocation | (self.collocation_index < int(n_collocation))
+        return dataclasses.replace(
+            self, x=self.x[keep], y=self.y[keep], usable=self.usable[keep],
+            collocation_index=self.collocation_index[keep], validation=self.validation[keep],
+            qmc=self.qmc[keep])
+
+
+def criterion(c: dict, use_validation: bool) -> float:
+    """The selection criterion of a candidate record: validation error, else (corrected) LOO; inf if undefined.
+
+    >>> criterion({"validation_error": None, "loo_error": 0.1, "loo_corrected": 0.2}, False)
+    0.2
+    """
+    if use_validation:
+        v = c.get("validation_error")
+    else:
+        v = c.get("loo_corrected") if c.get("loo_corrected") is not None else c.get("loo_error")
+    return float(v) if v is not None and np.isfinite(v) else math.inf
+
+
+@dataclasses.dataclass
+class _Rows:
+    """The usable collocation and validation samples of one study, shared by all candidates."""
+
+    x: np.ndarray          # usable collocation inputs (n, d)
+    y: np.ndarray          # their QoIs (n, q)
+    index: np.ndarray      # their collocation index (n,)
+    all_index: np.ndarray  # collocation index of every collocation sample (usable or not)
+    x_val: np.ndarray
+    y_val: np.ndarray
+
+    @property
+    def use_validation(self) -> bool:
+        return self.y_val.shape[0] >= 2
+
+
+def _rows(data: StudyData) -> _Rows:
+    coll = data.collocation & data.usable
+    val = data.validation & data.usable
+    return _Rows(data.x[coll], data.y[coll], data.collocation_index[coll],
+                 data.collocation_index[data.collocation], data.x[val], data.y[val])
+
+
+def _record(cand: Candidate, m: int, n_use: int, n_range: int) -> dict:
+    ratio = cand.oversampling if cand.oversampling is not None else round(n_use / m, 4)
+    return {"order": cand.order, "oversampling": ratio, "n_terms": m, "n_samples": n_use,
+            "n_masked": n_range - n_use, "method": cand.method, "terms": None, "loo_error": None,
+            "validation_error": None, "chosen": False}
+
+
+def _fit_ols_candidate(base: dict, psi, y, psi_val, y_val, alphas, rec, data, use_val):
+    """Least squares for all QoIs at once (one QR): per QoI (record, surrogate)."""
+    q = y.shape[1]
+    coef, loo = fit_ols(psi, y)
+    verr = relative_error(y_val, psi_val @ coef) if use_val else np.full(q, np.nan)
+    out = []
+    for k in range(q):
+        errors = {"loo_error": float(loo[k]), "validation_error": float(verr[k])}
+        s = Surrogate(alphas, coef[:, k], data.inputs, base["order"], base["n_samples"], errors, "ols")
+        s._rec = rec
+        out.append((dict(base, terms=int(alphas.shape[0]), **errors), s))
+    return out
+
+
+def _fit_sparse_candidate(base: dict, psi, y, psi_val, y_val, alphas, rec, data, use_val):
+    """One sparse fit (OMP or LARS) per QoI: per QoI (record, surrogate)."""
+    out = []
+    for k in range(y.shape[1]):
+        sel, coef, loo, corrected = fit_sparse(psi, y[:, k], base["method"])
+        verr = float(relative_error(y_val[:, k], psi_val[:, sel] @ coef)) if use_val else float("nan")
+        errors = {"loo_error": loo, "validation_error": verr, "loo_corrected": corrected}
+        s = Surrogate(alphas[sel], coef, data.inputs, base["order"], base["n_samples"], errors, base["method"])
+        s._rec = rec
+        out.append((dict(base, terms=int(sel.size), **errors), s))
+    return out
+
+
+def _fit_candidates(data: StudyData, rows: _Rows, cands: list[Candidate]) -> tuple[list, list]:
+    """Fit every candidate; returns per QoI the records and the surrogates (None if not fitted)."""
+    d, q = len(data.inputs), data.y.shape[1]
+    records: list[list[dict]] = [[] for _ in range(q)]
+    fits: list[list[Surrogate | None]] = [[] for _ in range(q)]
+    if not cands:
+        return records, fits
+    rec = recurrence_coefficients(data.inputs, max(c.order for c in cands))
+    basis: dict[int, tuple] = {}
+    for cand in cands:
+        if cand.order not in basis:  # one basis matrix per order, shared by its candidates
+            alphas = multi_indices(cand.order, d)
+            basis[cand.order] = (alphas, basis_matrix(rows.x, alphas, rec), basis_matrix(rows.x_val, alphas, rec))
+        alphas, psi_all, psi_val = basis[cand.order]
+        m = alphas.shape[0]
+        use = rows.index < cand.limit
+        n_use = int(use.sum())
+        base = _record(cand, m, n_use, int(np.sum(rows.all_index < cand.limit)))
+        need = m if cand.method == "ols" else SPARSE_MIN_SAMPLES
+        if n_use < need:
+            note = f"skipped: {n_use} usable samples < {need} {'terms' if cand.method == 'ols' else 'needed'}"
+            for k in range(q):
+                records[k].append(dict(base, note=note))
+                fits[k].append(None)
+            continue
+        fit = _fit_ols_candidate if cand.method == "ols" else _fit_sparse_candidate
+        for k, (r, s) in enumerate(fit(base, psi_all[use], rows.y[use], psi_val, rows.y_val, alphas, rec,
+                                       data, rows.use_validation)):
+            records[k].append(r)
+            fits[k].append(s)
+    return records, fits
+
+
+def _choose(data: StudyData, name: str, cands: list[dict], fits: list, use_validation: bool) -> int:
+    """Index of the chosen candidate of one QoI (smallest criterion, see the module docstring)."""
+    fitted = [i for i, s in enumerate(fits) if s is not None]
+    if not fitted:
+        rule = data.rule
+        what = (f"orders {list(rule.orders)}, oversampling {list(rule.oversampling)}"
+                if isinstance(rule, GridCandidates) else f"adaptive candidates up to order {max(rule.orders)}")
+        raise AnalysisError(
+            f"study {data.name!r}: QoI {name!r} has {int((data.collocation & data.usable).sum())} usable "
+            f"collocation samples, too few for every candidate ({what}); run more samples or fix the failures")
+    crit = [criterion(cands[i], use_validation) for i in fitted]
+    if np.isfinite(min(crit)):
+        return fitted[int(np.argmin(crit))]
+    log.warning("study %s, QoI %s: no candidate has a finite %s error; chose the one with the most samples",
+                data.name, name, "validation" if use_validation else "LOO")
+    return max(fitted, key=lambda i: (cands[i]["n_samples"], cands[i]["order"]))
 
 
 def select_surrogates(data: StudyData, sparse: str = "none") -> dict[str, dict]:
-    """Fit all candidates of the design and choose one surrogate per QoI.
+    """Fit the candidates of the design and choose one surrogate per QoI.
 
     Parameters
     ----------
     data
-        The study's samples.
+        The study's samples (its ``candidate_rule`` decides the candidates).
     sparse
         ``"none"`` (least squares only), ``"omp"`` or ``"lars"``: also fit every
-        pair by that sparse method (also pairs with fewer samples than terms).
+        candidate by that sparse method (also with fewer samples than terms).
+        Adaptive designs always fit LARS and OMP as well.
 
     Returns
     -------
-    mapping QoI name -> ``{"surrogate": Surrogate, "candidates": [dict, ...]}``;
+    mapping QoI name -> ``{"surrogate": Surrogate, "candidates": [dict, ...],
+    "criterion": "validation_error" | "loo_error", "error": float}``;
     each candidate has ``order``, ``oversampling``, ``n_terms`` (M),
     ``n_samples`` (usable), ``n_masked`` (failed or not done in range),
-    ``method``, ``terms`` (kept terms), ``loo_error``, ``validation_error``,
-    ``chosen`` and, when not fitted, ``note``.
+    ``method``, ``terms`` (kept terms), ``loo_error``, ``validation_error``
+    (``loo_corrected`` for sparse fits), ``chosen`` and, when not fitted,
+    ``note``; ``error`` is the chosen candidate's criterion (inf if undefined).
     """
-    d = len(data.inputs)
-    usable = data.usable
-    coll = data.collocation
-    val = data.validation & usable
-    use_validation = int(val.sum()) >= 2
-    q = data.y.shape[1]
-    methods = ["ols"] + ([sparse] if sparse not in (None, "none") else [])
-    rec = recurrence_coefficients(data.inputs, max(data.orders))
-    per_qoi: list[list[dict]] = [[] for _ in range(q)]
-    fits: list[list[Surrogate | None]] = [[] for _ in range(q)]
-    for order in sorted(set(int(o) for o in data.orders)):
-        m = n_terms(order, d)
-        alphas = multi_indices(order, d)
-        psi_all = basis_matrix(data.x[coll & usable], alphas, rec)
-        idx_all = data.collocation_index[coll & usable]
-        psi_val = basis_matrix(data.x[val], alphas, rec)
-        y_all = data.y[coll & usable]
-        y_val = data.y[val]
-        for ratio in sorted(set(float(r) for r in data.oversampling)):
-            limit = collocation_count(order, d, ratio)
-            rows = idx_all < limit
-            n_use = int(rows.sum())
-            n_range = int((coll & (data.collocation_index < limit)).sum())
-            for method in methods:
-                base = {"order": order, "oversampling": ratio, "n_terms": m, "n_samples": n_use,
-                        "n_masked": n_range - n_use, "method": method, "terms": None,
-                        "loo_error": None, "validation_error": None, "chosen": False}
-                need = m if method == "ols" else 3
-                if n_use < need:
-                    note = (f"skipped: {n_use} usable samples < {need} "
-                            f"{'terms' if method == 'ols' else 'needed'}")
-                    for k in range(q):
-                        per_qoi[k].append(dict(base, note=note))
-                        fits[k].append(None)
-                    continue
-                psi, y = psi_all[rows], y_all[rows]
-                if method == "ols":
-                    coef, loo = fit_ols(psi, y)
-                    verr = relative_error(y_val, psi_val @ coef) if use_validation else np.full(q, np.nan)
-                    for k in range(q):
-                        s = Surrogate(alphas, coef[:, k], data.inputs, order, n_use,
-                                      {"loo_error": float(loo[k]),
-                                       "validation_error": float(verr[k])}, "ols")
-                        s._rec = rec
-                        per_qoi[k].append(dict(base, terms=m, loo_error=float(loo[k]),
-                                               validation_error=float(verr[k])))
-                        fits[k].append(s)
-                    continue
-                for k in range(q):
-                    sel, coef, loo, corrected = fit_sparse(psi, y[:, k], method)
-                    verr = (float(relative_error(y_val[:, k], psi_val[:, sel] @ coef))
-                            if use_validation else float("nan"))
-                    s = Surrogate(alphas[sel], coef, data.inputs, order, n_use,
-                                  {"loo_error": loo, "validation_error": verr,
-                                   "loo_corrected": corrected}, method)
-                    s._rec = rec
-                    per_qoi[k].append(dict(base, terms=int(sel.size), loo_error=loo,
-                                           validation_error=verr, loo_corrected=corrected))
-                    fits[k].append(s)
+    if sparse not in (None, "none") and sparse not in SPARSE_METHODS:
+        raise ValueError(f"sparse method {sparse!r}; allowed: none, {', '.join(SPARSE_METHODS)}")
+    rows = _rows(data)
+    cands = data.rule.candidates(rows.x.shape[0], len(data.inputs), sparse)
+    records, fits = _fit_candidates(data, rows, cands)
+    use_validation = rows.use_validation
     out = {}
     for k, name in enumerate(data.qois):
-        cands, surr = per_qoi[k], fits[k]
-        fitted = [i for i, s in enumerate(surr) if s is not None]
-        if not fitted:
-            raise AnalysisError(
-                f"study {data.name!r}: QoI {name!r} has {int((coll & usable).sum())} usable "
-                f"collocation samples, too few for every candidate (orders {list(data.orders)}, "
-                f"oversampling {list(data.oversampling)}); run more samples or fix the failures")
-        crit = [_criterion(cands[i], use_validation) for i in fitted]
-        if np.isfinite(min(crit)):
-            best = fitted[int(np.argmin(crit))]
-        else:
-            best = max(fitted, key=lambda i: (cands[i]["n_samples"], cands[i]["order"]))
-            log.warning("study %s, QoI %s: no candidate has a finite %s error; chose the one "
-                        "with the most samples", data.name, name,
-                        "validation" if use_validation else "LOO")
-        cands[best]["chosen"] = True
-        out[name] = {"surrogate": surr[best], "candidates": cands,
-                     "criterion": "validation_error" if use_validation else "loo_error"}
+        best = _choose(data, name, records[k], fits[k], use_validation)
+        records[k][best]["chosen"] = True
+        out[name] = {"surrogate": fits[k][best], "candidates": records[k],
+                     "criterion": "validation_error" if use_validation else "loo_error",
+                     "error": criterion(records[k][best], use_validation)}
     return out
