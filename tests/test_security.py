@@ -468,3 +468,24 @@ def test_slurm_study_writes_no_credentials_into_store_or_report(fake_slurm, caps
         assert b"PRIVATE KEY" not in data and b"BEGIN CERTIFICATE" not in data, f
     assert "PRIVATE KEY" not in captured.out + captured.err
     assert not list((fake_slurm / "creds").glob(".dask-jobqueue.*"))
+
+
+def test_local_cluster_with_tls_refuses_other_clients(tmp_path):
+    """`[local] security = true`: the local cluster's scheduler over TLS, for machines shared with other users."""
+    from distributed import Client
+
+    cfg = _write(tmp_path / "c.toml", "[local]\nsecurity = true\n")
+    handle = connect(workers=1, cluster_config=str(cfg))  # the version check runs over TLS
+    try:
+        address = handle.cluster.scheduler_address
+        assert address.startswith("tls://127.0.0.1:")
+        assert handle.client.submit(sum, [1, 2, 3], pure=False).result(timeout=60) == 6
+        with pytest.raises(TypeError):  # no credentials: Dask refuses to try
+            Client(address, timeout="10s")
+        with pytest.raises(OSError):
+            Client(address.replace("tls://", "tcp://"), timeout="10s")
+    finally:
+        handle.close()
+    bad = _write(tmp_path / "b.toml", "[local]\nsecurity = 1\n")
+    with pytest.raises(InputError, match="local.security"):
+        check_options(cluster_config=str(bad))

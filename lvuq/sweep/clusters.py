@@ -15,7 +15,8 @@ lvuq uses Dask's own machinery for scale-out and nothing home-made:
 
 Security (:mod:`lvuq.sweep.security`): a local cluster binds every socket to
 loopback and its dashboard too unless ``dashboard_address`` (``--dashboard-address``
-or ``[dashboard] address`` of a cluster file) exposes it; a SLURM cluster uses
+or ``[dashboard] address`` of a cluster file) exposes it, and uses TLS with
+``[local] security = true`` (for machines shared with other users); a SLURM cluster uses
 TLS with temporary credentials (``[slurm] security = true``, the default) and
 keeps its dashboard on loopback; an existing scheduler is reached over TLS when
 its address is ``tls://``, with the ``[security]`` table of the cluster file.
@@ -153,7 +154,7 @@ def walltime_seconds(walltime: str) -> int:
 
 @dataclass(frozen=True)
 class ClusterFile:
-    """A cluster file (TOML): ``[slurm]``, ``[security]`` and ``[dashboard]`` tables, all optional.
+    """A cluster file (TOML): ``[slurm]``, ``[security]``, ``[dashboard]`` and ``[local]`` tables, all optional.
 
     Attributes
     ----------
@@ -166,19 +167,24 @@ class ClusterFile:
         client credentials for an existing TLS scheduler; None when absent.
     dashboard
         ``[dashboard] address`` (``HOST:PORT``) of a cluster lvuq starts; None = loopback.
+    local_security
+        ``[local] security``: TLS with temporary credentials inside the local
+        cluster too (default false: loopback keeps the network out, but not
+        the other users of this machine).
     """
 
     path: Path
     slurm: SlurmOptions | None = None
     security: SecurityOptions | None = None
     dashboard: str | None = None
+    local_security: bool = False
 
 
 def load_cluster_file(path: Path) -> ClusterFile:
     """Read and check a whole cluster file; every bad key or value is a :class:`ClusterConfigError`."""
     path = Path(path)
     doc = load_toml(path, ClusterConfigError)
-    check_keys(doc, ["slurm", "security", "dashboard"], "", path, ClusterConfigError)
+    check_keys(doc, ["slurm", "security", "dashboard", "local"], "", path, ClusterConfigError)
     slurm = _slurm_options(get_table(doc, "slurm", "", path, ClusterConfigError), path) if "slurm" in doc else None
     security = (parse_security_table(get_table(doc, "security", "", path, ClusterConfigError), path)
                 if "security" in doc else None)
@@ -188,7 +194,12 @@ def load_cluster_file(path: Path) -> ClusterFile:
         check_keys(table, ["address"], "dashboard", path, ClusterConfigError)
         if "address" in table:
             dashboard = parse_dashboard_address(table["address"], f"{path}: key 'dashboard.address' =")
-    return ClusterFile(path, slurm, security, dashboard)
+    local = get_table(doc, "local", "", path, ClusterConfigError)
+    check_keys(local, ["security"], "local", path, ClusterConfigError)
+    local_security = local.get("security", False)
+    if not isinstance(local_security, bool):
+        raise ClusterConfigError(f"{path}: key 'local.security' = {local_security!r}: true or false")
+    return ClusterFile(path, slurm, security, dashboard, local_security)
 
 
 def load_cluster_config(path: Path) -> SlurmOptions:
@@ -400,6 +411,8 @@ def check_options(*, scheduler: str | None = None, scheduler_file: str | None = 
             raise ClusterConfigError(f"{where}: the scheduler {address} uses TLS: give its credentials in a "
                                      "[security] section (tls_ca_file, tls_client_cert, tls_client_key) "
                                      "of --cluster-config FILE")
+        if cfg is not None and cfg.local_security:
+            raise ClusterConfigError(f"{cfg.path}: [local] is for the local cluster, not for {where}")
         if security is not None and security.require_encryption and not address.startswith("tls://"):
             raise ClusterConfigError(f"{cfg.path}: [security] requires encryption but {where} {address} is not "
                                      "a tls:// address (set security.require_encryption = false to allow it)")
@@ -409,11 +422,13 @@ def check_options(*, scheduler: str | None = None, scheduler_file: str | None = 
     if cfg is not None and cfg.security is not None:
         raise ClusterConfigError(f"{cfg.path}: [security] is for --scheduler / --scheduler-file; a "
                                  + ("SLURM cluster makes its own credentials (slurm.security)" if cluster == "slurm"
-                                    else "local cluster listens on loopback only"))
+                                    else "local cluster uses [local] security = true"))
     if cluster == "slurm" and not cluster_config:
         raise InputError("--cluster slurm needs --cluster-config FILE with a [slurm] table")
     if cluster == "local" and cfg is not None and cfg.slurm is not None:
         raise ClusterConfigError(f"{cfg.path} has a [slurm] table: add --cluster slurm to run on SLURM")
+    if cluster == "slurm" and cfg is not None and cfg.local_security:
+        raise ClusterConfigError(f"{cfg.path}: [local] is for the local cluster; a SLURM cluster uses slurm.security")
     return cfg
 
 
@@ -460,8 +475,9 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
         handle = ClusterHandle(client, None, "external")
     elif cluster == "local":
         os.environ.update(BLAS_ENV)  # inherited by the worker processes, whatever the spawn method
+        tls = {"security": True} if cfg is not None and cfg.local_security else {}
         lc = _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                                    host=LOOPBACK, dashboard_address=dashboard, env=dict(BLAS_ENV))
+                                    host=LOOPBACK, dashboard_address=dashboard, env=dict(BLAS_ENV), **tls)
         try:
             handle = ClusterHandle(Client(lc), lc, "local")
         except BaseException:
