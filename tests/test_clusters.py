@@ -156,3 +156,19 @@ def test_bad_cluster_options_write_nothing(tmp_path, capsys, extra, needle):
     assert main(["run", str(study), "--store", str(store)] + extra) == 2
     assert needle in capsys.readouterr().err
     assert not store.exists()
+
+
+def test_tls_address_of_a_plain_scheduler_is_one_clear_line(hand_started_cluster, tmp_path):
+    import json
+
+    from distributed.security import Security
+
+    sec = Security.temporary()
+    (tmp_path / "cert.pem").write_text(sec.tls_client_cert)
+    (tmp_path / "key.pem").write_text(sec.tls_client_key)
+    cfg = _write(tmp_path / "c.toml", "[security]\ntls_ca_file = 'cert.pem'\ntls_client_cert = 'cert.pem'\n"
+                                      "tls_client_key = 'key.pem'\n")
+    address = json.loads(hand_started_cluster.read_text())["address"].replace("tcp://", "tls://")
+    with pytest.raises(InputError, match="does not answer in TLS") as err:
+        connect(scheduler=address, cluster_config=str(cfg), check=False, timeout="10s")
+    assert "\n" not in str(err.value)

@@ -468,10 +468,8 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
         try:
             client = Client(scheduler, scheduler_file=scheduler_file, timeout=timeout,
                             security=security.to_dask() if security else None)
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:
             raise explain_connect_error(exc, address, security, str(cfg.path) if cfg else None) from None
-        except ValueError as exc:  # an address Dask cannot parse
-            raise ClusterConfigError(f"--scheduler {address!r}: {' '.join(str(exc).split())}") from None
         handle = ClusterHandle(client, None, "external")
     elif cluster == "local":
         os.environ.update(BLAS_ENV)  # inherited by the worker processes, whatever the spawn method

@@ -198,6 +198,11 @@ def explain_connect_error(exc: BaseException, address: str, security: SecurityOp
     text = " ".join(str(exc).split()) or type(exc).__name__
     creds = f"the [security] credentials of {source}" if source and security else "your TLS credentials"
     tls = address.startswith("tls://")
+    if tls and ("not idle" in text or "wrong version number" in text.lower()):
+        return ClusterConfigError(f"the Dask scheduler {address} does not answer in TLS "
+                                  f"(a plain tcp:// scheduler?): {text}")
+    if isinstance(exc, ValueError):  # an address Dask cannot parse
+        return ClusterConfigError(f"--scheduler {address!r}: {text}")
     if isinstance(exc, FatalCommClosedError) or "certificate" in text.lower() or "ssl" in text.lower():
         return ClusterConfigError(f"the Dask scheduler {address} refused the TLS credentials: "
                                   f"check {creds} ({text})")
