@@ -37,7 +37,6 @@ Element kernels: ``kernels="numba"`` (the default when numba is installed,
 from __future__ import annotations
 
 import logging
-import os
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -51,13 +50,11 @@ from lvuq.fem.boundary import FacetSpace, normal_constraint_basis, plane_normal
 from lvuq.fem.mesh import Mesh
 from lvuq.mechanics import kernels_numpy as ref
 from lvuq.mechanics.guccione import Guccione, local_response, strain_energy
+from lvuq.mechanics.kernels_assembly import choose_kernels, facet_data, residual_terms, robin_entries, tangent_terms
 
 __all__ = ["Dirichlet", "Pressure", "Robin", "MechanicsProblem"]
 
 log = logging.getLogger(__name__)
-
-KERNELS = ("auto", "numba", "numpy")
-
 
 @dataclass(frozen=True)
 class Dirichlet:
@@ -120,44 +117,6 @@ def _frame(f: np.ndarray, s: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.
     return R, det
 
 
-def _choose_kernels(kernels: str) -> str:
-    if kernels not in KERNELS:
-        raise InputError(f"MechanicsProblem: kernels {kernels!r} not known; allowed: {', '.join(KERNELS)}")
-    if kernels == "auto":
-        kernels = os.environ.get("LVUQ_KERNELS", "auto")
-        if kernels not in KERNELS:
-            raise InputError(f"LVUQ_KERNELS={kernels!r} not known; allowed: {', '.join(KERNELS)}")
-    if kernels in ("auto", "numba"):
-        from lvuq.mechanics import kernels as compiled
-
-        if compiled.available():
-            return "numba"
-        if kernels == "numba":
-            raise InputError("MechanicsProblem: kernels='numba' needs numba (pip install numba)")
-    return "numpy"
-
-
-def _robin_entries(space: Space, name: str, fs: FacetSpace, k: float) -> tuple[np.ndarray, np.ndarray]:
-    """The spring matrix ``k int phi_a phi_b delta_ij dA`` as (positions in the pattern data, values), cached."""
-    key = ("robin", name, fs.triangles.shape, hash(fs.triangles.tobytes()), k)
-    if key not in space.cache:
-        _, pos = _facet_data(space, name, fs.triangles)
-        mass = np.einsum("fqa,fqb,fq->fab", fs.values, fs.values, fs.da)  # (nf, nb, nb)
-        local = k * np.einsum("fab,ij->faibj", mass, np.eye(3))
-        keys, inv = np.unique(pos.ravel(), return_inverse=True)
-        space.cache[key] = (keys, np.bincount(inv, weights=local.ravel()))
-    return space.cache[key]
-
-
-def _facet_data(space: Space, name: str, triangles: np.ndarray) -> tuple[FacetSpace, np.ndarray]:
-    """The facet space of a group and the CSR positions of its local matrices, cached on the space."""
-    key = ("facets", name, triangles.shape, hash(np.ascontiguousarray(triangles).tobytes()))
-    if key not in space.cache:
-        fs = FacetSpace(space, triangles)
-        space.cache[key] = (fs, space.pattern.locate(fs.dofs).reshape(fs.dofs.shape[0], -1))
-    return space.cache[key]
-
-
 class MechanicsProblem:
     """Residual, Jacobian and post-processing of one hyperelastic configuration.
 
@@ -203,7 +162,7 @@ class MechanicsProblem:
             raise InputError(f"MechanicsProblem: material must be a Guccione, got {type(material).__name__}")
         self.mesh, self.material, self.space = mesh, material, space
         self.element = element
-        self.kernels = _choose_kernels(kernels)
+        self.kernels = choose_kernels(kernels)
         nv = mesh.n_vertices
         if len(fibers) != 3:
             raise InputError(f"MechanicsProblem: fibers must be (f, s, n), got {len(fibers)} fields")
@@ -244,7 +203,7 @@ class MechanicsProblem:
                 if bc.normal:
                     if callable(bc.value) or float(bc.value) != 0.0:
                         raise InputError(f"Dirichlet on {bc.boundary!r}: normal=True constrains u . N = 0; value must be 0")
-                    normals.append((bc.boundary, nodes, plane_normal(_facet_data(space, bc.boundary, tri)[0], bc.boundary)))
+                    normals.append((bc.boundary, nodes, plane_normal(facet_data(space, bc.boundary, tri)[0], bc.boundary)))
                     self.dirichlet.append(bc)
                     continue
                 comps = tuple(int(c) for c in np.atleast_1d(bc.components))
@@ -259,15 +218,15 @@ class MechanicsProblem:
                     mask[3 * nodes + c] = True
                 self.dirichlet.append(bc)
             elif isinstance(bc, Pressure):
-                fs, pos = _facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
+                fs, pos = facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
                 self.pressures.append((fs, float(bc.value), bool(bc.follower)))
                 self._pressure_pos.append(pos)
             elif isinstance(bc, Robin):
                 if not bc.stiffness >= 0:
                     raise InputError(f"Robin on {bc.boundary!r}: stiffness {bc.stiffness!r} not allowed; must be >= 0")
-                fs, _ = _facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
+                fs, _ = facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
                 self.robins.append((fs, float(bc.stiffness)))
-                robin.append(_robin_entries(space, bc.boundary, fs, float(bc.stiffness)))
+                robin.append(robin_entries(space, bc.boundary, fs, float(bc.stiffness)))
             else:
                 raise InputError(f"boundary condition {bc!r} not known; use Dirichlet, Pressure or Robin")
         self.basis, mask = normal_constraint_basis(normals, mask, values)
@@ -336,27 +295,8 @@ class MechanicsProblem:
         error of the sums (the round-off floor of :mod:`lvuq.mechanics.newton`).
         """
         t0 = time.perf_counter()
-        space, n = self.space, self.space.n_dofs
         u = np.ascontiguousarray(u, dtype=float)
-        if self.kernels == "numba":
-            from lvuq.mechanics import kernels as nbk
-
-            r, r_abs = np.zeros(n), np.zeros(n if magnitude else 0)
-            m = self.material
-            nbk.volume_residual(u, space.cell_dofs, self.frame, self.frame_det, self.local_grads, space.dx,
-                                m.C, m.K, m.b_matrix, r, r_abs)
-            for fs, p, follower in self.pressures:
-                nbk.facet_residual(u, fs.dofs, fs.values, fs.grads, fs.normal_da, p * load_factor, follower, r, r_abs)
-        else:
-            local = ref.volume_residual(self.material, u, space.cell_dofs, self.frame, self.frame_det,
-                                        self.local_grads, space.dx)
-            r = assemble_vector(space.cell_dofs, local, n)
-            r_abs = assemble_vector(space.cell_dofs, np.abs(local), n) if magnitude else None
-            for fs, p, follower in self.pressures:
-                loc = ref.facet_residual(fs, u, p * load_factor, follower)
-                r += assemble_vector(fs.dofs, loc, n)
-                if magnitude:
-                    r_abs += assemble_vector(fs.dofs, np.abs(loc), n)
+        r, r_abs = residual_terms(self, u, load_factor, magnitude)
         if self._robin is not None:
             r += self._robin[2] @ u
             if magnitude:
@@ -371,35 +311,10 @@ class MechanicsProblem:
         r, r_abs = self.residual(self.basis.from_basis(w), load_factor, magnitude=True)
         return self.basis.to_basis(r), self.basis.abs_to_basis(r_abs)
 
-    def _tangent_into(self, u: np.ndarray, load_factor: float, inverse: np.ndarray, size: int) -> np.ndarray:
-        """Tangent data laid out by ``inverse`` (full CSR position -> position, -1 dropped), numba path."""
-        from lvuq.mechanics import kernels as nbk
-
-        space, m = self.space, self.material
-        data = np.zeros(size)
-        cell_map = space.pattern.map.reshape(space.cell_dofs.shape[0], -1)
-        nbk.volume_tangent(u, space.cell_dofs, self.frame, self.frame_det, self.local_grads, space.dx,
-                           m.C, m.K, m.b_matrix, cell_map, inverse, data)
-        for (fs, p, follower), pos in zip(self.pressures, self._pressure_pos):
-            if follower:
-                nbk.facet_tangent(u, fs.dofs, fs.values, fs.grads, fs.normal_da, p * load_factor, pos, inverse, data)
-        return data
-
     def jacobian_data(self, u: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
         """CSR data of the consistent tangent dR/du on ``space.pattern`` (displacement basis)."""
         t0 = time.perf_counter()
-        space = self.space
-        u = np.ascontiguousarray(u, dtype=float)
-        if self.kernels == "numba":
-            data = self._tangent_into(u, load_factor, np.arange(space.pattern.nnz), space.pattern.nnz)
-        else:
-            local = ref.volume_tangent(self.material, u, space.cell_dofs, self.frame, self.frame_det,
-                                       self.local_grads, space.dx)
-            data = space.pattern.data(local)
-            for (fs, p, follower), pos in zip(self.pressures, self._pressure_pos):
-                if follower:
-                    loc = ref.facet_tangent(fs, u, p * load_factor)
-                    data += np.bincount(pos.ravel(), weights=loc.ravel(), minlength=space.pattern.nnz)
+        data = tangent_terms(self, np.ascontiguousarray(u, dtype=float), load_factor)
         if self._robin is not None:
             data[self._robin[0]] += self._robin[1]
         self.timers["assembly"] += time.perf_counter() - t0
@@ -423,7 +338,7 @@ class MechanicsProblem:
             return pattern.restricted(data, free)
         t0 = time.perf_counter()
         take, _, _, inverse = pattern.free_structure(free)
-        data = self._tangent_into(np.ascontiguousarray(u, dtype=float), load_factor, inverse, take.size)
+        data = tangent_terms(self, np.ascontiguousarray(u, dtype=float), load_factor, inverse, take.size)
         if self._robin is not None:
             at = inverse[self._robin[0]]
             data[at[at >= 0]] += self._robin[1][at >= 0]
