@@ -75,7 +75,9 @@ def _run_options(args) -> dict:
 def _cmd_run(args) -> int:
     """``lvuq run``: progress on stderr, tables and report path on stdout."""
     _quiet_distributed(args)
-    if Path(args.study).is_dir():
+    from lvuq.workflow.scan import is_scan_file
+
+    if Path(args.study).is_dir() or is_scan_file(args.study):  # a folder of studies or a [scan] file
         return _run_collection(args)
     from lvuq.workflow.report import format_tables
     from lvuq.workflow.run import run_study
@@ -250,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=_cmd_mesh)
 
     r = sub.add_parser("run", help="run or resume a study (Dask, Zarr store)")
-    r.add_argument("study", help="study file (TOML)")
+    r.add_argument("study", help="study file (TOML), scan file ([scan] table) or folder of study files")
     r.add_argument("--store", default=None, help="Zarr store path (default: next to the study file, lvuq-store.zarr)")
     r.add_argument("--workers", type=int, default=2, help="local cluster worker processes (default 2)")
     r.add_argument("--threads-per-worker", type=int, default=1)

@@ -1,11 +1,15 @@
-"""A collection of studies run as one: ``lvuq run FOLDER/`` (e.g. the paper workflow).
+"""A collection of studies run as one: ``lvuq run FOLDER/`` (e.g. the paper workflow) or ``lvuq run SCAN.toml``.
 
-Every ``*.toml`` study file of the folder (sorted by name) is validated
-first - a bad file stops everything before anything is written - and then
-run (or resumed) one after the other into one store, on one cluster: the
-cluster is started once and shared. After the last study the combined report
-(:func:`lvuq.workflow.paper.write_paper_report`) is written. Like a single study,
-the collection resumes: rerunning the command submits only what is not done.
+A collection is either every ``*.toml`` study file of a folder (sorted by
+name) or the studies of a scan file (:func:`lvuq.workflow.scan.expand_scan`:
+one study per grid point). Every study is validated first - a bad file stops
+everything before anything is written - then each model is built once
+(preflight), and the studies run (or resume) one after the other into one
+store, on one cluster: the cluster is started once and shared. After the last
+study the combined report is written: :func:`lvuq.workflow.paper.write_paper_report`
+for a folder, :func:`lvuq.workflow.scanreport.write_scan_report` (indices and
+statistics against the scanned values) for a scan. Like a single study, the
+collection resumes: rerunning the command submits only what is not done.
 ``--dry-run`` lists every study with its sample counts per role (computing
 the KL bases of random-field studies, which takes seconds, but solving
 nothing).
@@ -24,9 +28,11 @@ from lvuq.sweep.runner import cluster_client
 from lvuq.sweep.samples import ROLES
 from lvuq.workflow.paper import write_paper_report
 from lvuq.workflow.run import run_study
+from lvuq.workflow.scan import Scan, expand_scan
+from lvuq.workflow.study import Study
 from lvuq.workflow.studyfile import load_study
 
-__all__ = ["check_studies", "run_collection", "study_files"]
+__all__ = ["check_studies", "collection_studies", "run_collection", "study_files"]
 
 log = logging.getLogger(__name__)
 
@@ -47,11 +53,20 @@ def study_files(folder: str | Path) -> list[Path]:
     return files
 
 
-def check_studies(files: list[Path]) -> None:
+def collection_studies(source: str | Path) -> tuple[list[Study], Scan | None]:
+    """The validated studies of a collection folder or of a scan file (and the scan, or None)."""
+    source = Path(source)
+    if source.is_dir():
+        return [load_study(f) for f in study_files(source)], None
+    scan = expand_scan(source)
+    return scan.studies, scan
+
+
+def check_studies(studies: list[Study | Path]) -> None:
     """Build the model of every study once (one build per distinct model), before anything runs."""
     seen = set()
-    for f in files:
-        study = load_study(f)
+    for study in studies:
+        study = study if isinstance(study, Study) else load_study(study)
         key = (study.model, repr(sorted(lv_map_kwargs(study.options).items())) if study.model == "lv" else "",
                study.options.get("mesh"))
         if key not in seen:
@@ -59,31 +74,32 @@ def check_studies(files: list[Path]) -> None:
             preflight(task_spec(study, "", 0))
 
 
-def run_collection(folder: str | Path, store: str | Path | None = None, *, workers: int = 2,
+def run_collection(source: str | Path, store: str | Path | None = None, *, workers: int = 2,
                    threads_per_worker: int = 1, scheduler: str | None = None, scheduler_file: str | None = None,
                    cluster: str = "local", cluster_config: str | None = None, retry_failed: bool = False,
                    analysis: bool = True, report_dir: str | Path | None = None, dry_run: bool = False,
                    progress: Callable[[str], None] | None = None, dashboard_address: str | None = None) -> dict:
-    """Run or resume every study of ``folder``; returns ``{"studies": [summaries], "report": path}``.
+    """Run or resume every study of a folder or a scan file; returns ``{"studies": [summaries], "report": path}``.
 
-    The default store is ``lvuq-store.zarr`` in the folder, the default
-    report folder ``report-<folder name>`` next to the store; each study's
-    own report goes to ``report-<study>`` beside it.
+    The default store is ``lvuq-store.zarr`` in the folder (next to the scan
+    file), the default report folder ``report-<folder name>`` (``report-<scan
+    name>``) next to the store; each study's own report goes to
+    ``report-<study>`` beside it.
     """
     t0 = time.perf_counter()
-    folder = Path(folder).resolve()
+    source = Path(source).resolve()
     report = progress or log.info
-    files = study_files(folder)
-    store = Path(store).resolve() if store else folder / "lvuq-store.zarr"
-    out: dict = {"folder": str(folder), "store": str(store), "studies": []}
+    studies, scan = collection_studies(source)
+    home = source if scan is None else source.parent
+    store = Path(store).resolve() if store else home / "lvuq-store.zarr"
+    out: dict = {("folder" if scan is None else "scan"): str(source), "store": str(store), "studies": []}
     if dry_run:
-        for f in files:
-            s = run_study(f, store=store, retry_failed=retry_failed, dry_run=True)
+        for study in studies:
+            s = run_study(study, store=store, retry_failed=retry_failed, dry_run=True)
             roles = {r: sum(1 for row in s["rows"] if row["role"] == r) for r in ROLES}
-            study = load_study(f)
             rf = study.random_field
             n_kl = sum(1 for k in s["inputs"] if k.startswith("eta_")) if rf else 0
-            out["studies"].append({"study": s["study"], "file": str(f), "n_samples": s["n_samples"],
+            out["studies"].append({"study": s["study"], "file": str(study.path), "n_samples": s["n_samples"],
                                    "to_run": len(s["todo"]), "to_run_by_role": roles,
                                    "n_inputs": len(s["inputs"]), "n_kl": n_kl or None,
                                    "orders": list(study.design.orders),
@@ -91,22 +107,28 @@ def run_collection(folder: str | Path, store: str | Path | None = None, *, worke
         out["n_samples"] = sum(s["n_samples"] for s in out["studies"])
         out["to_run"] = sum(s["to_run"] for s in out["studies"])
         return out
-    check_studies(files)
+    check_studies(studies)
     analyses = {}
     with cluster_client(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
                         threads_per_worker=threads_per_worker, cluster_config=cluster_config,
                         dashboard_address=dashboard_address) as client:
-        for k, f in enumerate(files, 1):
-            report(f"[{k}/{len(files)}] {f.name}")
-            s = run_study(f, store=store, retry_failed=retry_failed, analysis=analysis, progress=report,
-                          client=client, report_dir=store.parent / f"report-{load_study(f).name}", checked=True)
+        for k, study in enumerate(studies, 1):
+            report(f"[{k}/{len(studies)}] {study.name}")
+            s = run_study(study, store=store, retry_failed=retry_failed, analysis=analysis, progress=report,
+                          client=client, report_dir=store.parent / f"report-{study.name}", checked=True)
             out["studies"].append(s)
             if "analysis" in s:
                 analyses[s["study"]] = s["analysis"]
-    if analysis and len(analyses) == len(files):
-        dest = Path(report_dir) if report_dir else store.parent / f"report-{folder.name}"
-        out["report"] = str(write_paper_report(store, analyses, dest))
+    if analysis and len(analyses) == len(studies):
+        name = source.name if scan is None else scan.name
+        dest = Path(report_dir) if report_dir else store.parent / f"report-{name}"
+        if scan is None:
+            out["report"] = str(write_paper_report(store, analyses, dest))
+        else:
+            from lvuq.workflow.scanreport import write_scan_report
+
+            out["report"] = str(write_scan_report(store, scan, analyses, dest))
     elif analysis:
-        report(f"combined report skipped: {len(files) - len(analyses)} studies are not complete")
+        report(f"combined report skipped: {len(studies) - len(analyses)} studies are not complete")
     out["wall_time"] = time.perf_counter() - t0
     return out
