@@ -15,7 +15,7 @@ from lvuq.sweep.query import load_results, open_dataset
 from lvuq.workflow.run import run_study
 
 COLUMNS = ["sample", "role", "role_index", "status", "x1", "x2", "x3", "y", "error", "wall_time",
-           "newton_iterations", "attempts"]
+           "newton_iterations", "attempts", "run_id", "lvuq_version", "host", "worker", "started_at", "finished_at"]
 
 
 @pytest.fixture(scope="module")

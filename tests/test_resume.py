@@ -172,7 +172,9 @@ def test_worker_sigkill_mid_task_on_an_external_cluster(tmp_path, external_clust
     assert np.all(a["status"] == st.OK) and np.all(a["attempts"] == 1)
     _compare(store, ref, "wk")
     # the sample that was running on the killed worker was evaluated again (elsewhere), not failed
-    killed = [int(k.rsplit("-", 1)[1]) for k in killed_keys]
+    from lvuq.sweep.runner import key_samples
+
+    killed = [i for k in killed_keys for i in key_samples(k)]
     calls = call_counts(logs)
     assert any(calls[i] >= 2 for i in killed), (killed, calls)
     assert len(calls) == n

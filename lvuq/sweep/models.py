@@ -7,10 +7,13 @@ forward map once per (mesh, element, pressure, base spring) and keeps it in a
 module-level cache, together with the last converged displacement, which is
 the initial guess of the next solve when warm starts are on.
 
-:func:`run_sample` is the Dask task of one sample: it skips a sample already
-recorded as ok (so a sample is never computed twice), marks it running,
-evaluates it, retries a failed solve once with ``careful=True`` load stepping,
-and writes the result to the store (data first, status last).
+:func:`run_batch` is the Dask task of a batch of samples (one for the LV
+model, thousands for cheap models; sized by :mod:`lvuq.sweep.runner`): it
+skips samples already recorded as ok (so a sample is never computed twice),
+marks the others running, evaluates them, retries a failed solve once with
+``careful=True`` load stepping, and writes the results to the store with one
+write per array and run of blocks (data first, status last), with the
+sample's provenance (run, host, worker, start and end times).
 
 The task description ``task`` is a small dict built by the driver
 (:func:`task_spec`): model, options, the model's input names, the uncertain
@@ -33,9 +36,10 @@ import numpy as np
 
 from lvuq.sweep import store as _store
 from lvuq.sweep.attachments import read_kl
+from lvuq.sweep.provenance import worker_identity
 
 __all__ = ["Evaluation", "LV_MAP_OPTIONS", "clear_caches", "evaluate", "lv_map_kwargs", "preflight",
-           "run_sample", "task_spec"]
+           "run_batch", "run_sample", "task_spec"]
 
 log = logging.getLogger(__name__)
 
@@ -204,16 +208,28 @@ def evaluate(task: Mapping, x: Sequence[float], careful: bool = False) -> Evalua
         return Evaluation([math.nan] * len(task["qois"]), False, reason, 0, time.perf_counter() - t0)
 
 
-def run_sample(task: Mapping, i: int, x: Sequence[float]) -> dict:
-    """The Dask task of sample i: evaluate (retry once carefully) and record it in the store.
+def _segments(todo: Sequence[int], block: int, n: int) -> list[tuple[int, int, list[int]]]:
+    """``(lo, hi, positions)``: runs of consecutive blocks holding the samples ``todo`` (sorted)."""
+    out: list[tuple[int, int, list[int]]] = []
+    for pos, i in enumerate(todo):
+        b = i // block
+        if out and b * block <= out[-1][1]:
+            out[-1] = (out[-1][0], min((b + 1) * block, n), out[-1][2] + [pos])
+        else:
+            out.append((b * block, min((b + 1) * block, n), [pos]))
+    return out
 
-    Returns ``{"i", "status": "ok" | "failed" | "skipped", "attempts", "wall_time"}``;
-    "skipped" means the store already records the sample as ok.
-    """
-    store_path, name, n = task["store"], task["study"], task["n_samples"]
-    if _store.sample_status(store_path, name, i, n) == _store.OK:
-        return {"i": i, "status": "skipped", "attempts": 0, "wall_time": 0.0}
-    _store.mark_running(store_path, name, i, n)
+
+def _fresh_rows(arrays: Mapping, n: int, q: int) -> dict:
+    rows = {}
+    for k in arrays:
+        dtype, fill, _ = _store.SAMPLE_ARRAYS[k]
+        shape = (n, q) if k == "y" else (n,)
+        rows[k] = np.full(shape, fill, dtype=object if dtype is str else dtype)
+    return rows
+
+
+def _evaluate_with_retry(task: Mapping, i: int, x: Sequence[float]) -> tuple[Evaluation, int, float]:
     t0 = time.perf_counter()
     ev, attempts = None, 0
     for careful in (False, True):
@@ -223,11 +239,81 @@ def run_sample(task: Mapping, i: int, x: Sequence[float]) -> dict:
         if ev.converged:
             break
         log.warning("sample %d attempt %d failed: %s", i, attempts, ev.reason)
-    wall = time.perf_counter() - t0
-    _store.write_sample_result(store_path, name, i, n, y=ev.y, ok=ev.converged, error=ev.reason,
-                               wall_time=wall, newton_iterations=ev.newton_iterations, attempts=attempts)
-    return {"i": i, "status": "ok" if ev.converged else "failed", "attempts": attempts,
-            "wall_time": wall, "error": ev.reason}
+    return ev, attempts, time.perf_counter() - t0
+
+
+def run_batch(task: Mapping, todo: Sequence[int], x: Sequence[Sequence[float]]) -> dict:
+    """The Dask task of a batch: evaluate the samples ``todo`` (sorted; inputs ``x``) and record them.
+
+    The batch owns the whole blocks that hold its samples (the driver never
+    gives one block to two tasks), so it reads, updates and writes each run of
+    consecutive blocks with one write per array: first ``status = running``,
+    then, after every evaluation, the data and ``status`` last. A sample the
+    store already records as ok is skipped (never recomputed). A worker killed
+    mid-batch has written no result of the batch; its samples stay not done.
+
+    Returns ``{"n", "ok", "failed" (sample -> reason), "skipped", "eval_time",
+    "task_time"}`` (times in s; ``n`` samples evaluated).
+    """
+    t_task = time.perf_counter()
+    store_path, name, n = task["store"], task["study"], task["n_samples"]
+    arrays, block = _store.worker_arrays(store_path, name, n, writing=False)
+    host, worker = worker_identity()
+    run = int(task.get("run", -1))
+    q = len(task["qois"])
+    todo = [int(i) for i in todo]
+    plans = []
+    skipped = 0
+    for lo, hi, positions in _segments(todo, block, n):
+        status = np.asarray(arrays["status"][lo:hi])
+        compute = [p for p in positions if status[todo[p] - lo] != _store.OK]
+        skipped += len(positions) - len(compute)
+        if not compute:
+            continue
+        if not plans:
+            _store.worker_arrays(store_path, name, n)  # StoreError unless the live layout
+        rows = _fresh_rows(arrays, hi - lo, q) if len(compute) == hi - lo else _store.read_rows(arrays, lo, hi)
+        rows["status"] = status.copy()
+        running = status.copy()
+        running[[todo[p] - lo for p in compute]] = _store.RUNNING
+        arrays["status"][lo:hi] = running
+        plans.append((lo, hi, compute, rows))
+    out = {"n": 0, "ok": 0, "failed": {}, "skipped": skipped, "eval_time": 0.0}
+    for lo, hi, compute, rows in plans:
+        for p in compute:
+            i, j = todo[p], todo[p] - lo
+            started = time.time()
+            ev, attempts, wall = _evaluate_with_retry(task, i, x[p])
+            rows["y"][j] = ev.y
+            rows["error"][j] = ev.reason
+            rows["wall_time"][j] = wall
+            rows["newton_iterations"][j] = ev.newton_iterations
+            rows["attempts"][j] = attempts
+            for k, v in (("run", run), ("host", host), ("worker", worker), ("started_at", started),
+                         ("finished_at", time.time())):
+                if k in rows:
+                    rows[k][j] = v
+            rows["status"][j] = _store.OK if ev.converged else _store.FAILED
+            out["n"] += 1
+            out["eval_time"] += wall
+            if ev.converged:
+                out["ok"] += 1
+            else:
+                out["failed"][i] = ev.reason
+        _store.write_rows(arrays, lo, hi, rows)
+    out["task_time"] = time.perf_counter() - t_task
+    return out
+
+
+def run_sample(task: Mapping, i: int, x: Sequence[float]) -> dict:
+    """One sample as a batch of one (:func:`run_batch`).
+
+    Returns ``{"i", "status": "ok" | "failed" | "skipped", "wall_time", "error"}``;
+    "skipped" means the store already records the sample as ok.
+    """
+    res = run_batch(task, [i], [x])
+    status = "skipped" if res["skipped"] else ("ok" if res["ok"] else "failed")
+    return {"i": i, "status": status, "wall_time": res["eval_time"], "error": res["failed"].get(i, "")}
 
 
 def _call_log(task: Mapping, i: int, attempt: int, careful: bool) -> None:

@@ -24,9 +24,9 @@ import numpy as np
 from lvuq.errors import StoreError
 from lvuq.sweep.attachments import has_kl, write_kl
 from lvuq.sweep.samples import ROLES
-from lvuq.sweep.store import FORMAT, SAMPLE_ARRAYS, STATUS, consolidate, open_store
+from lvuq.sweep.store import FORMAT, PROVENANCE_ARRAYS, SAMPLE_ARRAYS, STATUS, consolidate, open_store
 
-__all__ = ["SHARD", "prepare_study"]
+__all__ = ["MAX_BLOCK", "SHARD", "block_size", "prepare_study"]
 
 log = logging.getLogger(__name__)
 
@@ -53,27 +53,66 @@ def _attrs(study, spec_hash: str, counts: dict[str, int]) -> dict:
 
 
 #: Samples per shard of the driver-written per-sample arrays (``sample``, ``x``, ``role``,
-#: ``role_index``): still one sample per chunk, but one file per shard, which makes
-#: creating and reading large designs 2-3x faster. Worker-written arrays are not
-#: sharded: two workers must never rewrite the same file.
+#: ``role_index``) of studies with small blocks: one file per shard, which makes
+#: creating and reading large designs 2-3x faster. Driver-written arrays are never
+#: written by workers, so their shards are safe.
 SHARD = 1024
+#: Largest block (samples per chunk of the worker-written arrays).
+MAX_BLOCK = 1024
 
 
-def _create_arrays(g, study, n: int) -> None:
+def block_size(model: str, n_samples: int, batch: int | None = None) -> int:
+    """Samples per chunk of the worker-written arrays of a new study (fixed for its lifetime).
+
+    1 for the LV model (one sample per task, as in format 1); for the analytic
+    models the largest power of two <= min(1024, n_samples // 64, batch): big
+    studies get few, large chunk files, small ones keep enough blocks for the
+    tasks to balance over the workers.
+
+    >>> block_size("lv", 100000), block_size("ishigami", 100268), block_size("ishigami", 40)
+    (1, 1024, 1)
+    >>> block_size("ishigami", 100268, batch=100)
+    64
+    """
+    if model == "lv":
+        return 1
+    cap = min(MAX_BLOCK, max(1, n_samples // 64), batch or MAX_BLOCK)
+    return 1 << (int(cap).bit_length() - 1)
+
+
+def _create_arrays(g, study, n: int, block: int) -> None:
     d, q = len(study.inputs), len(study.qois)
-    g.create_array("sample", shape=(n,), chunks=(1,), shards=(SHARD,), dtype="int64", fill_value=-1,
+    dshard = (block * -(-SHARD // block),) if block < SHARD else None
+    g.create_array("sample", shape=(n,), chunks=(block,), shards=dshard, dtype="int64", fill_value=-1,
                    dimension_names=["sample"], attributes={"written_by": "driver"})
     g.create_array("input", shape=(d,), dtype=str, fill_value="", dimension_names=["input"])
     g.create_array("qoi", shape=(q,), dtype=str, fill_value="", dimension_names=["qoi"])
     g["input"][:] = np.array(study.input_names)
     g["qoi"][:] = np.array(study.qois)
-    g.create_array("x", shape=(n, d), chunks=(1, d), shards=(SHARD, d), dtype="float64", fill_value=np.nan,
-                   dimension_names=["sample", "input"], attributes={"written_by": "driver"})
-    for name, (dtype, fill, who) in SAMPLE_ARRAYS.items():
-        shape, chunks, dims = ((n, q), (1, q), ["sample", "qoi"]) if name == "y" else ((n,), (1,), ["sample"])
-        shards = (SHARD,) + chunks[1:] if who == "driver" else None
-        g.create_array(name, shape=shape, chunks=chunks, shards=shards, dtype=dtype, fill_value=fill,
-                       dimension_names=dims, attributes={"written_by": who, **_FLAGS.get(name, {})})
+    g.create_array("x", shape=(n, d), chunks=(block, d), shards=dshard and dshard + (d,), dtype="float64",
+                   fill_value=np.nan, dimension_names=["sample", "input"], attributes={"written_by": "driver"})
+    for name in SAMPLE_ARRAYS:
+        _create_sample_array(g, name, n, q, block, dshard)
+
+
+def _create_sample_array(g, name: str, n: int, q: int, block: int, dshard) -> None:
+    dtype, fill, who = SAMPLE_ARRAYS[name]
+    shape, chunks, dims = ((n, q), (block, q), ["sample", "qoi"]) if name == "y" else ((n,), (block,), ["sample"])
+    shards = dshard if who == "driver" else None  # worker-written: one file per block, never shared
+    g.create_array(name, shape=shape, chunks=chunks, shards=shards, dtype=dtype, fill_value=fill,
+                   dimension_names=dims, attributes={"written_by": who, **_FLAGS.get(name, {})})
+
+
+def _upgrade_format_1(g, where: str) -> None:
+    """Add the provenance arrays (fill values) to a format-1 study: block 1, format 2."""
+    n, q = int(g["status"].shape[0]), int(g["y"].shape[1])
+    if g["status"].chunks[0] != 1:
+        raise StoreError(f"{where}: a format-1 study whose samples are not one per chunk; cannot upgrade it")
+    log.warning("%s: upgrading a format-1 study to format 2 (adding the provenance arrays)", where)
+    for name in PROVENANCE_ARRAYS:
+        if name not in g:
+            _create_sample_array(g, name, n, q, 1, None)
+    g.attrs.update({"lvuq_format": FORMAT, "block": 1})
 
 
 def _write_rows(g, study, start: int, rows) -> None:
@@ -128,17 +167,19 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
     if study.name not in root:
         g = root.create_group(study.name)
         rows = design.rows(None)
-        _create_arrays(g, study, len(rows))
+        block = block_size(study.model, len(rows), getattr(getattr(study, "design", None), "batch", None))
+        _create_arrays(g, study, len(rows), block)
         _write_rows(g, study, 0, rows)
         if kl is not None:
             write_kl(store_path, study.name, kl.eigenvalues, kl.modes, _kl_attrs(study, kl))
-        g.attrs.update(_attrs(study, spec_hash, want))  # last: marks the group complete
+        g.attrs.update(dict(_attrs(study, spec_hash, want), block=block, runs=[]))  # last: marks it complete
         return dict(g.attrs)
     g = root[study.name]
     attrs = dict(g.attrs)
     where = f"{store_path}/{study.name}"
-    if attrs.get("lvuq_format") != FORMAT:
-        raise StoreError(f"{where}: store format {attrs.get('lvuq_format')!r}, this lvuq reads format {FORMAT}")
+    if attrs.get("lvuq_format") not in (1, FORMAT):
+        raise StoreError(f"{where}: store format {attrs.get('lvuq_format')!r}, this lvuq reads formats 1 and "
+                         f"{FORMAT} - use the lvuq version that wrote it")
     if attrs["spec_hash"] != spec_hash:
         changed = (_spec_diff(study.unhashed(attrs["spec"]), study.unhashed(study.spec()))
                    or ["model.mesh (file content)"])
@@ -153,6 +194,8 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
             key = {"collocation": "design.orders/oversampling"}.get(role, f"design.{role}")
             raise StoreError(f"{where}: {key} asks for {want[role]} {role} samples, fewer than the "
                              f"{have[role]} already in the study; a study can only be extended")
+    if attrs.get("lvuq_format") == 1 and attrs["spec_hash"] == spec_hash:
+        _upgrade_format_1(g, where)
     n_old = int(attrs["n_samples"])
     if want == have:
         if attrs["spec"] != study.spec():
@@ -167,6 +210,9 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
         raise StoreError(f"{where}: the design sequences no longer reproduce the stored samples "
                          "(different scipy/numpy?); cannot extend this study")
     n_new = n_old + len(rows)
+    from lvuq.sweep.compact import expand_study
+
+    expand_study(store_path, study.name)  # new rows are written by workers: the live layout
     for name, arr in g.arrays():
         if arr.metadata.dimension_names and arr.metadata.dimension_names[0] == "sample":
             arr.resize((n_new,) + arr.shape[1:])

@@ -13,20 +13,29 @@ import numpy as np
 
 from lvuq.errors import InputError, did_you_mean
 from lvuq.sweep import store as st
+from lvuq.sweep.provenance import run_records, sample_provenance
 from lvuq.sweep.samples import ROLES
 
 __all__ = ["status_counts", "load_results", "open_dataset", "records"]
 
 
 def status_counts(store_path: str | Path, study: str) -> dict:
-    """``{"n_samples", "counts": {status: n}, "by_role": {role: {status: n}}}`` of one study."""
-    a = st.read_arrays(store_path, study, ["status", "role"])
+    """``{"n_samples", "counts": {status: n}, "by_role": {role: {status: n}}, "runs", "layout"}`` of one study.
+
+    ``runs``: the run records (:mod:`lvuq.sweep.provenance`), each with ``recorded``,
+    the number of samples whose stored result it wrote.
+    """
+    a = st.read_arrays(store_path, study, ["status", "role", "run"])
     attrs = st.read_attrs(store_path, study)
+    recorded = np.bincount(a["run"][a["run"] >= 0].astype(np.int64), minlength=len(attrs.get("runs", [])))
+    runs = [dict(r, recorded=int(recorded[r["index"]]) if r["index"] < recorded.size else 0)
+            for r in run_records(attrs)]
     by_role = {r: {s: int(np.sum((a["role"] == ri) & (a["status"] == si))) for si, s in enumerate(st.STATUS)}
                for ri, r in enumerate(ROLES)}
     counts = {s: int(np.sum(a["status"] == si)) for si, s in enumerate(st.STATUS)}
     return {"study": study, "model": attrs["model"], "n_samples": int(a["status"].shape[0]),
-            "counts": counts, "by_role": by_role}
+            "counts": counts, "by_role": by_role, "runs": runs, "layout": attrs.get("layout", "live"),
+            "format": attrs.get("lvuq_format")}
 
 
 def load_results(store_path: str | Path, study: str):
@@ -34,11 +43,16 @@ def load_results(store_path: str | Path, study: str):
 
     Columns: ``sample``, ``role``, ``role_index``, ``status``, one per input
     (the study-file name), one per QoI, ``error``, ``wall_time`` (s),
-    ``newton_iterations``, ``attempts``. QoIs are NaN unless the status is ok.
+    ``newton_iterations``, ``attempts``, and the provenance ``run_id``,
+    ``lvuq_version``, ``host``, ``worker``, ``started_at``, ``finished_at``
+    (unix s; empty / NaN for samples not run, and for format-1 stores, which
+    did not record them). QoIs are NaN unless the status is ok. Each array is
+    read whole, once.
     """
     import pandas as pd
 
-    a = st.read_arrays(store_path, study)
+    a = st.read_arrays(store_path, study, list(st.DEFAULT_READ) + ["run", "host", "worker", "started_at"])
+    attrs = st.read_attrs(store_path, study)
     n = a["status"].shape[0]
     cols = {"sample": np.arange(n), "role": np.array(ROLES, dtype=object)[a["role"]],
             "role_index": a["role_index"], "status": np.array(st.STATUS, dtype=object)[a["status"]]}
@@ -48,6 +62,7 @@ def load_results(store_path: str | Path, study: str):
         cols[name] = a["y"][:, j]
     cols.update(error=a["error"].astype(object), wall_time=a["wall_time"],
                 newton_iterations=a["newton_iterations"], attempts=a["attempts"])
+    cols.update(sample_provenance(a, attrs))
     return pd.DataFrame(cols)
 
 

@@ -1,9 +1,11 @@
 """Running the samples of a study on a Dask cluster.
 
-:func:`run_samples` submits one task per sample that the store does not
-record as done, with a deterministic key
-``lvuq-<study>-<spec_hash[:8]>-<store hash>-<i>``. Workers write their own
-sample's chunks (data first, status last); only the driver writes metadata.
+:func:`run_samples` submits the samples that the store does not record as
+done in batches (tasks of about a second of work, measured from the first
+ones, or ``[design] batch``; one sample per task for LV solves), cut at the
+store's block boundaries, with deterministic keys
+``lvuq-<study>-<spec_hash[:8]>-<store hash>-<start>-<stop>``. Workers write
+their own blocks (data first, status last); only the driver writes metadata.
 The store is the record: a sample left "running" by an interrupted run is
 submitted again, a sample already "ok" is never recomputed (the task itself
 checks first). A failed solve is retried once with careful load stepping
@@ -26,23 +28,33 @@ from typing import Callable
 import numpy as np
 
 from lvuq.sweep import store as st
-from lvuq.sweep.models import run_sample
+from lvuq.sweep.models import run_batch
 
-__all__ = ["Progress", "cluster_client", "run_samples", "task_key", "todo_samples"]
+__all__ = ["Progress", "TARGET_TASK_SECONDS", "batch_size", "cluster_client", "key_samples", "run_samples",
+           "task_key", "todo_samples"]
 
 log = logging.getLogger(__name__)
 
 
-def task_key(study, spec_hash: str, i: int, store: str | Path = "") -> str:
-    """Deterministic Dask key of sample i: ``lvuq-<study>-<spec_hash[:8]>-<store hash[:6]>-<i>``.
+def task_key(study, spec_hash: str, i: int, store: str | Path = "", stop: int | None = None) -> str:
+    """Deterministic Dask key of the batch of samples ``i..stop-1`` (or sample ``i``):
+    ``lvuq-<study>-<spec_hash[:8]>-<store hash[:6]>-<i>[-<stop>]``.
 
-    Two drivers of the same study and store on one scheduler share tasks; the
-    store's path is in the key so that the same study run into two stores does not.
+    Two drivers of the same study and store on one scheduler share tasks (of equal
+    batches); the store's path is in the key so that the same study run into two
+    stores does not.
     """
     import hashlib
 
     sh = hashlib.sha1(str(store).encode()).hexdigest()[:6]
-    return f"lvuq-{study.name}-{spec_hash[:8]}-{sh}-{i}"
+    tail = f"{i}" if stop is None else f"{i}-{stop}"
+    return f"lvuq-{study.name}-{spec_hash[:8]}-{sh}-{tail}"
+
+
+def key_samples(key: str) -> range:
+    """The sample range of a batch key of :func:`task_key` (``range(start, stop)``)."""
+    parts = key.rsplit("-", 2)
+    return range(int(parts[-2]), int(parts[-1]))
 
 
 def todo_samples(status: np.ndarray, retry_failed: bool = False) -> np.ndarray:
@@ -99,46 +111,144 @@ class Progress:
             self.report(line)
 
 
-def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
-                report: Callable[[str], None]) -> None:
-    """Submit one task per sample of ``todo`` and follow them to the end.
+#: Target duration of one task (s): long enough that Dask's ~5-10 ms per task is < 1%,
+#: short enough that a lost worker loses little and the progress line moves.
+TARGET_TASK_SECONDS = 1.0
+#: At least this many tasks per worker over the remaining samples (load balance).
+TASKS_PER_WORKER = 4
 
+
+def batch_size(cost: float, remaining: int, workers: int, block: int) -> int:
+    """Samples per task for a measured ``cost`` (s per sample, task time included).
+
+    ``TARGET_TASK_SECONDS / cost``, at most ``remaining / (TASKS_PER_WORKER *
+    workers)``, at least one block, rounded up to whole blocks.
+
+    >>> batch_size(1.2, 500, 2, 1)     # an LV solve: one sample per task
+    1
+    >>> batch_size(2e-5, 100000, 2, 1024)   # Ishigami: balance-limited
+    12288
+    """
+    b = 1.0 / max(cost, 1e-9) * TARGET_TASK_SECONDS
+    b = min(b, remaining / (TASKS_PER_WORKER * max(workers, 1)))
+    return int(max(1, -(-int(max(b, 1)) // block))) * block
+
+
+def _batches(todo: np.ndarray, block: int, size: int) -> list[np.ndarray]:
+    """Split ``todo`` (sorted) into batches of about ``size`` samples, cut only at block boundaries."""
+    if not todo.size:
+        return []
+    blocks = todo // block
+    cuts = np.flatnonzero(np.diff(blocks)) + 1  # first sample of each new block
+    starts = np.concatenate([[0], cuts])
+    out, lo = [], 0
+    for s in starts[1:]:
+        if s - lo >= size:
+            out.append(todo[lo:s])
+            lo = s
+    out.append(todo[lo:])
+    return out
+
+
+def _n_workers(client) -> int:
+    try:
+        return max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
+    except Exception:  # noqa: BLE001
+        return 1
+
+
+def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
+                report: Callable[[str], None], batch: int | None = None, compact: bool = True) -> None:
+    """Run the samples ``todo`` in batches (:func:`lvuq.sweep.models.run_batch`) and follow them to the end.
+
+    ``batch``: samples per task (rounded up to whole blocks of the store;
+    default the study's ``[design] batch``); None sizes tasks from the measured cost of the first ones (:func:`batch_size`):
+    one block per task on each worker first, then batches for about
+    :data:`TARGET_TASK_SECONDS` of work each. A compacted study is expanded to
+    the live layout first, and a study finished by the run (no sample pending
+    or running) is compacted at the end (:mod:`lvuq.sweep.compact`) unless not
+    ``compact``. The run is recorded in the study (:mod:`lvuq.sweep.provenance`).
     Fills ``summary["lost"]`` (samples left not done by lost workers or task
-    errors) and ``summary["failed"]`` (sample -> reason of model failures).
+    errors), ``summary["failed"]`` (sample -> reason of model failures) and
+    ``summary["batch"]`` / ``summary["run"]`` / ``summary["compaction"]``.
     """
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
-    keys = [task_key(study, spec_hash, int(i), task["store"]) for i in todo]
-    futures = client.map(run_sample, [task] * len(todo), [int(i) for i in todo], [x[i].tolist() for i in todo],
-                         key=keys, pure=False)
-    prog = Progress(len(futures), report)
-    for fut, res in as_completed(futures, with_results=True, raise_errors=False):
-        if fut.status == "error" or isinstance(res, BaseException):
+    from lvuq.sweep.compact import compact_study, expand_study
+    from lvuq.sweep.provenance import begin_run, end_run
+
+    store, name = task["store"], task["study"]
+    todo = np.sort(np.asarray(todo, dtype=np.int64))
+    if not todo.size:
+        return
+    expand_study(store, name)
+    block = st.block_of(st.open_study(store, name))
+    run = begin_run(store, name, client=client, submitted=int(todo.size), batch=batch)
+    task = dict(task, run=run)
+    summary["run"] = run
+    workers = _n_workers(client)
+    batch = batch or getattr(getattr(study, "design", None), "batch", None)
+    if batch:
+        size = -(-int(batch) // block) * block
+        if size != batch:
+            log.info("batch %d rounded up to %d (whole blocks of %d samples)", batch, size, block)
+        first, rest = _batches(todo, block, size), []
+    else:
+        probe = _batches(todo, block, 1)
+        first = probe[:workers]
+        rest = probe[workers:]
+        size = None
+
+    def submit(batches):
+        keys = [task_key(study, spec_hash, int(b[0]), store, int(b[-1]) + 1) for b in batches]
+        return client.map(run_batch, [task] * len(batches), [b.tolist() for b in batches],
+                          [x[b].tolist() for b in batches], key=keys, pure=False)
+
+    futures = submit(first)
+    members = {f.key: b for f, b in zip(futures, first)}
+    ac = as_completed(futures, with_results=True, raise_errors=False)
+    prog = Progress(int(todo.size), report)
+    for fut, res in ac:
+        if size is None:  # the first result sizes the remaining batches
+            cost = res["task_time"] / max(res["n"], 1) if isinstance(res, dict) else 1.0
+            rest = np.concatenate(rest) if rest else np.empty(0, np.int64)
+            size = batch_size(cost, int(rest.size), workers, block)
+            log.info("measured %.3g s per sample: %d samples per task", cost, size)
+            more = _batches(rest, block, size)
+            new = submit(more)
+            members.update({f.key: b for f, b in zip(new, more)})
+            ac.update(new)
+        samples = members.pop(fut.key)
+        if fut.status == "error" or isinstance(res, BaseException) or not isinstance(res, dict):
             res = fut.exception()
-            prog.lost += 1
-            summary["lost"].append(int(fut.key.rsplit("-", 1)[1]))
+            prog.lost += len(samples)
+            summary["lost"].extend(int(i) for i in samples)
             if isinstance(res, KilledWorker):
-                log.warning("sample task %s lost with its worker (%s); left not done, not a model failure",
-                            fut.key, res)
+                log.warning("batch task %s lost with its worker (%s); its %d samples are left not done, "
+                            "not model failures", fut.key, res, len(samples))
             else:  # an infrastructure error of one task (e.g. the store): not a model failure either
-                log.warning("sample task %s raised %s: %s; left as recorded in the store", fut.key,
+                log.warning("batch task %s raised %s: %s; left as recorded in the store", fut.key,
                             type(res).__name__, res)
-        elif res["status"] == "ok":
-            prog.ok += 1
-        elif res["status"] == "skipped":
-            prog.skipped += 1
         else:
-            prog.failed += 1
-            summary["failed"][res["i"]] = res.get("error", "")
+            prog.ok += res["ok"]
+            prog.failed += len(res["failed"])
+            prog.skipped += res["skipped"]
+            summary["failed"].update({int(i): r for i, r in res["failed"].items()})
         fut.release()
         prog.update()
     prog.update(force=True)
+    if summary["lost"]:  # only those still not done (a resubmitted task may have finished them)
+        status = st.read_status(store, name)
+        summary["lost"] = sorted(i for i in set(summary["lost"]) if status[i] != st.OK and status[i] != st.FAILED)
+    summary["batch"] = size
+    end_run(store, name, run, batch=size, ok=prog.ok, failed=prog.failed, lost=len(summary["lost"]))
+    status = st.read_status(store, name)
+    if compact and not np.any((status == st.PENDING) | (status == st.RUNNING)):
+        summary["compaction"] = compact_study(store, name)
     if summary["lost"]:
         report(f"{len(summary['lost'])} samples lost to worker deaths (KilledWorker) are not done; "
                "run the same command again to retry them")
     if summary["failed"]:
         report(f"{len(summary['failed'])} samples failed (recorded with their reason; see `lvuq query "
                f"--status failed`); rerun with --retry-failed to try them again")
-
-

@@ -1,21 +1,26 @@
-"""The Zarr v3 store of studies (format 1, see docs/store.md).
+"""The Zarr v3 store of studies (format 2, see docs/store.md).
 
 This module holds the store's vocabulary (status codes, per-sample arrays),
-opening and reading, and the worker-side writes; creating and extending a
-study group is :mod:`lvuq.sweep.prepare`, the KL basis and surrogates
-attached to a study are :mod:`lvuq.sweep.attachments`. Worker side:
-:func:`mark_running` and :func:`write_sample_result` write only the chunks of
-their own sample, data first and ``status`` last. Read helpers return plain
-numpy arrays and attribute dicts.
+opening and bulk reading, and the worker-side writes; creating and extending
+a study group is :mod:`lvuq.sweep.prepare`, compaction
+:mod:`lvuq.sweep.compact`, run records :mod:`lvuq.sweep.provenance`, the KL
+basis and surrogates :mod:`lvuq.sweep.attachments`.
+
+Worker-written arrays are chunked in *blocks* of ``block`` samples (1 for the
+LV model; see :func:`lvuq.sweep.prepare.block_size`). A task owns whole
+blocks, so two tasks never write the same chunk file: :func:`write_rows`
+writes a contiguous range of whole blocks with one write per array, data
+first and ``status`` last. Format-1 stores (one chunk per sample, no
+provenance arrays) are blocks of one and read the same way.
 """
 
 from __future__ import annotations
 
 import functools
 import logging
-import time
+import os
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -23,13 +28,16 @@ from lvuq.errors import StoreError
 
 __all__ = [
     "SAMPLE_ARRAYS",
+    "WORKER_ARRAYS",
     "consolidate",
     "FORMAT",
+    "READABLE_FORMATS",
     "STATUS",
     "PENDING",
     "RUNNING",
     "OK",
     "FAILED",
+    "block_of",
     "open_store",
     "list_studies",
     "open_study",
@@ -37,15 +45,20 @@ __all__ = [
     "read_arrays",
     "read_status",
     "mark_running",
+    "worker_arrays",
+    "read_rows",
+    "write_rows",
     "write_sample_result",
 ]
 
 log = logging.getLogger(__name__)
 
-FORMAT = 1
+FORMAT = 2
+#: formats this lvuq reads (format 1: one chunk per sample, no provenance arrays; upgraded in place by a run)
+READABLE_FORMATS = (1, 2)
 STATUS = ("pending", "running", "ok", "failed")
 PENDING, RUNNING, OK, FAILED = range(4)
-#: per-sample arrays: name -> (dtype, fill value, written by)
+#: per-sample arrays: name -> (dtype, fill value, written by); ``status`` last (written last)
 SAMPLE_ARRAYS = {
     "role": ("int8", 0, "driver"),
     "role_index": ("int64", -1, "driver"),
@@ -54,9 +67,18 @@ SAMPLE_ARRAYS = {
     "wall_time": ("float64", np.nan, "worker"),
     "newton_iterations": ("int32", -1, "worker"),
     "attempts": ("int8", 0, "worker"),
+    "run": ("int32", -1, "worker"),
+    "host": (str, "", "worker"),
+    "worker": (str, "", "worker"),
+    "started_at": ("float64", np.nan, "worker"),
     "finished_at": ("float64", np.nan, "worker"),
     "status": ("int8", PENDING, "worker"),
 }
+WORKER_ARRAYS = tuple(k for k, v in SAMPLE_ARRAYS.items() if v[2] == "worker")
+#: arrays added by format 2 (absent from format-1 stores; read as their fill values)
+PROVENANCE_ARRAYS = ("run", "host", "worker", "started_at")
+DEFAULT_READ = ("x", "y", "role", "role_index", "status", "error", "wall_time", "newton_iterations",
+                "attempts", "finished_at")
 
 
 def open_store(store_path: str | Path, mode: str = "r"):
@@ -87,7 +109,12 @@ def open_study(store_path: str | Path, study: str, mode: str = "r"):
     if study not in root or "spec_hash" not in root[study].attrs:
         known = list_studies(store_path)
         raise StoreError(f"{store_path}: no study {study!r}; studies in this store: {', '.join(known) or 'none'}")
-    return root[study]
+    g = root[study]
+    fmt = g.attrs.get("lvuq_format")
+    if fmt not in READABLE_FORMATS:
+        raise StoreError(f"{store_path}/{study}: store format {fmt!r}; this lvuq reads formats "
+                         f"{', '.join(map(str, READABLE_FORMATS))} - use the lvuq version that wrote it")
+    return g
 
 
 def read_attrs(store_path: str | Path, study: str) -> dict:
@@ -97,18 +124,50 @@ def read_attrs(store_path: str | Path, study: str) -> dict:
 
 def read_status(store_path: str | Path, study: str) -> np.ndarray:
     """Status codes of all samples, shape (n_samples,) int8."""
-    return np.asarray(open_study(store_path, study)["status"][:])
+    return read_arrays(store_path, study, ["status"])["status"]
+
+
+def block_of(g) -> int:
+    """Samples per chunk of the worker-written arrays of a live study group (1 for format 1)."""
+    return int(g.attrs.get("block", 1))
+
+
+def _stamp(path: Path) -> tuple:
+    try:
+        s = os.stat(path / "zarr.json")
+        return s.st_ino, s.st_mtime_ns
+    except FileNotFoundError:
+        return None
 
 
 def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-    """All (or the named) arrays of a study as numpy arrays, plus ``input``/``qoi`` names."""
+    """The named arrays of a study (default: the common ones) as numpy arrays, plus ``input``/``qoi`` names.
+
+    Each array is read whole, in one call, whatever its layout (live blocks or
+    compacted shards). Provenance arrays missing from a format-1 store come
+    back as their fill values. An array whose layout was switched by a
+    concurrent compaction while it was read is read again.
+    """
     import zarr
 
     g = open_study(store_path, study)
-    names = names or ["x", "y", "role", "role_index", "status", "error", "wall_time",
-                      "newton_iterations", "attempts", "finished_at"]
-    with zarr.config.set({"codec_pipeline.batch_size": 64}):  # ~1.5x faster on many one-sample chunks
-        out = {k: np.asarray(g[k][:]) for k in names}
+    gpath = Path(store_path) / study
+    names = list(names or DEFAULT_READ)
+    n = int(g["status"].shape[0])
+    out = {}
+    with zarr.config.set({"async.concurrency": 64, "codec_pipeline.batch_size": 256}):
+        for k in names:
+            if k not in g and k in SAMPLE_ARRAYS:
+                dtype, fill, _ = SAMPLE_ARRAYS[k]
+                out[k] = np.full(n, fill, dtype=object if dtype is str else dtype)
+                continue
+            for _ in range(5):
+                before = _stamp(gpath / k)
+                data = np.asarray(g[k][...])
+                if _stamp(gpath / k) == before:
+                    break
+                log.debug("%s/%s/%s: layout switched while reading; reading again", store_path, study, k)
+            out[k] = data
     out["input"] = [str(s) for s in g["input"][:]]
     out["qoi"] = [str(s) for s in g["qoi"][:]]
     return out
@@ -135,43 +194,88 @@ def consolidate(store_path: str | Path, study: str) -> None:
 
 # -------------------------------------------------------------- worker side
 @functools.lru_cache(maxsize=32)
-def _worker_arrays(store_path: str, study_name: str, n_samples: int) -> dict:
+def _worker_arrays(store_path: str, study_name: str, n_samples: int, stamp: tuple) -> tuple[dict, int, bool]:
     import zarr
     from zarr.storage import LocalStore
 
     store = LocalStore(store_path)
-    out = {name: zarr.open_array(store=store, path=f"{study_name}/{name}", mode="r+")
-           for name, (_, _, who) in SAMPLE_ARRAYS.items() if who == "worker"}
+    g = zarr.open_group(store=store, path=study_name, mode="r+", use_consolidated=False)
+    out = {name: g[name] for name in WORKER_ARRAYS if name in g}
     if out["status"].shape[0] != n_samples:
         raise StoreError(f"{store_path}/{study_name}: has {out['status'].shape[0]} samples, "
                          f"the task expected {n_samples}")
-    return out
+    block = block_of(g)
+    live = all(arr.chunks[0] == block and arr.shards is None for arr in out.values())
+    return out, block, live
+
+
+def worker_arrays(store_path: str | Path, study_name: str, n_samples: int, writing: bool = True) -> tuple[dict, int]:
+    """``({name: zarr array}, block)`` of the worker-written arrays (cached per process).
+
+    The cache is keyed by the identity of ``status/zarr.json``, which every
+    resize or layout switch by the driver replaces, so a long-lived worker never
+    uses stale metadata. With ``writing``, StoreError unless the study is in the
+    live layout (a compacted study is written only after the driver expanded it).
+    """
+    stamp = _stamp(Path(store_path) / study_name / "status")
+    arrays, block, live = _worker_arrays(str(store_path), study_name, int(n_samples), stamp)
+    if writing and not live:
+        raise StoreError(f"{store_path}/{study_name}: compacted (not in the live layout of blocks of {block}); "
+                         "only the driver writes a compacted study, after expanding it (lvuq run does)")
+    return arrays, block
+
+
+def read_rows(arrays: Mapping, start: int, stop: int, names: Sequence[str] | None = None) -> dict:
+    """Rows ``start:stop`` of the worker arrays (all, or ``names``), numpy arrays."""
+    return {k: np.asarray(arrays[k][start:stop]) for k in (names or arrays)}
+
+
+def write_rows(arrays: Mapping, start: int, stop: int, rows: Mapping[str, np.ndarray]) -> None:
+    """Write rows ``start:stop`` (whole blocks of the caller's task): data first, ``status`` last.
+
+    One write per array; arrays absent from a format-1 store are skipped.
+    """
+    for k in WORKER_ARRAYS:
+        if k in rows and k in arrays and k != "status":
+            arrays[k][start:stop] = rows[k]
+    if "status" in rows:
+        arrays["status"][start:stop] = rows["status"]
+
+
+def _single(store_path, study_name, i, n_samples):
+    arrays, block = worker_arrays(store_path, study_name, n_samples)
+    lo = (i // block) * block
+    hi = min(lo + block, n_samples)
+    return arrays, lo, hi, read_rows(arrays, lo, hi)
 
 
 def sample_status(store_path: str | Path, study_name: str, i: int, n_samples: int) -> int:
     """Status code of one sample (worker side)."""
-    return int(_worker_arrays(str(store_path), study_name, n_samples)["status"][i])
+    return int(worker_arrays(store_path, study_name, n_samples, writing=False)[0]["status"][i])
 
 
 def mark_running(store_path: str | Path, study_name: str, i: int, n_samples: int) -> None:
-    """Set sample i to "running" (worker side, its own chunk only)."""
-    _worker_arrays(str(store_path), study_name, n_samples)["status"][i] = RUNNING
+    """Set sample i to "running" (worker side; the caller owns the sample's block)."""
+    arrays, lo, hi, rows = _single(store_path, study_name, i, n_samples)
+    rows["status"][i - lo] = RUNNING
+    arrays["status"][lo:hi] = rows["status"]
 
 
 def write_sample_result(store_path: str | Path, study_name: str, i: int, n_samples: int, *,
                         y: Sequence[float], ok: bool, error: str = "", wall_time: float = float("nan"),
-                        newton_iterations: int = -1, attempts: int = 1) -> None:
-    """Write the result of sample i: QoIs, error, timings, attempts, then status last (worker side).
+                        newton_iterations: int = -1, attempts: int = 1, **provenance) -> None:
+    """Write the result of sample i (worker side; the caller owns the sample's block), status last.
 
-    Only the chunks of sample i are written, so workers never touch each
-    other's data; a worker killed before the last write leaves the sample
-    not done (pending or running), and it is run again.
+    ``provenance``: ``run``, ``host``, ``worker``, ``started_at``, ``finished_at`` (default: now).
     """
-    a = _worker_arrays(str(store_path), study_name, n_samples)
-    a["y"][i] = np.asarray(y, dtype=float)
-    a["error"][i] = str(error)
-    a["wall_time"][i] = float(wall_time)
-    a["newton_iterations"][i] = int(newton_iterations)
-    a["attempts"][i] = int(attempts)
-    a["finished_at"][i] = time.time()
-    a["status"][i] = OK if ok else FAILED
+    import time
+
+    arrays, lo, hi, rows = _single(store_path, study_name, i, n_samples)
+    j = i - lo
+    values = dict(y=np.asarray(y, dtype=float), error=str(error), wall_time=float(wall_time),
+                  newton_iterations=int(newton_iterations), attempts=int(attempts),
+                  finished_at=time.time(), status=OK if ok else FAILED, **provenance)
+    for k, v in values.items():
+        if k in rows:
+            rows[k][j] = v
+    write_rows(arrays, lo, hi, rows)

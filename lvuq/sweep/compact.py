@@ -1,0 +1,198 @@
+"""Compaction: a finished study's per-sample arrays merged into large shards (driver only).
+
+While a study runs, every worker-written array has one chunk file per block
+of samples (:mod:`lvuq.sweep.store`), so that tasks never share a file. Once
+the study is finished, :func:`compact_study` rewrites each per-sample array
+(dimension ``sample`` first) with Zarr v3 sharding: inner chunks of
+:data:`COMPACT_CHUNK` samples in shards of :data:`COMPACT_SHARD` samples, and
+the ``v2`` chunk-key encoding, whose shard files (``0``, ``1`` or ``0.0``, ...)
+sit at the array's root and never collide with the live layout's ``c/...``
+chunk files. Extending or resuming a compacted study first runs the inverse,
+:func:`expand_study`, back to the live layout.
+
+Protocol of one array (a crash at any moment leaves a readable store):
+
+1. the array is read whole and written with the new layout into
+   ``<study>/_compacting/<name>`` (a scratch group);
+2. the new layout's data files are renamed into ``<study>/<name>/``, beside
+   the old ones, which the array's current ``zarr.json`` still describes;
+3. ``os.replace`` of the new ``zarr.json`` over the old one: the switch, one
+   atomic rename - before it readers see the old layout, after it the new;
+4. the old layout's files are deleted, then the scratch copy.
+
+Before the first switch the root's consolidated metadata (read only by
+xarray) is removed, and the store is consolidated again at the end, so xarray
+never reads a stale layout (a store left mid-compaction opens unconsolidated).
+:func:`recover` (run first by both functions) deletes the files that the
+current ``zarr.json`` of each array does not describe and the scratch group;
+rerunning the same command then finishes the work.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lvuq.errors import StoreError
+from lvuq.sweep import store as st
+
+__all__ = ["COMPACT_CHUNK", "COMPACT_SHARD", "compact_study", "count_files", "expand_study", "is_compacted",
+           "recover"]
+
+log = logging.getLogger(__name__)
+
+#: samples per inner chunk and per shard (file) of a compacted per-sample array
+COMPACT_CHUNK = 4096
+COMPACT_SHARD = 65536
+SCRATCH = "_compacting"
+_V2_KEY = re.compile(r"^\d+(\.\d+)*$")
+
+
+def _meta(path: Path) -> dict:
+    return json.loads((path / "zarr.json").read_text())
+
+
+def _compacted_meta(meta: dict) -> bool:
+    return meta.get("chunk_key_encoding", {}).get("name") == "v2"
+
+
+def count_files(path: str | Path) -> int:
+    """Number of files under ``path`` (a store or a study group)."""
+    return sum(len(files) for _, _, files in os.walk(path))
+
+
+def _sample_arrays(g) -> list[str]:
+    return sorted(name for name, arr in g.arrays()
+                  if arr.metadata.dimension_names and arr.metadata.dimension_names[0] == "sample")
+
+
+def is_compacted(store_path: str | Path, study: str) -> bool:
+    """Whether any per-sample array of the study is in the compacted layout."""
+    gpath = Path(store_path) / study
+    return any(_compacted_meta(_meta(gpath / name)) for name in _sample_arrays(st.open_study(store_path, study)))
+
+
+def _clean(path: Path) -> None:
+    """Delete the files of ``path`` (an array) that its current ``zarr.json`` does not describe."""
+    compacted = _compacted_meta(_meta(path))
+    for entry in path.iterdir():
+        if entry.name == "zarr.json" or (compacted and _V2_KEY.match(entry.name)) or (
+                not compacted and entry.name == "c"):
+            continue
+        log.debug("removing %s (not part of the array's current layout)", entry)
+        shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+
+
+def _drop_consolidated(store_path: Path) -> None:
+    """Remove the root's consolidated metadata (atomic rewrite of the root zarr.json)."""
+    doc = json.loads((store_path / "zarr.json").read_text())
+    if doc.pop("consolidated_metadata", None) is None:
+        return
+    tmp = store_path / ".zarr.json.lvuq-tmp"
+    tmp.write_text(json.dumps(doc, indent=2))
+    os.replace(tmp, store_path / "zarr.json")
+
+
+def recover(store_path: str | Path, study: str) -> None:
+    """Finish the clean-up of an interrupted compaction or expansion (driver only)."""
+    gpath = Path(store_path) / study
+    g = st.open_study(store_path, study)
+    for name in _sample_arrays(g):
+        _clean(gpath / name)
+    if (gpath / SCRATCH).exists():
+        log.info("%s: removing the scratch copies of an interrupted compaction", gpath)
+        shutil.rmtree(gpath / SCRATCH)
+
+
+def _layout(name: str, ndim_rest: tuple, compacted: bool, block: int) -> dict:
+    from lvuq.sweep.prepare import SHARD
+
+    if compacted:
+        return {"chunks": (COMPACT_CHUNK,) + ndim_rest, "shards": (COMPACT_SHARD,) + ndim_rest,
+                "chunk_key_encoding": {"name": "v2", "separator": "."}}
+    driver = name in ("sample", "x") or st.SAMPLE_ARRAYS.get(name, ("", "", "worker"))[2] == "driver"
+    shards = (block * -(-SHARD // block),) + ndim_rest if driver and block < SHARD else None
+    return {"chunks": (block,) + ndim_rest, "shards": shards,
+            "chunk_key_encoding": {"name": "default", "separator": "/"}}
+
+
+def _relayout(g, gpath: Path, name: str, compacted: bool, block: int) -> bool:
+    """Rewrite one array in the compacted (or live) layout by the protocol above; False if it already is."""
+    dst = gpath / name
+    meta = _meta(dst)
+    if _compacted_meta(meta) == compacted:
+        return False
+    arr = g[name]
+    data = arr[...]
+    scratch = g.require_group(SCRATCH)
+    dtype = str if meta["data_type"] == "string" else arr.dtype
+    new = scratch.create_array(name, shape=arr.shape, dtype=dtype, fill_value=arr.fill_value,
+                               dimension_names=meta.get("dimension_names"), attributes=dict(arr.attrs),
+                               overwrite=True, **_layout(name, tuple(arr.shape[1:]), compacted, block))
+    if arr.shape[0]:
+        new[...] = data
+    src = gpath / SCRATCH / name
+    _clean(dst)  # strays of an interrupted attempt
+    for entry in src.iterdir():
+        if entry.name != "zarr.json":
+            os.rename(entry, dst / entry.name)
+    os.replace(src / "zarr.json", dst / "zarr.json")  # the switch
+    _clean(dst)
+    shutil.rmtree(src)
+    return True
+
+
+def _rewrite(store_path: str | Path, study: str, compacted: bool) -> dict:
+    store_path = Path(store_path)
+    gpath = store_path / study
+    recover(store_path, study)
+    g = st.open_study(store_path, study, "r+")
+    block = st.block_of(g)
+    names = [n for n in _sample_arrays(g) if _compacted_meta(_meta(gpath / n)) != compacted]
+    out = {"study": study, "layout": "compacted" if compacted else "live", "arrays": names,
+           "files_before": count_files(gpath)}
+    t0 = time.perf_counter()
+    if names:
+        _drop_consolidated(store_path)
+        for name in names:
+            _relayout(g, gpath, name, compacted, block)
+        if (gpath / SCRATCH).exists():
+            shutil.rmtree(gpath / SCRATCH)
+        g.attrs["layout"] = out["layout"]
+        st.consolidate(store_path, study)
+    out.update(files_after=count_files(gpath), seconds=time.perf_counter() - t0)
+    return out
+
+
+def compact_study(store_path: str | Path, study: str, force: bool = False) -> dict:
+    """Merge the per-sample chunks of a study into shards (driver only; idempotent, crash-safe).
+
+    Refused (StoreError) while samples are recorded as running - a run may be
+    writing them - unless ``force``. Returns ``{"study", "layout", "arrays"
+    (rewritten), "files_before", "files_after", "seconds"}``.
+    """
+    status = st.read_status(store_path, study)
+    n_running = int(np.sum(status == st.RUNNING))
+    if n_running and not force:
+        raise StoreError(f"{store_path}/{study}: {n_running} samples are recorded as running (a run may be "
+                         "writing them); finish them with `lvuq run` first, or pass --force if no run is active")
+    out = _rewrite(store_path, study, True)
+    log.info("%s/%s: compacted %d arrays, %d -> %d files in %.2f s", store_path, study, len(out["arrays"]),
+             out["files_before"], out["files_after"], out["seconds"])
+    return out
+
+
+def expand_study(store_path: str | Path, study: str) -> dict:
+    """Back to the live layout (one chunk file per block) before workers write (driver only)."""
+    out = _rewrite(store_path, study, False)
+    if out["arrays"]:
+        log.info("%s/%s: expanded %d compacted arrays to the live layout in %.2f s", store_path, study,
+                 len(out["arrays"]), out["seconds"])
+    return out
