@@ -23,7 +23,6 @@ import pytest
 from lvuq.cli import main
 from lvuq.errors import InputError
 from lvuq.sweep.clusters import (
-    ClusterConfigError,
     bound_dashboard,
     check_options,
     close_cluster,

@@ -50,10 +50,10 @@ from lvuq.tomlcheck import check_keys, get_table, load_toml
 
 __all__ = [
     "BLAS_ENV",
+    "DEFAULT_DASHBOARD",
     "ClusterConfigError",
     "ClusterFile",
     "ClusterHandle",
-    "DEFAULT_DASHBOARD",
     "SlurmOptions",
     "bound_dashboard",
     "check_options",
@@ -298,17 +298,17 @@ def slurm_cluster(opts: SlurmOptions, *, dashboard_address: str | None = None, *
     lifetime = walltime_seconds(opts.walltime) - opts.lifetime_margin
     stagger = min(120, max(lifetime // 20, 1))
     prologue = [f"export {k}={v}" for k, v in BLAS_ENV.items()] + list(opts.job_script_prologue)
-    job_kwargs: dict[str, Any] = dict(
-        cores=opts.cores,
-        processes=opts.processes,
-        memory=opts.memory,
-        walltime=opts.walltime,
-        worker_extra_args=["--lifetime", f"{lifetime}s", "--lifetime-stagger", f"{stagger}s"],
-        job_script_prologue=prologue,
-        job_extra_directives=list(opts.job_extra_directives),
-        job_name="lvuq-worker",
-        scheduler_options={"dashboard_address": dashboard_address or DEFAULT_DASHBOARD},
-    )
+    job_kwargs: dict[str, Any] = {
+        "cores": opts.cores,
+        "processes": opts.processes,
+        "memory": opts.memory,
+        "walltime": opts.walltime,
+        "worker_extra_args": ["--lifetime", f"{lifetime}s", "--lifetime-stagger", f"{stagger}s"],
+        "job_script_prologue": prologue,
+        "job_extra_directives": list(opts.job_extra_directives),
+        "job_name": "lvuq-worker",
+        "scheduler_options": {"dashboard_address": dashboard_address or DEFAULT_DASHBOARD},
+    }
     if opts.security:
         try:
             import cryptography  # noqa: F401 - Security.temporary needs it
@@ -439,7 +439,7 @@ def _configured_tls() -> bool:
     return bool(dask.config.get("distributed.comm.tls.ca-file", None))
 
 
-def _warn_exposed(handle: "ClusterHandle") -> None:
+def _warn_exposed(handle: ClusterHandle) -> None:
     bound = bound_dashboard(getattr(handle.cluster, "scheduler", None))
     if bound and not is_loopback(bound[0]):
         log.warning("the dashboard %s listens on %s, reachable from the network: whoever reaches it sees "

@@ -23,16 +23,17 @@ from __future__ import annotations
 import ipaddress
 import json
 import socket
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from lvuq.errors import InputError, LvuqError
 from lvuq.tomlcheck import check_keys
 
 __all__ = [
-    "ClusterConfigError",
     "LOOPBACK",
+    "ClusterConfigError",
     "SecurityOptions",
     "dashboard_link",
     "explain_connect_error",
