@@ -291,8 +291,12 @@ def lv_mesh(resolution: str | None = None, *, n_vertices: int | None = None,
     return checked_mesh(points, _orient_positive(points, cells), facets, groups, source=f"<lv-{name}>")
 
 
-def generate_shipped_meshes(out_dir: Path, resolutions: list[str] | None = None) -> dict:
+def generate_shipped_meshes(out_dir: Path, resolutions: list[str] | None = None, layers: int | None = None) -> dict:
     """Write ``lv-<resolution>.msh`` for each resolution (default: all) into ``out_dir``.
+
+    With ``layers``: ``lv-<resolution>-l<layers>.msh``, the same surface
+    triangulation as the resolution's mesh with ``layers`` cell layers through
+    the wall (the vertex target scaled by (layers + 1) / (preset layers + 1)).
 
     Returns a mapping resolution -> {path, n_vertices, n_cells, bytes, qoi,
     deviation} (deviation: relative to :data:`SPEC_QOIS`), plus "shape": the
@@ -304,9 +308,15 @@ def generate_shipped_meshes(out_dir: Path, resolutions: list[str] | None = None)
             raise InputError(f"unknown mesh resolution {res!r}; known: {', '.join(RESOLUTIONS)}")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = {}
+    if layers is not None and (isinstance(layers, bool) or not isinstance(layers, int) or layers < 1):
+        raise InputError(f"mesh generation: layers = {layers!r}: must be an integer >= 1")
     for res in resolutions or list(RESOLUTIONS):
-        mesh = lv_mesh(res)
-        path = out_dir / f"lv-{res}.msh"
+        if layers is None:
+            mesh, path = lv_mesh(res), out_dir / f"lv-{res}.msh"
+        else:
+            n_preset, l_preset = RESOLUTIONS[res]
+            mesh = lv_mesh(n_vertices=round(n_preset * (layers + 1) / (l_preset + 1)), layers=layers)
+            path = out_dir / f"lv-{res}-l{layers}.msh"
         write_mesh(mesh, path)
         info = _qoi_info(mesh)
         written[res] = {"path": str(path), "n_vertices": mesh.n_vertices, "n_cells": mesh.n_cells,
