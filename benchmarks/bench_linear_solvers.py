@@ -182,7 +182,7 @@ def main(argv=None) -> int:
         else:
             results.append(json.loads(proc.stdout))
         results[-1]["case_seconds"] = round(time.perf_counter() - t0, 1)
-        print(f"{case}: {results[-1]['case_seconds']} s", file=sys.stderr, flush=True)
+        print(json.dumps(results[-1]), file=sys.stderr, flush=True)  # progress: each case as it ends
     try:
         import pymetis  # noqa: F401
 
