@@ -91,3 +91,15 @@ def test_cache_dir_falls_back_when_package_is_read_only(tmp_path, monkeypatch):
     assert kernels._cache_dir() == str(tmp_path / "lvuq" / "numba")
     monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere")
     assert kernels._cache_dir() == "/somewhere"
+
+
+@pytest.mark.parametrize("element", ["P1", "P2"])
+def test_blocked_pattern_equals_general_construction(element):
+    from lvuq.fem.assembly import Pattern, Space
+
+    space = Space(box(3, 2, 2, distort=0.2, rng=0), element)
+    fast = Pattern(space.cell_dofs, space.n_dofs)
+    general = Pattern.__new__(Pattern)
+    general._build_general(space.cell_dofs, space.n_dofs)
+    for name in ("keys", "map", "indices", "indptr"):
+        assert np.array_equal(getattr(fast, name), getattr(general, name)), name

@@ -133,18 +133,63 @@ class Pattern:
     """
 
     def __init__(self, cell_dofs: np.ndarray, n: int):
-        d = cell_dofs.shape[1]
-        rows = np.repeat(cell_dofs, d, axis=1).ravel().astype(np.int64)
-        cols = np.tile(cell_dofs, (1, d)).ravel().astype(np.int64)
-        keys = rows * n + cols
-        self.keys, self.map = np.unique(keys, return_inverse=True)
-        self.map = self.map.astype(np.intp)
+        cell_dofs = np.asarray(cell_dofs, dtype=np.int64)
+        if not self._build_blocked(cell_dofs, n):
+            self._build_general(cell_dofs, n)
         self.n = n
-        self.nnz = int(self.keys.size)
+        self.nnz = int(self.indices.size)
+        self._sub: dict = {}
+
+    def _build_general(self, cell_dofs: np.ndarray, n: int) -> None:
+        d = cell_dofs.shape[1]
+        rows = np.repeat(cell_dofs, d, axis=1).ravel()
+        cols = np.tile(cell_dofs, (1, d)).ravel()
+        self.keys, inverse = np.unique(rows * n + cols, return_inverse=True)
+        self.map = inverse.astype(np.intp)
         self.indices = (self.keys % n).astype(np.int32)
         counts = np.bincount(self.keys // n, minlength=n)
         self.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-        self._sub: dict = {}
+
+    def _build_blocked(self, cell_dofs: np.ndarray, n: int) -> bool:
+        """Interleaved vector dofs (``3 node + comp``): build the node graph (9x fewer keys) and expand it.
+
+        Same result as :meth:`_build_general` (sorted CSR), in a fraction of the
+        time: P2 lv-medium sorts 1.8 million node pairs instead of 16 million dof pairs.
+        """
+        m, d = cell_dofs.shape
+        if d % 3 or n % 3:
+            return False
+        nb, N = d // 3, n // 3
+        nodes = cell_dofs[:, ::3] // 3
+        if not np.array_equal(cell_dofs.reshape(m, nb, 3), 3 * nodes[:, :, None] + np.arange(3)):
+            return False
+        nrows = np.repeat(nodes, nb, axis=1).ravel()
+        ncols = np.tile(nodes, (1, nb)).ravel()
+        nkeys, nmap = np.unique(nrows * N + ncols, return_inverse=True)
+        row_node, col_node = nkeys // N, nkeys % N
+        nodeptr = np.concatenate([[0], np.cumsum(np.bincount(row_node, minlength=N))])
+        deg = np.diff(nodeptr)
+        j = np.arange(nkeys.size) - nodeptr[row_node]  # rank of each node entry in its node row
+        # dof entry (3A + i, 3B + k) sits at 9 nodeptr[A] + 3 i deg[A] + 3 j + k
+        base = 9 * nodeptr[row_node] + 3 * j  # (nnz_node,)
+        step = 3 * deg[row_node]
+        i3 = np.arange(3)
+        indices = np.empty(9 * nkeys.size, dtype=np.int32)
+        for i in range(3):
+            for k in range(3):
+                indices[base + i * step + k] = 3 * col_node + k
+        self.indices = indices
+        self.indptr = np.concatenate([[0], np.cumsum(np.repeat(3 * deg, 3))]).astype(np.int32)
+        rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr))
+        self.keys = rows * n + self.indices
+        e = nmap.reshape(m, nb, nb)
+        be, se = base[e], step[e]
+        out = np.empty((m, nb, 3, nb, 3), dtype=np.intp)
+        for i in range(3):
+            for k in range(3):
+                out[:, :, i, :, k] = be + (i * se + k)
+        self.map = out.reshape(-1)
+        return True
 
     def locate(self, local_dofs: np.ndarray) -> np.ndarray:
         """Positions in the CSR data of the entries of local matrices on ``local_dofs`` (k, d')."""
