@@ -43,11 +43,22 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _timed(solve, *args, **kwargs):
+    """A forward solve and its CPU time (s): on a shared, loaded machine the CPU time is the one-core cost."""
+    import time
+
+    c0 = time.process_time()
+    res = solve(*args, **kwargs)
+    res.cpu_time = time.process_time() - c0
+    return res
+
+
 def _record(res) -> dict:
     sol = res.solution
     return {
         "converged": res.converged,
         "wall_time": round(res.wall_time, 4),
+        "cpu_time": round(res.cpu_time, 4),
         "load_factors": [round(x, 4) for x in sol.load_factors],
         "newton_iterations_per_step": sol.newton_iterations,
         "total_newton_iterations": sol.total_iterations,
@@ -66,10 +77,10 @@ def run_case(mesh: str, element: str, repeat: int) -> dict:
     fm = LVForwardMap(ROOT / "meshes" / f"lv-{mesh}.msh", element=element)
     setup = time.perf_counter() - t0
     p = model_a_means()
-    cold = fm.solve(p)
-    again = min((fm.solve(p) for _ in range(repeat)), key=lambda r: r.wall_time)
+    cold = _timed(fm.solve, p)
+    again = min((_timed(fm.solve, p) for _ in range(repeat)), key=lambda r: r.wall_time)
     neighbour = dict(p, C=1.15, bff=6.9, alpha_endo=52.5)
-    warm = min((fm.solve(neighbour, initial_guess=cold.displacement) for _ in range(repeat)),
+    warm = min((_timed(fm.solve, neighbour, initial_guess=cold.displacement) for _ in range(repeat)),
                key=lambda r: r.wall_time)
     return {
         "mesh": mesh, "element": element, "n_vertices": fm.n_vertices, "n_cells": fm.mesh.n_cells,
@@ -94,12 +105,14 @@ def run_beam() -> dict:
     axes = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
     pb = MechanicsProblem(mesh, mat, axes, "P2", [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)])
     setup = time.perf_counter() - t0
+    c0 = time.process_time()
     sol = solve(pb, load_steps=10)
+    cpu = time.process_time() - c0
     tip = pb.deformed_points(sol.u, [[10.0, 0.5, 1.0]])[0]
     return {
         "case": "land-beam P2 K=1000 distorted 40x4x4", "n_dofs": pb.n_dofs, "kernels": pb.kernels,
         "setup_time": round(setup, 4), "converged": sol.converged, "reason": sol.reason,
-        "wall_time": round(sol.wall_time, 3), "assembly_time": round(sol.assembly_time, 3),
+        "wall_time": round(sol.wall_time, 3), "cpu_time": round(cpu, 3), "assembly_time": round(sol.assembly_time, 3),
         "linear_time": round(sol.linear_time, 3), "load_factors": [round(x, 4) for x in sol.load_factors],
         "newton_iterations_per_step": sol.newton_iterations, "failed_steps": sol.failed_steps,
         "tip_z": round(float(tip[2]), 4),
@@ -137,6 +150,7 @@ def main() -> None:
         else:
             cases.append(json.loads(out.stdout))
     print(json.dumps({"machine": platform.machine(), "python": platform.python_version(),
+                      "load_average": [round(x, 2) for x in __import__("os").getloadavg()],
                       "cases": cases}, indent=1))
 
 
