@@ -1,0 +1,65 @@
+"""A short LV study on 1 and on 2 local workers: does it scale? Prints JSON.
+
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_scaling.py [--mesh meshes/lv-medium.msh]
+        [--samples 20] [--repeat 1]
+
+Each run is a whole `run_study` (no analysis) into a new store: cluster start,
+worker warm-up (lvuq.sweep.warmup), the driver's preparation, the samples.
+Model A (9 inputs) on the paper-size mesh by default; the samples are
+collocation points of a design with that many samples. Issue 9 asks for a
+speed-up of at least 1.8 with 2 workers on 20 samples.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def study_file(folder: Path, mesh: Path, n: int) -> Path:
+    text = (f'[study]\nname = "scale"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n'
+            + "".join(f'[inputs.{k}]\ndistribution = "{d}"\nmean = {m}\nstd = {s}\n'
+                      for k, (d, m, s, _) in __import__("lvuq.lv.model", fromlist=["MODEL_A"]).MODEL_A.items())
+            + f"[design]\norders = [1]\noversampling = [{n / 10:.6g}]\nvalidation = 0\nqmc = 0\n")
+    p = folder / "scale.toml"
+    p.write_text(text)
+    return p
+
+
+def one_run(p: Path, workers: int) -> dict:
+    from lvuq.workflow.run import run_study
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        out = run_study(p, store=Path(tmp) / "s.zarr", workers=workers, analysis=False, progress=lambda s: None)
+        wall = time.perf_counter() - t0
+    return {"workers": workers, "wall_s": wall, "sample_time_s": out.get("sample_time"),
+            "ok": out["counts"]["ok"], "n": out["n_samples"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mesh", default=str(ROOT / "meshes" / "lv-medium.msh"))
+    ap.add_argument("--samples", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args()
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    with tempfile.TemporaryDirectory() as tmp:
+        p = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples)
+        runs = [one_run(p, w) for _ in range(args.repeat) for w in (1, 2)]
+    best = {w: min(r["wall_s"] for r in runs if r["workers"] == w) for w in (1, 2)}
+    print(json.dumps({"mesh": args.mesh, "samples": runs[0]["n"], "runs": runs,
+                      "wall_1_worker_s": best[1], "wall_2_workers_s": best[2],
+                      "speedup": best[1] / best[2]}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
