@@ -137,3 +137,12 @@ def test_lar_order_on_an_orthogonal_design_is_by_coefficient_size():
     beta = np.array([5, -4, 3, 0.5, 2, -1, 0.1, 0.2, 7, -6])
     order = _lar_order(np.column_stack([np.ones(50), q[:, :10]]), q[:, :10] @ beta, 10)
     assert order == list(1 + np.argsort(-np.abs(beta)))
+
+
+def test_omp_stops_on_a_rank_deficient_basis():
+    """Two equal columns: OMP runs out of new directions and stops (it used to spin forever)."""
+    rng = np.random.default_rng(3)
+    psi = np.column_stack([np.ones(20), rng.normal(size=20)])
+    psi = np.column_stack([psi, psi[:, 1]])
+    sel, coef, loo, _ = fit_sparse(psi, 1.0 + 2.0 * psi[:, 1], "omp")
+    assert sel.tolist() == [0, 1] and np.allclose(coef, [1.0, 2.0]) and loo < 1e-20

@@ -121,62 +121,96 @@ def fit_sparse(psi: np.ndarray, y: np.ndarray, method: str = "omp",
     if k_max < 1:
         raise ValueError(f"sparse fit needs at least 3 samples, got {n}")
     var = np.var(y, ddof=1)
-    order = [0] + _lar_order(psi, y, k_max - 1) if method == "lars" else None
-    colnorm = np.linalg.norm(psi, axis=0)
-    colnorm[colnorm == 0] = np.inf
-    qmat = np.empty((n, k_max))
-    rinv = np.zeros((k_max, k_max))
-    tr_rinv2 = 0.0
-    chosen: list[int] = []
-    used = np.zeros(m, dtype=bool)
-    r = y.copy()
-    h = np.zeros(n)
+    terms = _term_order(psi, y, method, k_max)
+    next(terms)  # primed: from now on it is sent the residual and answers the next term
+    qr = _IncrementalQR(n, k_max, y)
     best = (np.inf, 0)
-    step = 0
-    while len(chosen) < k_max:
-        if method == "lars":
-            if step >= len(order):
-                break
-            j = order[step]
-        elif not chosen:
-            j = 0
-        else:
-            score = np.abs(psi.T @ r) / colnorm
-            score[used] = -1.0
-            j = int(np.argmax(score))
-        step += 1
-        used[j] = True
-        k = len(chosen)
-        v = psi[:, j].copy()
-        rcol = np.zeros(k)
-        for _ in range(2):  # classical Gram-Schmidt, twice
-            proj = qmat[:, :k].T @ v
-            v -= qmat[:, :k] @ proj
-            rcol += proj
-        nv = np.linalg.norm(v)
-        if nv < 1e-10 * max(np.linalg.norm(psi[:, j]), 1e-300):
+    while len(qr.chosen) < k_max:
+        j = terms.send(qr.residual)
+        if j is None:
+            break
+        if not qr.add(psi[:, j], j):
             continue
-        v /= nv
-        qmat[:, k] = v
-        w = rinv[:k, :k] @ rcol
-        rinv[:k, k] = -w / nv
-        rinv[k, k] = 1.0 / nv
-        tr_rinv2 += (w @ w + 1.0) / nv**2
-        chosen.append(j)
-        r -= (v @ r) * v
-        h += v**2
-        if np.min(1.0 - h) < 1e-10:
+        if np.min(1.0 - qr.h) < 1e-10:  # interpolating: the LOO error is undefined from here on
             break
-        kk = len(chosen)
-        loo = float(np.mean((r / (1.0 - h)) ** 2) / var) if var > 0 else 0.0
-        corrected = loo * n / (n - kk) * (1.0 + tr_rinv2)  # tr(C^-1)/n = ||R^-1||_F^2
+        corrected = qr.corrected_loo(var)
         if corrected < best[0] * (1 - 1e-9):
-            best = (corrected, kk)
-        if r @ r <= 1e-24 * max(y @ y, 1e-300):
+            best = (corrected, len(qr.chosen))
+        if qr.residual @ qr.residual <= 1e-24 * max(y @ y, 1e-300):
             break
-        if method == "omp" and kk - best[1] > max(patience, best[1]):
+        if method == "omp" and len(qr.chosen) - best[1] > max(patience, best[1]):
             break
-    sel = np.array(chosen[: best[1]], dtype=np.int64)
+    sel = np.array(qr.chosen[: best[1]], dtype=np.int64)
     coef, loo = fit_ols(psi[:, sel], y)
     perm = np.argsort(sel)
     return sel[perm], coef[perm], float(loo), float(best[0])
+
+
+def _term_order(psi: np.ndarray, y: np.ndarray, method: str, k_max: int):
+    """Generator of the next term index, sent the current residual; None when exhausted.
+
+    LARS: the fixed activation order of :func:`_lar_order` after the constant.
+    OMP: the constant first, then the unused column most correlated with the residual
+    (None once every column was tried: the old loop spun forever on a rank-deficient basis).
+    """
+    residual = yield
+    if method == "lars":
+        for j in [0] + _lar_order(psi, y, k_max - 1):
+            residual = yield j
+        while True:
+            yield None
+    colnorm = np.linalg.norm(psi, axis=0)
+    colnorm[colnorm == 0] = np.inf
+    used = np.zeros(psi.shape[1], dtype=bool)
+    j = 0
+    while True:
+        used[j] = True
+        residual = yield j
+        score = np.abs(psi.T @ residual) / colnorm
+        score[used] = -1.0
+        j = int(np.argmax(score))
+        if score[j] < 0:  # every column tried (a rank-deficient basis): no more terms
+            while True:
+                yield None
+
+
+class _IncrementalQR:
+    """Least squares on a growing set of columns: Gram-Schmidt QR (twice), the residual,
+    the hat-matrix diagonal and ||R^-1||_F^2, each updated in O(n k) per column."""
+
+    def __init__(self, n: int, k_max: int, y: np.ndarray):
+        self.q = np.empty((n, k_max))
+        self.rinv = np.zeros((k_max, k_max))
+        self.tr_rinv2 = 0.0
+        self.chosen: list[int] = []
+        self.residual = y.copy()
+        self.h = np.zeros(n)
+
+    def add(self, col: np.ndarray, j: int) -> bool:
+        """Add column j; False (nothing changes) when it is numerically in the span already."""
+        k = len(self.chosen)
+        v = col.copy()
+        rcol = np.zeros(k)
+        for _ in range(2):  # classical Gram-Schmidt, twice
+            proj = self.q[:, :k].T @ v
+            v -= self.q[:, :k] @ proj
+            rcol += proj
+        nv = np.linalg.norm(v)
+        if nv < 1e-10 * max(np.linalg.norm(col), 1e-300):
+            return False
+        v /= nv
+        self.q[:, k] = v
+        w = self.rinv[:k, :k] @ rcol
+        self.rinv[:k, k] = -w / nv
+        self.rinv[k, k] = 1.0 / nv
+        self.tr_rinv2 += (w @ w + 1.0) / nv**2
+        self.chosen.append(j)
+        self.residual -= (v @ self.residual) * v
+        self.h += v**2
+        return True
+
+    def corrected_loo(self, var: float) -> float:
+        """The LOO error of the current fit times the Chapelle correction (tr(C^-1)/n = ||R^-1||_F^2)."""
+        n, kk = self.h.size, len(self.chosen)
+        loo = float(np.mean((self.residual / (1.0 - self.h)) ** 2) / var) if var > 0 else 0.0
+        return loo * n / (n - kk) * (1.0 + self.tr_rinv2)
