@@ -352,9 +352,11 @@ class Solution:
 
 
 class _Attempts:
-    """Newton at one load factor on a problem, counting updates and failures."""
+    """Newton at one load factor on a problem, counting updates, failures, time and linear-solver work."""
 
-    def __init__(self, problem, linear_solver: LinearSolver, final: NewtonOptions, step_rtol: float, reference: float):
+    def __init__(self, problem, linear_solver: LinearSolver, final: NewtonOptions, step_rtol: float, reference: float,
+                 t_start: float, assembly0: float, linear0: dict):
+        self.t_start, self.assembly0, self.linear0 = t_start, assembly0, linear0
         self.problem, self.linear_solver = problem, linear_solver
         self.final = final
         self.intermediate = dataclasses.replace(final, rtol=step_rtol, inc_tol=np.inf)
@@ -386,6 +388,16 @@ class _Attempts:
             return None, exc
         self.total += hist.iterations
         return pb.from_basis(w), hist
+
+    def solution(self, u: np.ndarray, reason: str, lam: float, record: StepRecord, warm: str) -> Solution:
+        stats = {k: self.linear_solver.stats[k] - self.linear0[k] for k in self.linear0}
+        return Solution(
+            u=u, converged=not reason, reason=reason, load_factor=lam, load_factors=record.load_factors,
+            newton_iterations=record.iterations, total_iterations=self.total, failed_steps=self.failed,
+            warm_start=warm, residual_histories=record.residuals, wall_time=time.perf_counter() - self.t_start,
+            assembly_time=self.problem.timers["assembly"] - self.assembly0, linear_time=stats["seconds"],
+            linear_stats=stats,
+        )
 
 
 def solve(
@@ -436,24 +448,15 @@ def solve(
         default = "amg" if getattr(problem, "element", "P1") == "P1" else "lu-reuse"
         linear_solver = make_linear_solver(linear_solver or default)
     linear_solver.bind(problem)
-    lin0 = dict(linear_solver.stats)
-    asm0 = problem.timers["assembly"]
+    linear0, assembly0 = dict(linear_solver.stats), problem.timers["assembly"]
     n = problem.n_dofs
     control = StepControl(load_steps, careful, min_step, max_steps, predictor)
     options = NewtonOptions(rtol=rtol, atol=atol, inc_tol=inc_tol, forcing=forcing,
                             max_iterations=max_iterations + (6 if careful else 0))
     start = problem.to_basis(problem.apply_dirichlet(np.zeros(n), 1.0))
     reference = float(np.linalg.norm(problem.basis_residual(start, 1.0)[0][problem.free]))
-    attempt = _Attempts(problem, linear_solver, options, step_rtol, reference if reference > 0.0 else 1.0)
-
-    def result(u, reason, lam, record: StepRecord, warm: str) -> Solution:
-        stats = {k: linear_solver.stats[k] - lin0[k] for k in lin0}
-        return Solution(
-            u=u, converged=not reason, reason=reason, load_factor=lam, load_factors=record.load_factors,
-            newton_iterations=record.iterations, total_iterations=attempt.total, failed_steps=attempt.failed,
-            warm_start=warm, residual_histories=record.residuals, wall_time=time.perf_counter() - t_start,
-            assembly_time=problem.timers["assembly"] - asm0, linear_time=stats["seconds"], linear_stats=stats,
-        )
+    attempt = _Attempts(problem, linear_solver, options, step_rtol, reference if reference > 0.0 else 1.0,
+                        t_start, assembly0, linear0)
 
     warm = "none"
     if u0 is not None:
@@ -464,7 +467,7 @@ def solve(
         if u is not None:
             record = StepRecord()
             record.accept(1.0, out)
-            return result(u, "", 1.0, record, "used")
+            return attempt.solution(u, "", 1.0, record, "used")
         warm = "failed"
     u, lam, record, reason = load_stepping(attempt, np.zeros(n), control)
-    return result(u, reason, lam, record, warm)
+    return attempt.solution(u, reason, lam, record, warm)
