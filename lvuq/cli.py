@@ -141,19 +141,43 @@ def _cmd_status(args) -> int:
         for r, row in c["by_role"].items():
             print("  " + r.ljust(w) + "".join(f"{row[x]:>9}" for x in st.STATUS))
         print("  " + "total".ljust(w) + "".join(f"{c['counts'][x]:>9}" for x in st.STATUS))
+        print(f"  layout {c['layout']}, {len(c['runs'])} runs")
+        for run in c["runs"]:
+            print("  " + _run_line(run))
+    return 0
+
+
+def _run_line(run: dict) -> str:
+    import time as _time
+
+    def t(x):
+        return _time.strftime("%Y-%m-%d %H:%M:%S", _time.localtime(x)) if x else "not ended (killed?)"
+
+    return (f"run {run['index']} {run['id']}: {t(run['started'])} -> {t(run.get('ended'))}, host {run['host']}, "
+            f"lvuq {run['lvuq_version']}, {run.get('cluster', {}).get('kind', '?')}, batch {run.get('batch')}, "
+            f"{run['submitted']} submitted, {run['recorded']} recorded now")
+
+
+def _cmd_compact(args) -> int:
+    """``lvuq compact``: merge the per-sample chunks of finished studies into shards; JSON on stdout."""
+    from lvuq.sweep import store as st
+    from lvuq.sweep.compact import compact_study
+
+    studies = [args.study] if args.study else st.list_studies(args.store)
+    _print_json({s: compact_study(args.store, s, force=args.force) for s in studies})
     return 0
 
 
 def _cmd_query(args) -> int:
     """``lvuq query``: CSV or JSON records on stdout (full float precision, NaN -> null)."""
     from lvuq.jsonsafe import to_json
-    from lvuq.sweep.query import records
+    from lvuq.sweep.query import records, write_csv
 
     df = records(args.store, args.study, role=args.role, status=args.status)
     if args.format == "json":
         _print_json(to_json(df.to_dict(orient="records")), indent=1)
     else:
-        df.to_csv(sys.stdout, index=False)
+        write_csv(df, sys.stdout)
     return 0
 
 
@@ -272,11 +296,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--report-dir", default=None, help="where the report goes (default: <store>/../report-<study>)")
     r.set_defaults(func=_cmd_run)
 
-    st = sub.add_parser("status", help="counts per status and role")
+    st = sub.add_parser("status", help="counts per status and role, and the runs of each study")
     st.add_argument("--store", required=True)
     st.add_argument("--study", default=None)
     st.add_argument("--format", choices=["text", "json"], default="text")
     st.set_defaults(func=_cmd_status)
+
+    cp = sub.add_parser("compact", help="merge a study's per-sample chunk files into a few shards (crash-safe)")
+    cp.add_argument("--store", required=True)
+    cp.add_argument("--study", default=None, help="only this study (default: all)")
+    cp.add_argument("--force", action="store_true", help="even with samples recorded as running (no run active)")
+    cp.set_defaults(func=_cmd_compact)
 
     q = sub.add_parser("query", help="one row per sample (CSV or JSON)")
     q.add_argument("--store", required=True)
