@@ -205,6 +205,17 @@ def _cmd_report(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ findings
+def _cmd_findings(args) -> int:
+    """``lvuq findings``: docs/findings.md (and its figures) from the store; prints the path."""
+    from lvuq.workflow.findings import write_findings
+
+    if not Path(args.store).is_dir():
+        raise InputError(f"lvuq findings: --store {args.store!r}: no such store")
+    print(write_findings(args.store, args.workflows, args.out))
+    return 0
+
+
 # ------------------------------------------------------------------------ kl
 def _positive(option: str, value) -> float:
     if value is None or not math.isfinite(value) or value <= 0:
@@ -329,6 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--study", required=True)
     rp.add_argument("--out", default=None, help="output folder (default: report-<study> next to the store)")
     rp.set_defaults(func=_cmd_report)
+
+    fd = sub.add_parser("findings", help="docs/findings.md from the store: lvuq against the original study (issue 11)")
+    fd.add_argument("--store", required=True, help="the store the scan files of --workflows ran into")
+    fd.add_argument("--workflows", default="workflows", help="folder with scans/ and discretisation/ (default: workflows)")
+    fd.add_argument("--out", default="docs/findings.md", help="the document (figures go to findings/ beside it)")
+    fd.set_defaults(func=_cmd_findings)
 
     k = sub.add_parser("kl", help="Karhunen-Loeve basis of a random fiber-angle field on a mesh")
     k.add_argument("mesh")

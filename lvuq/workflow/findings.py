@@ -1,0 +1,405 @@
+"""docs/findings.md from the store: lvuq's numbers beside the original study's, each difference with its measured cause.
+
+``lvuq findings --store STORE --workflows workflows --out docs/findings.md`` expands the scan files
+of ``workflows/scans`` and ``workflows/discretisation`` (:func:`lvuq.workflow.scan.expand_scan`),
+analyses every one of their studies that the store holds complete (:func:`lvuq.workflow.analysis.fit_study`,
+nothing written to the store) and writes one Markdown document, with figures in ``findings/`` beside it:
+
+- the issue's table (original study, lvuq's full reproduction of docs/reproduction.md, and what
+  this store measured) with, per row, every measured variant (load level, loading type,
+  compressibility, discretisation) and a verdict: a variant *explains* a difference when it
+  lands within a quarter of the gap of the original value, *partly* when it moves at least a
+  quarter of the gap towards it; otherwise the row says *not explained*;
+- the Sobol statements of the original study against each measured variant;
+- the discretisation table: every mesh / element on the Model A collocation points they share
+  (the sequences are nested, so the first points of every Model A study are the same), against
+  lv-medium P1 (the paper's default), beside the surrogate's error (RMS error from the validation
+  error: |mean_f - mean_g| and |std_f - std_g| are both <= the RMS of f - g);
+- the QMC check with its 95% confidence interval, and the inputs that could be fixed;
+- the scans' figures (:func:`lvuq.workflow.scanreport.plot_scan_qoi`).
+
+Numbers of studies not (yet) in the store are marked "not measured".
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from lvuq.sweep import store as st
+from lvuq.sweep.samples import ROLES
+from lvuq.workflow.analysis import fit_study
+from lvuq.workflow.scan import Scan, expand_scan, value_label
+from lvuq.workflow.scanreport import plot_scan_qoi
+
+__all__ = ["ORIGINAL", "REPRODUCTION", "Measurements", "shared_points", "verdict", "write_findings"]
+
+log = logging.getLogger(__name__)
+
+#: The original study's numbers quoted in issue 11 (cm^3, cm).
+ORIGINAL = {
+    "a_cavity_mean": 381.0, "a_cavity_cov": 0.08, "a_apex_mean": 0.83, "a_thickness_mean": 0.479,
+    "a_wall_volume_mean": 98.3, "a_top_cavity": ("C", 0.6),
+    "b_cavity_std": {3: 18.0, 5: 18.0, 10: 18.0},  # sigma = 0.5
+    "b_cavity_mean_shift": {10: 0.015, 5: 0.045, 3: 0.068},  # sigma 0.5 vs 0.1
+}
+#: lvuq's full reproduction (docs/reproduction.md: lv-medium, P1, orders 1-3, 1130 / 6 x ~500 solves).
+REPRODUCTION = {
+    "a_cavity_mean": 385.6, "a_cavity_cov": 0.0608, "a_apex_mean": 0.9843, "a_thickness_mean": 0.4798,
+    "a_wall_volume_mean": 137.5, "a_top_cavity": ("bff", 0.457),
+    "b_cavity_std": {3: 4.67, 5: 6.34, 10: 8.27},
+    "b_cavity_mean_shift": {3: 385.2 / 381.9 - 1, 5: 385.3 / 381.9 - 1, 10: 385.6 / 381.9 - 1},
+}
+QOIS = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
+_COLLOCATION = ROLES.index("collocation")
+
+
+def _g(v, fmt: str = ".4g") -> str:
+    return "not measured" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+class Measurements:
+    """The scans of a workflows folder and the analyses of their studies that the store holds complete."""
+
+    def __init__(self, store: str | Path, workflows: str | Path):
+        self.store, self.workflows = Path(store), Path(workflows)
+        files = sorted((self.workflows / "scans").glob("*.toml")) + sorted((self.workflows / "discretisation").glob("*.toml"))
+        self.scans: dict[str, Scan] = {}
+        for f in files:
+            scan = expand_scan(f)
+            self.scans[scan.name] = scan
+        have = set(st.list_studies(self.store)) if (self.store / "zarr.json").is_file() else set()
+        self.analyses: dict[str, dict] = {}
+        for scan in self.scans.values():
+            for p in scan.points:
+                name = p.study.name
+                if name in have and self._complete(name):
+                    self.analyses[name], _ = fit_study(self.store, name)
+        log.info("findings: %d of %d scan studies complete in %s", len(self.analyses),
+                 sum(len(s.points) for s in self.scans.values()), self.store)
+
+    def _complete(self, name: str) -> bool:
+        status = st.read_status(self.store, name)
+        return status.size > 0 and not np.any((status == st.PENDING) | (status == st.RUNNING))
+
+    def name(self, scan: str, **values: Any) -> str | None:
+        """The study of ``scan`` whose scanned values (short keys) are ``values``; None if there is none."""
+        s = self.scans.get(scan)
+        if s is None:
+            return None
+        for p in s.points:
+            if all(value_label(p.values[k]) == value_label(values[s.short(k)]) for k in s.keys if s.short(k) in values):
+                return p.study.name
+        return None
+
+    def get(self, scan: str, **values: Any) -> dict | None:
+        """The analysis of that study, or None when it is not complete in the store."""
+        name = self.name(scan, **values)
+        return self.analyses.get(name) if name else None
+
+
+def _stat(an: dict | None, qoi: str, key: str):
+    return None if an is None else an[qoi].get(key)
+
+
+def verdict(original: float, baseline: float | None, variants: Mapping[str, float | None]) -> str:
+    """Which measured variants explain the gap between lvuq's ``baseline`` and the ``original`` value.
+
+    >>> verdict(100.0, 120.0, {"dead load": 102.0, "fine mesh": 119.0})
+    'explained by dead load'
+    >>> verdict(100.0, 120.0, {"K = 100": 112.0})
+    'partly (K = 100), otherwise not explained'
+    >>> verdict(100.0, 120.0, {"fine mesh": 121.0})
+    'not explained'
+    """
+    if baseline is None:
+        return "not measured"
+    gap = original - baseline
+    if abs(gap) <= 0.02 * abs(original):
+        return "agrees (within 2%)"
+    full = [k for k, v in variants.items() if v is not None and abs(v - original) <= 0.25 * abs(gap)]
+    part = [k for k, v in variants.items() if v is not None and k not in full and (v - baseline) * gap > 0
+            and abs(v - baseline) >= 0.25 * abs(gap)]
+    if full:
+        return "explained by " + ", ".join(full) + (f"; partly {', '.join(part)}" if part else "")
+    if part:
+        return f"partly ({', '.join(part)}), otherwise not explained"
+    return "not explained"
+
+
+def shared_points(store: Path, a: str, b: str) -> tuple[np.ndarray, np.ndarray]:
+    """QoIs (n, q) of two studies on the collocation points they share (same role index and inputs, both ok)."""
+    ra = st.read_arrays(store, a, ["x", "y", "role", "role_index", "status"])
+    rb = st.read_arrays(store, b, ["x", "y", "role", "role_index", "status"])
+
+    def by_index(r):
+        m = (r["role"] == _COLLOCATION) & (r["status"] == st.OK)
+        return {int(i): k for k, i in zip(np.flatnonzero(m), r["role_index"][m])}
+
+    ia, ib = by_index(ra), by_index(rb)
+    common = sorted(set(ia) & set(ib))
+    rows_a = [ia[i] for i in common if np.allclose(ra["x"][ia[i]], rb["x"][ib[i]], rtol=1e-12, atol=1e-12)]
+    rows_b = [ib[i] for i in common if np.allclose(ra["x"][ia[i]], rb["x"][ib[i]], rtol=1e-12, atol=1e-12)]
+    return ra["y"][rows_a], rb["y"][rows_b]
+
+
+def _top(an: dict | None, qoi: str) -> tuple[str, float] | None:
+    if an is None:
+        return None
+    main = an[qoi]["sobol_main"]
+    k = max(main, key=lambda i: main[i] or 0.0)
+    return k, float(main[k])
+
+
+# ----------------------------------------------------------------------------------------------- sections
+def _model_a_rows(m: Measurements) -> list[str]:
+    base = m.get("load", pressure=2.0, follower=True)
+    variants = {"p = 0.5 kPa": m.get("load", pressure=0.5, follower=True),
+                "dead load": m.get("load", pressure=2.0, follower=False),
+                "dead load, p = 0.5 kPa": m.get("load", pressure=0.5, follower=False),
+                "K = 100 kPa": m.get("bulk", K=100.0),
+                "lv-medium (paper mesh)": m.get("disc-p1", mesh="lv-medium")}
+    rows = ["| quantity | original study | lvuq reproduction (docs/reproduction.md, lv-medium) | lvuq here: "
+            "lv-coarse, 2 kPa, follower | measured variants | cause |", "|---|---|---|---|---|---|"]
+
+    table: list[tuple[str, float, float | None, dict]] = []
+
+    def row(label, key, qoi, stat, fmt=".4g"):
+        vals = {k: _stat(a, qoi, stat) for k, a in variants.items()}
+        table.append((label, ORIGINAL[key], _stat(base, qoi, stat), vals))
+        cells = "; ".join(f"{k}: {_g(v, fmt)}" for k, v in vals.items())
+        rows.append(f"| {label} | {ORIGINAL[key]:{fmt}} | {REPRODUCTION[key]:{fmt}} | {_g(_stat(base, qoi, stat), fmt)} "
+                    f"| {cells} | {verdict(ORIGINAL[key], _stat(base, qoi, stat), vals)} |")
+
+    row("Model A cavity volume mean (cm^3)", "a_cavity_mean", "cavity_volume", "mean")
+    row("Model A cavity volume cov", "a_cavity_cov", "cavity_volume", "cov", ".3f")
+    row("apex lengthening mean (cm; reference 1.11)", "a_apex_mean", "apex_lengthening", "mean")
+    row("wall thickness mean (cm)", "a_thickness_mean", "wall_thickness", "mean")
+    row("wall volume mean (cm^3; reference 126)", "a_wall_volume_mean", "wall_volume", "mean")
+    top = {k: _top(a, "cavity_volume") for k, a in {"here": base, **variants}.items()}
+    c_main = {k: (None if a is None else a["cavity_volume"]["sobol_main"].get("C")) for k, a in variants.items()}
+    base_c = None if base is None else base["cavity_volume"]["sobol_main"].get("C")
+    tops = "; ".join(f"{k}: {'not measured' if t is None else f'{t[0]} {t[1]:.2f}'}" for k, t in top.items() if k != "here")
+    here = "not measured" if top["here"] is None else f"{top['here'][0]} {top['here'][1]:.2f}"
+    rows.append(f"| S_C, cavity volume (top main index in parentheses) | C, S_C >= 0.6 | 0.26 (bff 0.46) | "
+                f"{_g(base_c, '.2f')} ({here}) | " + "; ".join(f"{k}: {_g(v, '.2f')}" for k, v in c_main.items())
+                + f" (tops: {tops}) | {verdict(0.6, base_c, c_main)} |")
+    table.append(("S_C, cavity volume", 0.6, base_c, c_main))
+    rows += ["", "Consistency: one variant would have to explain every row at once. Per variant, the rows it "
+             "brings within a quarter of the gap of the original, and the rows where lvuq agrees with the original "
+             "(within 2%) but the variant moves more than 5% away:", ""]
+    for k in variants:
+        good = [lab for lab, orig, b, vals in table if b is not None and vals[k] is not None
+                and abs(orig - b) > 0.02 * abs(orig) and abs(vals[k] - orig) <= 0.25 * abs(orig - b)]
+        bad = [f"{lab} {vals[k]:.4g} (original {orig:g})" for lab, orig, b, vals in table
+               if b is not None and vals[k] is not None and abs(orig - b) <= 0.02 * abs(orig)
+               and abs(vals[k] - orig) > 0.05 * abs(orig)]
+        if all(vals[k] is None for _, _, _, vals in table):
+            rows.append(f"- {k}: not measured")
+        else:
+            rows.append(f"- {k}: explains {', '.join(good) or 'nothing'}; breaks {', '.join(bad) or 'nothing'}")
+    return rows
+
+
+def _model_b_rows(m: Measurements) -> list[str]:
+    rows = ["| quantity | l (cm) | original study | lvuq reproduction (lv-medium) | lvuq here (lv-coarse) | "
+            "PCE std in the QMC 95% CI | n_KL | cause |", "|---|---|---|---|---|---|---|---|"]
+    stds = {}
+    for length in (3, 5, 10):
+        hi = m.get("b", sigma=0.5, length=float(length))
+        std = _stat(hi, "cavity_volume", "std")
+        stds[length] = std
+        ci = _stat(hi, "cavity_volume", "qmc_std_ci95") or [None, None]
+        inside = _stat(hi, "cavity_volume", "pce_std_in_ci")
+        nkl = None if hi is None else sum(1 for i in hi["_study"]["inputs"] if i.startswith("eta_"))
+        if std is None:
+            cause = "not measured"
+        else:
+            repro = REPRODUCTION["b_cavity_std"][length]
+            cause = ("not explained: " + ("not surrogate error (PCE std inside the QMC CI); " if inside else
+                                          "PCE std outside the QMC CI (surrogate error possible); ")
+                     + f"not discretisation (lv-coarse {std:.3g} vs lv-medium {repro:.3g}, "
+                     f"{std / repro - 1:+.0%}, far from the factor {ORIGINAL['b_cavity_std'][length] / repro:.1f})")
+        rows.append(f"| Model B sigma 0.5: cavity volume std (cm^3) | {length} | {ORIGINAL['b_cavity_std'][length]:g} | "
+                    f"{REPRODUCTION['b_cavity_std'][length]:.3g} | {_g(std, '.3g')} "
+                    f"(QMC {_g(_stat(hi, 'cavity_volume', 'qmc_std'), '.3g')} [{_g(ci[0], '.3g')}, {_g(ci[1], '.3g')}]) "
+                    f"| {'-' if inside is None else ('yes' if inside else 'no')} | "
+                    f"{'not measured' if nkl is None else nkl} | {cause} |")
+    if all(v is not None for v in stds.values()):
+        trend = "grows" if stds[3] < stds[5] < stds[10] else "is not monotonic"
+        rows.append(f"| (trend) | 3-10 | flat in l | grows with l | {trend} with l | | | the original's std does not "
+                    "depend on l, lvuq's does (a smoother field averages less over the wall): not explained |")
+    for length in (10, 5, 3):
+        hi, lo = m.get("b", sigma=0.5, length=float(length)), m.get("b", sigma=0.1, length=float(length))
+        shift = None
+        if hi is not None and lo is not None:
+            shift = hi["cavity_volume"]["mean"] / lo["cavity_volume"]["mean"] - 1
+        cause = "not measured" if shift is None else (
+            f"not explained: lvuq's shift ({shift:+.1%}) is the curvature of the QoI in the fiber angle (second order "
+            f"in sigma); discretisation changes it by {shift - REPRODUCTION['b_cavity_mean_shift'][length]:+.1%} points")
+        rows.append(f"| Model B cavity volume mean, sigma 0.5 vs 0.1 | {length} | "
+                    f"{ORIGINAL['b_cavity_mean_shift'][length]:+.1%} | {REPRODUCTION['b_cavity_mean_shift'][length]:+.1%} | "
+                    f"{'not measured' if shift is None else format(shift, '+.1%')} | - | - | {cause} |")
+    return rows
+
+
+def _sobol_statements(m: Measurements) -> list[str]:
+    studies = {"lv-coarse, 2 kPa, follower": m.get("load", pressure=2.0, follower=True),
+               "lv-coarse, 0.5 kPa, follower": m.get("load", pressure=0.5, follower=True),
+               "lv-coarse, 2 kPa, dead load": m.get("load", pressure=2.0, follower=False),
+               "lv-coarse, 0.5 kPa, dead load": m.get("load", pressure=0.5, follower=False),
+               "lv-medium, 2 kPa, follower": m.get("disc-p1", mesh="lv-medium")}
+    rows = ["| study | " + " | ".join(f"{q}: top main index | S_C" for q in QOIS) + " |",
+            "|---|" + "---|---|" * len(QOIS)]
+    for label, an in studies.items():
+        cells = []
+        for q in QOIS:
+            t = _top(an, q)
+            cells.append("not measured | -" if t is None else f"{t[0]} {t[1]:.2f} | {an[q]['sobol_main']['C']:.2f}")
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def _discretisation(m: Measurements) -> list[str]:
+    ref_name = m.name("disc-p1", mesh="lv-medium")
+    cases = {"lv-coarse P1 (2 layers)": m.name("disc-p1", mesh="lv-coarse"),
+             "lv-coarse-l4 P1 (4 layers)": m.name("disc-ref", mesh="lv-coarse-l4"),
+             "lv-medium-l4 P1 (4 layers)": m.name("disc-ref", mesh="lv-medium-l4"),
+             "lv-fine P1 (20,000 vertices, 3 layers)": m.name("disc-ref", mesh="lv-fine"),
+             "lv-coarse P2": m.name("disc-p2", mesh="lv-coarse"),
+             "lv-medium P2": m.name("disc-p2", mesh="lv-medium")}
+    out = ["Relative differences to lv-medium P1 (the paper's mesh and element) on the Model A "
+           "collocation points both studies hold (mean over the points of (y - y_medium) / y_medium, and of the "
+           "sample std over those points):", "",
+           "| discretisation | points | " + " | ".join(f"{q}: mean | std" for q in QOIS) + " |",
+           "|---|---|" + "---|---|" * len(QOIS)]
+    ref_an = m.analyses.get(ref_name) if ref_name else None
+    worst = {q: [0.0, 0.0] for q in QOIS}
+    for label, name in cases.items():
+        if ref_an is None or name is None or name not in m.analyses:
+            out.append(f"| {label} | not measured |" + " |" * (2 * len(QOIS)))
+            continue
+        ya, yr = shared_points(m.store, name, ref_name)
+        cells = []
+        for k, q in enumerate(QOIS):
+            dm = float(np.mean((ya[:, k] - yr[:, k]) / yr[:, k]))
+            ds = float(np.std(ya[:, k], ddof=1) / np.std(yr[:, k], ddof=1) - 1) if len(ya) > 2 else float("nan")
+            if "coarse P1" not in label:  # the refined ones estimate the error of lv-medium P1
+                worst[q] = [max(worst[q][0], abs(dm)), max(worst[q][1], abs(ds) if math.isfinite(ds) else 0.0)]
+            cells.append(f"{dm:+.2%} | {ds:+.2%}")
+        out.append(f"| {label} | {len(ya)} | " + " | ".join(cells) + " |")
+    if ref_an is None:
+        return out + ["", "lv-medium P1 (workflows/discretisation/p1.toml) is not measured yet."]
+    out += ["", "The surrogate's own error on lv-medium P1 (order "
+            f"{ref_an['cavity_volume']['order']}, {ref_an['cavity_volume']['n_samples']} samples): RMS error "
+            "e = sqrt(validation error) x std bounds its error in the mean and in the std; relative to the mean and to "
+            "the std below, beside the largest difference to a refined discretisation (4 layers, lv-fine, P2):", "",
+            "| QoI | surrogate RMS error / mean | discretisation, mean | surrogate RMS error / std | discretisation, std "
+            "| mean: discretisation below surrogate? | std: below? |", "|---|---|---|---|---|---|---|"]
+    for q in QOIS:
+        e = ref_an[q]
+        rms = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0)) * e["std"]
+        em, es = rms / abs(e["mean"]), rms / e["std"]
+        out.append(f"| {q} | {em:.2%} | {worst[q][0]:.2%} | {es:.1%} | {worst[q][1]:.1%} | "
+                   f"{'yes' if worst[q][0] <= em else 'no'} | {'yes' if worst[q][1] <= es else 'no'} |")
+    idx = []
+    for label, name in cases.items():
+        an = m.analyses.get(name) if name else None
+        if an is None or "coarse P1" in label:
+            continue
+        for q in QOIS:
+            for i, v in an[q]["sobol_main"].items():
+                r = ref_an[q]["sobol_main"].get(i)
+                if v is not None and r is not None:
+                    idx.append((abs(v - r), label, q, i))
+    if idx:
+        d, label, q, i = max(idx)
+        out += ["", f"Largest change of a main Sobol index against lv-medium P1: {d:.3f} ({i}, {q}, {label}; the "
+                "refined studies have only an order-1 fit on their first collocation points, so this includes the "
+                "difference between an order-1 and an order-2 surrogate)."]
+    return out
+
+
+def _qmc_table(m: Measurements) -> list[str]:
+    rows = ["| study | QMC samples | " + " | ".join(f"{q}: (PCE - QMC) / QMC std | in 95% CI" for q in QOIS) + " |",
+            "|---|---|" + "---|---|" * len(QOIS)]
+    n_in = n_all = 0
+    for name, an in m.analyses.items():
+        if not an[QOIS[0]].get("n_qmc"):
+            continue
+        cells = []
+        for q in QOIS:
+            e = an[q]
+            inside = e.get("pce_std_in_ci")
+            n_in += bool(inside)
+            n_all += inside is not None
+            cells.append(f"{_g(e.get('qmc_rel_diff'), '+.1%')} | {'-' if inside is None else ('yes' if inside else 'no')}")
+        rows.append(f"| {name} | {an[QOIS[0]]['n_qmc']} | " + " | ".join(cells) + " |")
+    return rows + ["", f"PCE std inside the QMC std's 95% confidence interval: {n_in} of {n_all} (study, QoI) pairs."]
+
+
+def _inert(m: Measurements) -> list[str]:
+    rows = ["| study | inputs that could be fixed (total index < 0.01 for every QoI) | largest total index of beta_endo, beta_epi |",
+            "|---|---|---|"]
+    for name, an in m.analyses.items():
+        inert = (an.get("_inputs") or {}).get("inert_inputs") or []
+        betas = [an[q]["sobol_total"].get(b) for q in QOIS if q in an for b in ("beta_endo", "beta_epi")]
+        betas = [b for b in betas if b is not None]
+        rows.append(f"| {name} | {', '.join(inert) or 'none'} | {_g(max(betas), '.4f') if betas else '-'} |")
+    return rows
+
+
+def write_findings(store: str | Path, workflows: str | Path, out: str | Path) -> Path:
+    """Write the findings document (and its figures in ``<out dir>/findings/``); returns its path."""
+    m = Measurements(store, workflows)
+    out = Path(out)
+    figs = out.parent / "findings"
+    figs.mkdir(parents=True, exist_ok=True)
+    cmd = f"lvuq findings --store {store} --workflows {workflows} --out {out}"
+    parts = ["# Findings: lvuq against the original study (issue 11)", "",
+             f"Generated by `{cmd}` from the studies of the scan files in `{workflows}/scans` and "
+             f"`{workflows}/discretisation` that the store holds complete ({len(m.analyses)} of "
+             f"{sum(len(s.points) for s in m.scans.values())}); the commands that fill the store are in "
+             "docs/reproduction.md. The solver is not in question (an independent FE code matched lvuq's nominal "
+             "displacement to 1e-11 cm); the differences are questions of the model and the regime. Designs here are "
+             "small (order 1-2 PCE, 20-50 QMC samples, lv-coarse unless said otherwise), so read the numbers to 2-3 digits.", "",
+             "## The issue's table", "",
+             "A variant *explains* a difference when it lands within a quarter of the gap of the original value, "
+             "*partly* when it moves at least a quarter of the gap towards it.", ""]
+    parts += _model_a_rows(m) + [""] + _model_b_rows(m)
+    parts += ["", "## The Sobol statements of the original study", "",
+              "The original study: C has the largest index for all four QoIs, S_C >= 0.6. Main indices per measured "
+              "variant:", ""] + _sobol_statements(m)
+    parts += ["", "## Sheet angles: inert by construction", "",
+              "The Guccione energy of SPEC 1.1 is transversely isotropic: its bxx term is |P E P|^2 and its bfx term "
+              "2(|E f|^2 - Eff^2), with P the projector onto the plane orthogonal to f, so it depends on f and E "
+              "only. LDRB's sheet angle beta rotates (s, n) about f. tests/test_sheet_angles.py shows, on random F and "
+              "random rotations about f, that energy, stress and tangent do not change (to 1e-11), and on the LV that "
+              "the fibers f, the FE residual and the QoIs of a solve do not change with beta_endo, beta_epi. So "
+              "S_beta = 0 exactly; the small totals below are surrogate noise. beta_endo and beta_epi can be fixed "
+              "in every study of this law; the original study's nonzero sheet effects would need an orthotropic "
+              "law (e.g. Holzapfel-Ogden with a sheet term).", ""] + _inert(m)
+    parts += ["", "## Discretisation", ""] + _discretisation(m)
+    parts += ["", "## The QMC check with its uncertainty", "",
+              "The QMC std carries a 95% confidence interval (delta method on the sample variance; coverage "
+              "tested in tests/test_qmc_ci.py: 0.94-0.955 for independent samples of 500-1000, conservative for "
+              "lvuq's scrambled-Halton QMC points). A PCE std inside the interval means the difference is QMC "
+              "sampling error, not surrogate error: with 50 samples the interval is about +-20% wide, so the "
+              "demo's +10% differences are sampling error.", ""] + _qmc_table(m)
+    parts += ["", "## Figures of the scans", ""]
+    for scan in m.scans.values():
+        done = [p for p in scan.points if p.study.name in m.analyses]
+        if not done:
+            parts += [f"Scan `{scan.name}` ({scan.path.name}): not measured yet.", ""]
+            continue
+        sub = Scan(scan.path, scan.name, scan.keys, tuple(done))
+        for q in ("cavity_volume", "wall_volume"):
+            png = plot_scan_qoi(sub, m.analyses, q, figs / f"{scan.name}-{q}.png")
+            parts += [f"![{scan.name}: {q}](findings/{png.name})", ""]
+    out.write_text("\n".join(parts) + "\n")
+    log.info("findings written to %s", out)
+    return out
