@@ -1,9 +1,10 @@
 """Benchmark of the study runner; prints JSON.
 
 1. Per-sample overhead of the runner (Dask task + store reads/writes) with 2
-   worker processes on ~500 Ishigami samples (the model itself takes ~10 us):
-   ``sample_time / n`` on a cluster started beforehand (target < 20 ms), and
-   the end-to-end time of ``run_study`` with its own LocalCluster.
+   worker processes on 500 Ishigami samples (the model itself takes ~10 us):
+   ``sample_time / n`` on a cluster started beforehand, with one sample per
+   task (``[design] batch = 1``: how LV studies run; target < 10 ms) and with
+   automatic batches (issue 14), and the time of a resume that has nothing to do.
 2. With ``--lv``: LV study throughput (samples/s) with 1 and 2 workers on
    meshes/lv-medium.msh (target: 2 workers >= 1.8x faster), and the
    warm-start effect (``--lv`` runs a sequence of solves with and without).
@@ -32,25 +33,39 @@ qmc = 248
 """  # 2 * 84 + 84 + 248 = 500 samples
 
 
+def _noop(i):
+    return i
+
+
 def bench_overhead(folder: Path) -> dict:
-    from distributed import LocalCluster
+    """Per-sample runner overhead with one sample per task (as LV studies run) and with automatic batches."""
+    from distributed import Client, LocalCluster
 
     from lvuq.sweep.clusters import BLAS_ENV
     from lvuq.workflow.run import run_study
 
-    study = folder / "ish.toml"
-    study.write_text(ISHIGAMI)
+    out = {}
     with LocalCluster(n_workers=2, threads_per_worker=1, env=dict(BLAS_ENV), dashboard_address=":0") as lc:
-        out = run_study(study, store=folder / "a.zarr", scheduler=lc.scheduler_address, analysis=False)
-        again = run_study(study, store=folder / "a.zarr", scheduler=lc.scheduler_address, analysis=False)
-    t0 = time.perf_counter()
-    e2e = run_study(study, store=folder / "b.zarr", analysis=False)
-    e2e_time = time.perf_counter() - t0
-    n = out["n_samples"]
-    return {"n_samples": n, "workers": 2, "sample_time_s": out["sample_time"],
-            "per_sample_overhead_ms": 1e3 * out["sample_time"] / n,
-            "target_ms": 20.0, "resume_noop_s": again["wall_time"],
-            "end_to_end_with_local_cluster_s": e2e_time, "ok": out["counts"]["ok"]}
+        for label, extra in (("one_sample_per_task", "batch = 1\n"), ("automatic_batches", "")):
+            study = folder / f"{label}.toml"
+            study.write_text(ISHIGAMI + extra)
+            res = run_study(study, store=folder / f"{label}.zarr", scheduler=lc.scheduler_address, analysis=False)
+            again = run_study(study, store=folder / f"{label}.zarr", scheduler=lc.scheduler_address,
+                              analysis=False)
+            n = res["n_samples"]
+            out[label] = {"n_samples": n, "batch": res["batch"], "sample_time_s": res["sample_time"],
+                          "per_sample_overhead_ms": 1e3 * res["sample_time"] / n, "resume_noop_s": again["wall_time"],
+                          "ok": res["counts"]["ok"]}
+        with Client(lc) as c:  # the bare Dask cost of 500 tasks on this machine now (the load varies)
+            t0 = time.perf_counter()
+            c.gather(c.map(_noop, range(500), pure=False))
+            out["bare_dask_task_ms"] = 1e3 * (time.perf_counter() - t0) / 500
+    out["target_ms_one_sample_per_task"] = 10.0
+    out["store_ms_per_sample_one_per_task"] = (out["one_sample_per_task"]["per_sample_overhead_ms"]
+                                               - out["bare_dask_task_ms"])
+    out["ratio_one_sample_vs_batched"] = (out["one_sample_per_task"]["per_sample_overhead_ms"]
+                                          / out["automatic_batches"]["per_sample_overhead_ms"])
+    return out
 
 
 def bench_lv(folder: Path, n: int) -> dict:

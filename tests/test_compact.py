@@ -50,7 +50,7 @@ def finished(tmp_path_factory, cluster_address):
 
 
 def test_compaction_merges_chunks_and_reads_the_same(finished):
-    p, store = finished
+    _, store = finished
     assert is_compacted(store, "c")
     compacted = st.read_arrays(store, "c", ALL)
     y_compacted = _xarray_y(store, "c")
@@ -72,7 +72,7 @@ def test_compaction_merges_chunks_and_reads_the_same(finished):
 
 
 def test_compaction_sigkilled_at_random_moments(finished):
-    p, store = finished
+    _, store = finished
     expand_study(store, "c")
     ref = st.read_arrays(store, "c", ALL)
     ref_rows = load_results(store, "c")
@@ -107,7 +107,7 @@ def test_compaction_sigkilled_at_random_moments(finished):
 
 
 def test_a_compacted_study_is_extended_and_run(finished, tmp_path, cluster_address):
-    p, store = finished
+    _, store = finished
     compact_study(store, "c")
     before = st.read_arrays(store, "c", ALL)
     more = write_study(tmp_path, name="c", design="orders = [4]\noversampling = [2]\nvalidation = 16\nqmc = 94",

@@ -67,3 +67,36 @@ def test_format_1_store_queries_without_provenance(tmp_path, capsys):
     assert main(["status", "--store", str(store), "--format", "json"]) == 0
     out = json.loads(capsys.readouterr().out)["old"]
     assert out["runs"] == [] and out["format"] == 1 and out["counts"]["ok"] == len(df)
+
+
+def test_a_format_1_study_is_upgraded_by_a_run(tmp_path, cluster_address):
+    """A study as lvuq wrote it before issue 14 (one chunk per sample, no provenance), compacted, then extended."""
+    import shutil
+
+    import zarr
+
+    from lvuq.sweep.compact import compact_study
+
+    store = tmp_path / "st.zarr"
+    design = DESIGN.format(qmc=6) + "\nbatch = 1"
+    run_study(write_study(tmp_path / "a", name="old", design=design), store=store, scheduler=cluster_address,
+              analysis=False)
+    g = zarr.open_group(store=zarr.storage.LocalStore(store), path="old", mode="r+", use_consolidated=False)
+    for name in ("run", "host", "worker", "started_at"):
+        shutil.rmtree(store / "old" / name)
+    attrs = dict(g.attrs)
+    for k in ("block", "runs", "layout"):
+        attrs.pop(k)
+    g.attrs.put(dict(attrs, lvuq_format=1))
+    before = st.read_arrays(store, "old")
+    compact_study(store, "old")
+    out = run_study(write_study(tmp_path / "b", name="old", design=DESIGN.format(qmc=9)), store=store,
+                    scheduler=cluster_address, analysis=False)
+    assert out["submitted"] == 3 and out["counts"]["ok"] == 33
+    attrs = st.read_attrs(store, "old")
+    assert attrs["lvuq_format"] == 2 and attrs["block"] == 1 and len(attrs["runs"]) == 1
+    after = st.read_arrays(store, "old", ["x", "y", "finished_at", "run", "worker"])
+    for k in ("x", "y", "finished_at"):
+        np.testing.assert_array_equal(after[k][:30], before[k])
+    assert np.all(after["run"][:30] == -1) and np.all(after["run"][30:] == 0)
+    assert all(str(w).startswith("tcp://") for w in after["worker"][30:])

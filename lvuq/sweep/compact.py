@@ -112,13 +112,11 @@ def recover(store_path: str | Path, study: str) -> None:
 
 
 def _layout(name: str, ndim_rest: tuple, compacted: bool, block: int) -> dict:
-    from lvuq.sweep.prepare import SHARD
-
     if compacted:
         return {"chunks": (COMPACT_CHUNK,) + ndim_rest, "shards": (COMPACT_SHARD,) + ndim_rest,
                 "chunk_key_encoding": {"name": "v2", "separator": "."}}
     driver = name in ("sample", "x") or st.SAMPLE_ARRAYS.get(name, ("", "", "worker"))[2] == "driver"
-    shards = (block * -(-SHARD // block),) + ndim_rest if driver and block < SHARD else None
+    shards = (block * -(-st.SHARD // block),) + ndim_rest if driver and block < st.SHARD else None
     return {"chunks": (block,) + ndim_rest, "shards": shards,
             "chunk_key_encoding": {"name": "default", "separator": "/"}}
 

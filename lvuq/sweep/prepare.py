@@ -24,7 +24,7 @@ import numpy as np
 from lvuq.errors import StoreError
 from lvuq.sweep.attachments import has_kl, write_kl
 from lvuq.sweep.samples import ROLES
-from lvuq.sweep.store import FORMAT, PROVENANCE_ARRAYS, SAMPLE_ARRAYS, STATUS, consolidate, open_store
+from lvuq.sweep.store import FORMAT, PROVENANCE_ARRAYS, SAMPLE_ARRAYS, SHARD, STATUS, consolidate, open_store
 
 __all__ = ["MAX_BLOCK", "SHARD", "block_size", "prepare_study"]
 
@@ -52,11 +52,6 @@ def _attrs(study, spec_hash: str, counts: dict[str, int]) -> dict:
             "study_file": str(study.path), "updated": time.time()}
 
 
-#: Samples per shard of the driver-written per-sample arrays (``sample``, ``x``, ``role``,
-#: ``role_index``) of studies with small blocks: one file per shard, which makes
-#: creating and reading large designs 2-3x faster. Driver-written arrays are never
-#: written by workers, so their shards are safe.
-SHARD = 1024
 #: Largest block (samples per chunk of the worker-written arrays).
 MAX_BLOCK = 1024
 
@@ -103,8 +98,12 @@ def _create_sample_array(g, name: str, n: int, q: int, block: int, dshard) -> No
                    dimension_names=dims, attributes={"written_by": who, **_FLAGS.get(name, {})})
 
 
-def _upgrade_format_1(g, where: str) -> None:
-    """Add the provenance arrays (fill values) to a format-1 study: block 1, format 2."""
+def _upgrade_format_1(g, store_path: Path, name: str) -> None:
+    """Add the provenance arrays (fill values) to a format-1 study: block 1, format 2 (expanded first)."""
+    from lvuq.sweep.compact import expand_study
+
+    where = f"{store_path}/{name}"
+    expand_study(store_path, name)  # `lvuq compact` may have compacted it
     n, q = int(g["status"].shape[0]), int(g["y"].shape[1])
     if g["status"].chunks[0] != 1:
         raise StoreError(f"{where}: a format-1 study whose samples are not one per chunk; cannot upgrade it")
@@ -195,7 +194,7 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
             raise StoreError(f"{where}: {key} asks for {want[role]} {role} samples, fewer than the "
                              f"{have[role]} already in the study; a study can only be extended")
     if attrs.get("lvuq_format") == 1 and attrs["spec_hash"] == spec_hash:
-        _upgrade_format_1(g, where)
+        _upgrade_format_1(g, store_path, study.name)
     n_old = int(attrs["n_samples"])
     if want == have:
         if attrs["spec"] != study.spec():

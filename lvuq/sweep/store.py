@@ -28,6 +28,7 @@ from lvuq.errors import StoreError
 
 __all__ = [
     "SAMPLE_ARRAYS",
+    "SHARD",
     "WORKER_ARRAYS",
     "consolidate",
     "FORMAT",
@@ -75,6 +76,10 @@ SAMPLE_ARRAYS = {
     "status": ("int8", PENDING, "worker"),
 }
 WORKER_ARRAYS = tuple(k for k, v in SAMPLE_ARRAYS.items() if v[2] == "worker")
+#: Samples per shard of the driver-written per-sample arrays (``sample``, ``x``, ``role``,
+#: ``role_index``) of studies with blocks smaller than this: one file per shard, which makes
+#: creating and reading large designs 2-3x faster. Workers never write these arrays.
+SHARD = 1024
 #: arrays added by format 2 (absent from format-1 stores; read as their fill values)
 PROVENANCE_ARRAYS = ("run", "host", "worker", "started_at")
 DEFAULT_READ = ("x", "y", "role", "role_index", "status", "error", "wall_time", "newton_iterations",
