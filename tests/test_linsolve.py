@@ -15,7 +15,7 @@ from lvuq.mechanics.linsolve import choose_linear_solver, make_linear_solver
 
 needs_mkl = pytest.mark.skipif(not pardiso.available(), reason="MKL (libmkl_rt) not installed")
 AXES = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
-ALL = ["lu", "lu-reuse", "amg"] + (["pardiso", "pardiso-reuse"] if pardiso.available() else [])
+ALL = ["lu", "lu-reuse", "amg"] + (["pardiso", "pardiso-reuse", "pardiso-sym"] if pardiso.available() else [])
 
 
 def beam(K: float = 100.0, element: str = "P2") -> MechanicsProblem:
@@ -81,9 +81,27 @@ def test_pardiso_analysis_once_per_pattern():
 
 
 @needs_mkl
-def test_pardiso_reuse_keeps_analysis_and_factors_across_samples():
+def test_cholesky_of_symmetric_part_falls_back_to_lu_when_indefinite():
+    A = (sp.diags([4.0, -2.0, 3.0, 5.0]) + sp.csr_matrix(([0.5, -0.5], ([0, 1], [1, 0])), shape=(4, 4))).tocsr()
+    A.sort_indices()
+    b = np.arange(1.0, 5.0)
+    solver = make_linear_solver("pardiso-sym")
+    x = solver.solve(A, b, 1e-12)
+    np.testing.assert_allclose(A @ x, b, atol=1e-12)
+    assert solver._not_spd and solver._lu.exact
+    spd = (sp.diags([4.0, 2.0, 3.0, 5.0]) + sp.csr_matrix(([0.5, -0.5], ([0, 1], [1, 0])), shape=(4, 4))).tocsr()
+    solver = make_linear_solver("pardiso-sym")
+    x = solver.solve(spd, b, 1e-12)  # non-symmetric: GMRES on the Cholesky factors of the symmetric part
+    np.testing.assert_allclose(spd @ x, b, atol=1e-10)
+    assert not solver._not_spd and solver._handle is None and solver._chol.factorizations == 1
+    assert solver.stats["krylov_iterations"] >= 1
+
+
+@needs_mkl
+@pytest.mark.parametrize("name", ["pardiso-reuse", "pardiso-sym"])
+def test_pardiso_reuse_keeps_analysis_and_factors_across_samples(name):
     pb = beam()
-    solver = make_linear_solver("pardiso-reuse")
+    solver = make_linear_solver(name)
     first = solve(pb, load_steps=5, linear_solver=solver)
     assert first.converged
     assert first.linear_stats["factorizations"] < first.linear_stats["solves"]
@@ -92,7 +110,8 @@ def test_pardiso_reuse_keeps_analysis_and_factors_across_samples():
                             [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)], space=pb.space)
     second = solve(near, u0=first.u, linear_solver=solver)
     assert second.converged and second.warm_start == "used"
-    assert solver._handle.analyses == 1  # one analysis for the mesh, over all Newton iterations and both samples
+    handle = solver._chol if name == "pardiso-sym" else solver._handle
+    assert handle.analyses == 1  # one analysis for the mesh, over all Newton iterations and both samples
     ref = solve(near, load_steps=5, linear_solver="lu")
     assert np.abs(second.u - ref.u).max() < 1e-6 * np.abs(ref.u).max()
 
@@ -101,7 +120,7 @@ def test_choose_and_names():
     for element in ("P1", "P2"):
         for n in (3_000, 20_000, 100_000):
             name = choose_linear_solver(element, n)
-            assert name == ("pardiso-reuse" if pardiso.available() else "lu-reuse")
+            assert name == ("pardiso-sym" if pardiso.available() else "lu-reuse")
             assert make_linear_solver(element=element, n_dofs=n).name == name
     with pytest.raises(InputError, match="did you mean 'pardiso'"):
         make_linear_solver("pardsio")

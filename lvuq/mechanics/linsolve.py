@@ -7,8 +7,9 @@ are the same), ``reset()``, ``solve(A, b, rtol) -> x`` and a ``stats`` dict
 
 - :class:`DirectLU` ("lu" with SuperLU, "pardiso" with MKL PARDISO): a
   factorisation of every system.
-- :class:`ReusedLU` ("lu-reuse", "pardiso-reuse"): the factors of an
-  earlier tangent precondition GMRES on the current one; the matrix is
+- :class:`ReusedLU` ("lu-reuse", "pardiso-reuse", "pardiso-sym"): the
+  factors of an earlier tangent ("pardiso-sym": PARDISO's Cholesky factors
+  of its symmetric part) precondition GMRES on the current one; the matrix is
   refactored when GMRES needed many iterations or took longer than a
   factorisation. The factors survive across Newton iterations, load steps
   and solves of neighbouring problems (a worker keeps one solver for many
@@ -128,15 +129,42 @@ class _Factor:
 
 
 class _PardisoFactor:
-    """The current factors of one :class:`~lvuq.mechanics.pardiso.Pardiso` handle (analysis kept per pattern)."""
+    """The current factors of one :class:`~lvuq.mechanics.pardiso.Pardiso` handle (analysis kept per pattern).
 
-    def __init__(self, handle, A: sp.csr_matrix):
+    ``exact`` is False when the factors are those of another matrix (the
+    symmetric part), usable only as a preconditioner.
+    """
+
+    def __init__(self, handle, A: sp.csr_matrix, exact: bool = True):
         self.shape = A.shape
         self.handle = handle
+        self.exact = exact
         handle.factor(A)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         return self.handle.solve(b)
+
+
+class _SymmetricPart:
+    """Upper triangle of ``(A + A^T) / 2`` for matrices of one structurally symmetric CSR pattern, by two gathers."""
+
+    def __init__(self, A: sp.csr_matrix):
+        n, nnz = A.shape[0], A.nnz
+        rows = np.repeat(np.arange(n), np.diff(A.indptr))
+        P = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), A.indices, A.indptr), shape=A.shape)
+        PT = P.T.tocsr()
+        PT.sort_indices()
+        if not (np.array_equal(PT.indptr, A.indptr) and np.array_equal(PT.indices, A.indices)):
+            raise ValueError("pattern not structurally symmetric")
+        self.up = np.flatnonzero(A.indices >= rows)
+        self.up_t = PT.data[self.up].astype(np.intp) - 1
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[self.up], minlength=n))])
+        self.indices = A.indices[self.up]
+        self.key = (A.shape, nnz, A.indptr.tobytes().__hash__(), A.indices.tobytes().__hash__())
+
+    def __call__(self, A: sp.csr_matrix) -> sp.csr_matrix:
+        data = 0.5 * (A.data[self.up] + A.data[self.up_t])
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=A.shape)
 
 
 def _pardiso_backend() -> str:
@@ -156,17 +184,35 @@ class _Ordered(LinearSolver):
 
     ordering = "metis"
     backend = "superlu"
+    _handle = _chol = _sym = None  # PARDISO handles (LU, Cholesky), symmetric-part map
+    _not_spd = False
 
     def reset(self) -> None:
         self._perm_key = None
         self._perm = None
+        self._sym = None
+        self._not_spd = False
 
-    def _factor_of(self, A: sp.csr_matrix):
+    def _factor_of(self, A: sp.csr_matrix, exact: bool = False):
+        """Factors of ``A`` (or, backend ``"pardiso-sym"`` unless ``exact``, of its symmetric part)."""
         self.stats["factorizations"] += 1
-        if self.backend == "pardiso":
-            if getattr(self, "_handle", None) is None:
-                from lvuq.mechanics.pardiso import Pardiso
+        if self.backend.startswith("pardiso"):
+            from lvuq.mechanics.pardiso import Pardiso, PardisoError
 
+            if not A.has_sorted_indices:
+                A = A.sorted_indices()
+            if self.backend == "pardiso-sym" and not exact and not self._not_spd:
+                sym = self._sym
+                if sym is None or sym.key[:2] != (A.shape, A.nnz):
+                    self._sym = sym = _SymmetricPart(A)
+                if self._chol is None:
+                    self._chol = Pardiso(mtype=2)
+                try:
+                    return _PardisoFactor(self._chol, sym(A), exact=False)
+                except PardisoError as exc:  # the symmetric part is not positive definite: LU from now on
+                    log.info("PARDISO Cholesky of the symmetric part failed (%s); using LU", exc)
+                    self._not_spd = True
+            if self._handle is None:
                 self._handle = Pardiso()
             return _PardisoFactor(self._handle, A)
         key = (A.shape, A.nnz)
@@ -177,9 +223,9 @@ class _Ordered(LinearSolver):
 
 
 def _check_backend(backend: str) -> str:
-    if backend not in ("superlu", "pardiso"):
-        raise InputError(f"linear solver backend {backend!r} not known; allowed: superlu, pardiso")
-    if backend == "pardiso":
+    if backend not in ("superlu", "pardiso", "pardiso-sym"):
+        raise InputError(f"linear solver backend {backend!r} not known; allowed: superlu, pardiso, pardiso-sym")
+    if backend.startswith("pardiso"):
         from lvuq.mechanics import pardiso
 
         if not pardiso.available():
@@ -199,7 +245,7 @@ class DirectLU(_Ordered):
         self.name = "lu" if backend == "superlu" else "pardiso"
 
     def _solve(self, A, b, rtol):
-        return self._factor_of(A).solve(b)
+        return self._factor_of(A, exact=True).solve(b)
 
 
 class _Counter:
@@ -231,7 +277,12 @@ class ReusedLU(_Ordered):
     ordering
         ``"metis"`` (nested dissection, needs pymetis) or ``"mmd"`` (SuperLU's own); SuperLU only.
     backend
-        ``"superlu"`` or ``"pardiso"`` (MKL, :mod:`lvuq.mechanics.pardiso`).
+        ``"superlu"``, ``"pardiso"`` (MKL, :mod:`lvuq.mechanics.pardiso`) or
+        ``"pardiso-sym"``: Cholesky factors of the symmetric part
+        ``(A + A^T) / 2`` as the preconditioner (half the flops of LU; the
+        tangent's non-symmetric part, from the follower pressure, is small),
+        LU when the symmetric part is not positive definite; a GMRES failure
+        is answered by an exact LU of the current matrix.
     balance
         Also refactor when GMRES took longer than the last factorisation.
     """
@@ -245,7 +296,7 @@ class ReusedLU(_Ordered):
         self.ordering = ordering
         self.backend = _check_backend(backend)
         self.balance = balance
-        self.name = "lu-reuse" if backend == "superlu" else "pardiso-reuse"
+        self.name = {"superlu": "lu-reuse", "pardiso": "pardiso-reuse", "pardiso-sym": "pardiso-sym"}[backend]
         self._lu = None
         self._factor_seconds = np.inf
 
@@ -253,26 +304,32 @@ class ReusedLU(_Ordered):
         super().reset()
         self._lu = None
 
-    def _factor_and_solve(self, A, b):
+    def _factor(self, A, exact: bool = False):
         t0 = time.perf_counter()
-        self._lu = self._factor_of(A)
+        self._lu = self._factor_of(A, exact)
         self._factor_seconds = time.perf_counter() - t0
-        return self._lu.solve(b)
 
-    def _solve(self, A, b, rtol):
-        if self._lu is None or self._lu.shape != A.shape:
-            return self._factor_and_solve(A, b)
-        t0 = time.perf_counter()
+    def _gmres(self, A, b, rtol):
         M = spla.LinearOperator(A.shape, self._lu.solve)
         count = _Counter()
         x, info = spla.gmres(
             A, b, M=M, rtol=rtol, atol=0.0, restart=self.max_krylov, maxiter=1, callback=count, callback_type="pr_norm"
         )
         self.stats["krylov_iterations"] += count.n
+        return x, info, count.n
+
+    def _solve(self, A, b, rtol):
+        if self._lu is None or self._lu.shape != A.shape:
+            self._factor(A)
+            if getattr(self._lu, "exact", True):
+                return self._lu.solve(b)
+        t0 = time.perf_counter()
+        x, info, n = self._gmres(A, b, rtol)
         if info != 0:
-            log.debug("reused LU: GMRES did not converge in %d iterations; refactoring", count.n)
-            return self._factor_and_solve(A, b)
-        if count.n > self.refactor_after or (self.balance and time.perf_counter() - t0 > self._factor_seconds):
+            log.debug("reused factors: GMRES did not converge in %d iterations; exact refactorisation", n)
+            self._factor(A, exact=True)
+            return self._lu.solve(b)
+        if n > self.refactor_after or (self.balance and time.perf_counter() - t0 > self._factor_seconds):
             self._lu = None  # refactor at the next system
         return x
 
@@ -331,19 +388,26 @@ _SOLVERS = {
     "amg": AMGKrylov,
     "pardiso": lambda **o: DirectLU(backend="pardiso", **o),
     "pardiso-reuse": lambda **o: ReusedLU(backend="pardiso", **o),
+    "pardiso-sym": lambda **o: ReusedLU(backend="pardiso-sym", **o),
 }
 
 
 def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
     """The measured fastest linear solver for an element and problem size (a name for :func:`make_linear_solver`).
 
-    ``"pardiso-reuse"`` (MKL PARDISO, analysis once per mesh, GMRES on kept
-    factors while that is cheaper than refactoring) for P1 and P2 at every
-    size measured (3.6k to 100k dofs) when MKL is installed, else
-    ``"lu-reuse"`` (the same with SuperLU on a METIS ordering). AMG-GMRES
-    lost on every case: the Guccione tangents near full load (stiff fibre
-    direction, near-incompressibility) need hundreds of Krylov iterations.
-    The numbers are in the README and ``benchmarks/bench_linear_solvers.py``.
+    ``"pardiso-sym"`` for P1 and P2 at every size measured (3.6k to 100k
+    dofs) when MKL is installed: GMRES preconditioned by PARDISO's Cholesky
+    factors of the symmetric part of a recent tangent, kept across Newton
+    iterations, load steps and samples while that is cheaper than
+    refactoring (analysis once per mesh; LU instead if the symmetric part is
+    not positive definite). The follower pressure's non-symmetric part is so
+    small that GMRES needs about one iteration with fresh factors, and the
+    Cholesky factorisation costs 0.45-0.55 of PARDISO's LU, which itself is
+    2.2-5x faster than SuperLU. Without MKL: ``"lu-reuse"`` (SuperLU on a
+    METIS ordering, the same reuse). AMG-GMRES lost on every case: the
+    tangents near full load (stiff fibre direction, near-incompressibility)
+    need hundreds of Krylov iterations. Numbers: README, Benchmarks;
+    ``benchmarks/bench_linear_solvers.py``.
 
     Parameters
     ----------
@@ -354,17 +418,17 @@ def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
 
     Examples
     --------
-    >>> choose_linear_solver("P2", 20_121) in ("pardiso-reuse", "lu-reuse")
+    >>> choose_linear_solver("P2", 20_121) in ("pardiso-sym", "lu-reuse")
     True
     """
     if element not in ("P1", "P2"):
         raise InputError(f"choose_linear_solver: element {element!r} not known; allowed: P1, P2")
-    return "pardiso-reuse" if _pardiso_backend() == "pardiso" else "lu-reuse"
+    return "pardiso-sym" if _pardiso_backend() == "pardiso" else "lu-reuse"
 
 
 def make_linear_solver(name: str = "auto", *, element: str = "P1", n_dofs: int = 0, **options) -> LinearSolver:
     """A linear solver by name: ``"auto"`` (default: :func:`choose_linear_solver` for ``element`` and
-    ``n_dofs``), ``"pardiso-reuse"``, ``"pardiso"``, ``"lu-reuse"``, ``"lu"`` or ``"amg"``."""
+    ``n_dofs``), ``"pardiso-sym"``, ``"pardiso-reuse"``, ``"pardiso"``, ``"lu-reuse"``, ``"lu"`` or ``"amg"``."""
     if name == "auto":
         name = choose_linear_solver(element, n_dofs)
     if name not in _SOLVERS:
