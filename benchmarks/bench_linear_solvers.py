@@ -3,7 +3,7 @@
 Usage::
 
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_linear_solvers.py
-        [--cases lv-coarse:P1,lv-medium:P1,...] [--solvers pardiso-reuse,pardiso,lu-reuse,lu,amg] [--repeat 2]
+        [--cases lv-coarse:P1,lv-medium:P1,...] [--solvers pardiso-sym,pardiso-reuse,...] [--repeat 2]
 
 Cases (default: all of them): the LV meshes ``lv-coarse``, ``lv-medium``,
 ``lv-fine`` with P1 and ``lv-coarse``, ``lv-medium`` with P2 (LDRB fibers,
@@ -24,9 +24,10 @@ rounds, best time kept) so that they see the same machine load. Per solver:
   analysis + factorisation or AMG setup + solve), a refactorisation of the
   same pattern (``factor_s``, direct solvers) and a solve with the factors kept.
 
-Solvers (see :mod:`lvuq.mechanics.linsolve`): ``pardiso-reuse`` and
-``pardiso`` (MKL PARDISO, analysis once per pattern; with / without GMRES on
-kept factors), ``lu-reuse`` and ``lu`` (SuperLU on a METIS ordering),
+Solvers (see :mod:`lvuq.mechanics.linsolve`): ``pardiso-sym`` (GMRES on
+kept PARDISO Cholesky factors of the tangent's symmetric part),
+``pardiso-reuse`` and ``pardiso`` (MKL PARDISO LU, analysis once per
+pattern; with / without GMRES on kept factors), ``lu-reuse`` and ``lu`` (SuperLU on a METIS ordering),
 ``amg`` (pyamg smoothed aggregation + GMRES). ``lu`` and ``amg`` are left out
 of the largest cases unless named in ``--solvers`` (minutes per solve).
 """
@@ -45,8 +46,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ["lv-coarse:P1", "lv-medium:P1", "lv-fine:P1", "lv-coarse:P2", "lv-medium:P2", "beam:P2"]
-SOLVERS = ["pardiso-reuse", "pardiso", "lu-reuse", "lu", "amg"]
-SLOW = {"lv-fine:P1": {"lu"}, "lv-coarse:P2": {"lu", "amg"}, "lv-medium:P2": {"lu", "amg", "pardiso"}, "beam:P2": {"lu", "amg"}}
+SOLVERS = ["pardiso-sym", "pardiso-reuse", "pardiso", "lu-reuse", "lu", "amg"]
+SLOW = {"lv-fine:P1": {"lu", "pardiso"}, "lv-coarse:P2": {"lu", "amg"}, "lv-medium:P2": {"lu", "amg", "pardiso"},
+        "beam:P2": {"lu", "amg"}}
 
 
 def lv_problem(path: Path, material, element: str, fibers=None):
