@@ -9,7 +9,7 @@ nothing written to the store) and writes one Markdown document, with figures in 
   this store measured) with, per row, every measured variant (load level, loading type,
   compressibility, discretisation) and a verdict: a variant *explains* a difference when it
   lands within a quarter of the gap of the original value, *partly* when it moves at least a
-  quarter of the gap towards it; otherwise the row says *not explained*;
+  quarter of the gap towards it and ends closer to it; otherwise the row says *not explained*;
 - the Sobol statements of the original study against each measured variant;
 - the discretisation table: every mesh / element on the Model A collocation points they share
   (the sequences are nested, so the first points of every Model A study are the same), against
@@ -123,7 +123,7 @@ def verdict(original: float, baseline: float | None, variants: Mapping[str, floa
         return "agrees (within 2%)"
     full = [k for k, v in variants.items() if v is not None and abs(v - original) <= 0.25 * abs(gap)]
     part = [k for k, v in variants.items() if v is not None and k not in full and (v - baseline) * gap > 0
-            and abs(v - baseline) >= 0.25 * abs(gap)]
+            and abs(v - baseline) >= 0.25 * abs(gap) and abs(v - original) < abs(gap)]  # towards it, not past it
     if full:
         return "explained by " + ", ".join(full) + (f"; partly {', '.join(part)}" if part else "")
     if part:
@@ -369,7 +369,7 @@ def write_findings(store: str | Path, workflows: str | Path, out: str | Path) ->
              "small (order 1-2 PCE, 20-50 QMC samples, lv-coarse unless said otherwise), so read the numbers to 2-3 digits.", "",
              "## The issue's table", "",
              "A variant *explains* a difference when it lands within a quarter of the gap of the original value, "
-             "*partly* when it moves at least a quarter of the gap towards it.", ""]
+             "*partly* when it moves at least a quarter of the gap towards it and ends closer to it.", ""]
     parts += _model_a_rows(m) + [""] + _model_b_rows(m)
     parts += ["", "## The Sobol statements of the original study", "",
               "The original study: C has the largest index for all four QoIs, S_C >= 0.6. Main indices per measured "

@@ -1,0 +1,92 @@
+"""lvuq findings: the document regenerated from a store, on studies with known answers.
+
+The store is written independently of lvuq.sweep (tests/helpers.make_store, same nested Halton
+design as lvuq's) under the names that the shipped scan files give their studies, with QoIs that
+are simple functions of the Model A inputs chosen so that the verdicts are known.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import make_store
+from lvuq.cli import main
+from lvuq.lv.model import MODEL_A
+from lvuq.workflow.findings import shared_points, verdict
+
+ROOT = Path(__file__).resolve().parents[1]
+INPUTS = [{"name": k, "distribution": d, "mean": m, "std": s} for k, (d, m, s, _) in MODEL_A.items()]
+QOIS = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
+BASE = np.array([420.0, 0.98, 0.479, 137.0])
+
+
+def _model(scale: float):
+    def f(x):
+        z, w = (x[:, 0] - 6.6) / 0.99, (x[:, 1] - 4.0) / 0.6  # bff, bxx (normal): linear, exact for the PCE
+        return scale * BASE[None, :] * (1.0 - 0.05 * z + 0.01 * w)[:, None]
+    return f
+
+
+def _copy_scan(src: Path, dest: Path) -> None:
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text(src.read_text().replace("../../meshes/", f"{ROOT / 'meshes'}/"))
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("findings")
+    wf = tmp / "workflows"
+    _copy_scan(ROOT / "workflows" / "scans" / "loading.toml", wf / "scans" / "loading.toml")
+    _copy_scan(ROOT / "workflows" / "discretisation" / "p1.toml", wf / "discretisation" / "p1.toml")
+    store = tmp / "store.zarr"
+    design = dict(orders=(1, 2), oversampling=(1.5,), validation=20, qmc=50)
+    make_store(store, "load-pressure-2-follower-true", INPUTS, _model(1.0), qois=QOIS, model_name="lv", **design)
+    make_store(store, "load-pressure-2-follower-false", INPUTS, _model(385.0 / 420.0), qois=QOIS, model_name="lv",
+               **design)
+    make_store(store, "load-pressure-0.5-follower-true", INPUTS, _model(0.7), qois=QOIS, model_name="lv", **design)
+    p1 = dict(orders=(1, 2), oversampling=(1.5,), validation=10, qmc=20)
+    make_store(store, "disc-p1-mesh-lv-medium", INPUTS, _model(1.0), qois=QOIS, model_name="lv", **p1)
+    make_store(store, "disc-p1-mesh-lv-coarse", INPUTS, _model(0.99), qois=QOIS, model_name="lv", **p1)
+    return tmp, wf, store
+
+
+def test_shared_points_pair_the_same_inputs(setup):
+    _, _, store = setup
+    a, b = shared_points(store, "disc-p1-mesh-lv-coarse", "load-pressure-2-follower-true")
+    assert a.shape == b.shape == (83, 4)  # the nested collocation sequences share their first 83 points
+    np.testing.assert_allclose(a, 0.99 * b, rtol=1e-12)
+
+
+def test_verdicts():
+    assert verdict(381.0, 420.0, {"dead load": 385.0}) == "explained by dead load"
+    assert verdict(381.0, 420.0, {"p = 0.5 kPa": 294.0}) == "not explained"  # overshoots far beyond the original
+    assert verdict(381.0, 385.0, {}) == "agrees (within 2%)"
+    assert verdict(381.0, None, {}) == "not measured"
+
+
+def test_findings_document_from_the_store(setup, capsys):
+    tmp, wf, store = setup
+    out = tmp / "docs" / "findings.md"
+    assert main(["findings", "--store", str(store), "--workflows", str(wf), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    text = out.read_text()
+    mean = 420.0  # the model is linear in standardised inputs: the PCE mean is exact
+    assert f"| Model A cavity volume mean (cm^3) | 381 | 385.6 | {mean:.4g} |" in text
+    row = next(line for line in text.splitlines() if line.startswith("| Model A cavity volume mean"))
+    assert row.endswith("| explained by dead load |") and "dead load: 385" in row and "K = 100 kPa: not measured" in row
+    assert "- dead load: explains Model A cavity volume mean (cm^3)" in text
+    # discretisation: lv-coarse is 1% below lv-medium at every shared point, in mean and in std
+    disc = next(line for line in text.splitlines() if line.startswith("| lv-coarse P1 (2 layers)"))
+    assert disc.startswith("| lv-coarse P1 (2 layers) | 83 | -1.00% | -1.00% |")
+    assert "| lv-fine P1 (20,000 vertices, 3 layers) | not measured |" in text
+    assert "| Model B sigma 0.5: cavity volume std (cm^3) | 3 | 18 | 4.67 | not measured" in text
+    assert "Scan `load`" not in text and (out.parent / "findings" / "load-cavity_volume.png").stat().st_size > 1000
+    assert "PCE std inside the QMC std's 95% confidence interval:" in text
+
+
+def test_findings_without_a_store_exits_2(tmp_path, capsys):
+    assert main(["findings", "--store", str(tmp_path / "none.zarr"), "--out", str(tmp_path / "f.md")]) == 2
+    assert "no such store" in capsys.readouterr().err
