@@ -11,7 +11,7 @@
 
 plus ``analyses.json`` (study -> analysis document) and ``scan.json`` (the
 points and their values). With one numeric scanned key the x axis is that
-value; otherwise the points are placed side by side, labelled by their values.
+value (one line per combination of the other keys); otherwise the points sit side by side, labelled by their values.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 from lvuq.workflow.scan import Scan, value_label
 
-__all__ = ["point_label", "scan_sobol_tables", "scan_stats_table", "write_scan_report", "plot_scan_qoi"]
+__all__ = ["plot_scan_qoi", "point_label", "scan_sobol_tables", "scan_stats_table", "write_scan_report"]
 
 log = logging.getLogger(__name__)
 
@@ -85,52 +85,79 @@ def scan_sobol_tables(scan: Scan, analyses: Mapping[str, dict]) -> str:
     return "\n".join(out)
 
 
-def _axis(scan: Scan, pts) -> tuple[np.ndarray, list[str] | None, str]:
-    """x positions, tick labels (None: numeric axis) and the axis label."""
-    if len(scan.keys) == 1:
-        vals = [p.values[scan.keys[0]] for p in pts]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
-            return np.asarray(vals, dtype=float), None, scan.short(scan.keys[0])
-    return (np.arange(len(pts), dtype=float), [point_label(scan, p.values) for p in pts],
-            ", ".join(scan.short(k) for k in scan.keys))
+def _groups(scan: Scan, pts) -> tuple[list[tuple[str, list]], list[str] | None, str]:
+    """Lines to draw: (label, points) per combination of the keys after the first, x from the first key.
+
+    With a numeric first key the x axis is its value (tick labels None); otherwise the points of a
+    group sit side by side, labelled by their first-key value.
+    """
+    first, rest = scan.keys[0], scan.keys[1:]
+    groups: dict[str, list] = {}
+    for p in pts:
+        label = ", ".join(f"{scan.short(k)} = {value_label(p.values[k])}" for k in rest)
+        groups.setdefault(label, []).append(p)
+    numeric = all(isinstance(p.values[first], (int, float)) and not isinstance(p.values[first], bool) for p in pts)
+    ticks = None if numeric else list(dict.fromkeys(value_label(p.values[first]) for p in pts))
+    return list(groups.items()), ticks, scan.short(first)
 
 
 def plot_scan_qoi(scan: Scan, analyses: Mapping[str, dict], qoi: str, path: Path) -> Path:
-    """mean +- std (with the QMC std's CI), main and total indices of one QoI against the scanned value (PNG)."""
+    """mean +- std, main and total indices of one QoI against the scanned value (PNG).
+
+    One line per combination of the other scanned keys (solid, dashed, ...); in the index panels one
+    colour per input, inputs with a total index < 0.01 at every point left out.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     pts = [p for p in scan.points if p.study.name in analyses]
-    x, ticks, xlabel = _axis(scan, pts)
-    entries = [analyses[p.study.name][qoi] for p in pts]
+    groups, ticks, xlabel = _groups(scan, pts)
+    first = scan.keys[0]
+
+    def xs(group):
+        if ticks is None:
+            return np.array([float(p.values[first]) for p in group])
+        return np.array([ticks.index(value_label(p.values[first])) for p in group], dtype=float)
+
     fig = Figure(figsize=(15, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
     ax, mx, tx = fig.subplots(1, 3)
     nan = float("nan")
-    mean = np.array([nan if e.get("mean") is None else e["mean"] for e in entries])
-    std = np.array([nan if e.get("std") is None else e["std"] for e in entries])
-    ax.errorbar(x, mean, yerr=std, fmt="o-", color="C0", capsize=4, label="PCE mean $\\pm$ std")
-    qmc = np.array([nan if e.get("qmc_mean") is None else e["qmc_mean"] for e in entries])
-    ax.plot(x, qmc, "x", color="C1", label="QMC mean")
+    styles = ["-", "--", ":", "-."]
+    entries_all = [analyses[p.study.name][qoi] for p in pts]
+    inputs = list(entries_all[0].get("sobol_main", {})) if entries_all else []
+    shown = [i for i in inputs if max((e["sobol_total"].get(i) or 0.0) for e in entries_all) >= 0.01]
+    for g, (label, group) in enumerate(groups):
+        x = xs(group)
+        entries = [analyses[p.study.name][qoi] for p in group]
+        ls = styles[g % len(styles)]
+        mean = np.array([nan if e.get("mean") is None else e["mean"] for e in entries])
+        std = np.array([nan if e.get("std") is None else e["std"] for e in entries])
+        ax.errorbar(x, mean, yerr=std, fmt="o", ls=ls, color=f"C{g}", capsize=4,
+                    label=f"PCE mean $\\pm$ std{', ' + label if label else ''}")
+        qmc = np.array([nan if e.get("qmc_mean") is None else e["qmc_mean"] for e in entries])
+        ax.plot(x, qmc, "x", color=f"C{g}")
+        for k, name in enumerate(inputs):
+            if name not in shown:
+                continue
+            main = [e["sobol_main"].get(name) for e in entries]
+            total = [e["sobol_total"].get(name) for e in entries]
+            mx.plot(x, [nan if v is None else v for v in main], marker="o", ls=ls, color=f"C{k % 10}",
+                    label=name if g == 0 else None)
+            tx.plot(x, [nan if v is None else v for v in total], marker="o", ls=ls, color=f"C{k % 10}",
+                    label=name if g == 0 else None)
     ax.set_ylabel(qoi)
-    ax.set_title(f"{qoi}: mean $\\pm$ std", fontsize=9)
-    ax.legend(fontsize=8)
-    inputs = list(entries[0].get("sobol_main", {})) if entries else []
-    for k, name in enumerate(inputs):
-        main = [e["sobol_main"].get(name) for e in entries]
-        total = [e["sobol_total"].get(name) for e in entries]
-        if max((t or 0.0) for t in total) < 0.01:
-            continue  # inert at every point: listed in the report, not drawn
-        mx.plot(x, [nan if v is None else v for v in main], "o-", color=f"C{k % 10}", label=name)
-        tx.plot(x, [nan if v is None else v for v in total], "o-", color=f"C{k % 10}", label=name)
+    ax.set_title(f"{qoi}: mean $\\pm$ std (x: QMC mean)", fontsize=9)
+    ax.legend(fontsize=7)
     for a, title in ((mx, "main index $S_i$"), (tx, "total index $S_i^T$")):
         a.set_ylim(-0.02, 1.02)
-        a.set_title(f"{qoi}: {title}", fontsize=9)
+        lines = ", ".join(f"{lab} {'solid dashed dotted dash-dot'.split()[g % 4]}" for g, (lab, _) in enumerate(groups))
+        a.set_title(f"{qoi}: {title}" + (f" ({lines})" if len(groups) > 1 else ""), fontsize=8)
         a.legend(fontsize=7, ncol=2)
     for a in (ax, mx, tx):
         a.set_xlabel(xlabel)
         if ticks is not None:
-            a.set_xticks(x, ticks, rotation=20, ha="right", fontsize=7)
+            a.set_xticks(np.arange(len(ticks)), ticks, rotation=20, ha="right", fontsize=7)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100, format="png")
