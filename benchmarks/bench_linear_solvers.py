@@ -22,7 +22,9 @@ rounds, best time kept) so that they see the same machine load. Per solver:
 - ``warm_new``: the same with a new solver object;
 - ``one_system``: the tangent at full load: the first solve (ordering /
   analysis + factorisation or AMG setup + solve), a refactorisation of the
-  same pattern (``factor_s``, direct solvers) and a solve with the factors kept.
+  same pattern (``factor_s``, direct solvers; for ``pardiso-sym`` the
+  Cholesky factorisation of the symmetric part) and a substitution with the
+  factors kept, best of 3.
 
 Solvers (see :mod:`lvuq.mechanics.linsolve`): ``pardiso-sym`` (GMRES on
 kept PARDISO Cholesky factors of the tangent's symmetric part),
@@ -103,13 +105,16 @@ def one_system(name: str, problem, u) -> dict:
     x = solver.solve(A, b, 1e-8)
     first = time.perf_counter() - t0
     out = {"first_solve_s": round(first, 4), "relative_residual": float(np.linalg.norm(A @ x - b) / np.linalg.norm(b))}
-    if hasattr(solver, "_factor_of"):
-        t0 = time.perf_counter()
-        factor = solver._factor_of(A)
-        out["factor_s"] = round(time.perf_counter() - t0, 4)
-        t0 = time.perf_counter()
-        factor.solve(b)
-        out["substitution_s"] = round(time.perf_counter() - t0, 4)
+    if hasattr(solver, "_factor_of"):  # best of 3: a refactorisation of the same pattern, a substitution
+        times = {"factor_s": [], "substitution_s": []}
+        for _ in range(3):
+            t0 = time.perf_counter()
+            factor = solver._factor_of(A)
+            times["factor_s"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            factor.solve(b)
+            times["substitution_s"].append(time.perf_counter() - t0)
+        out.update({k: round(min(v), 4) for k, v in times.items()})
     else:
         t0 = time.perf_counter()
         solver.solve(A, b, 1e-8)
