@@ -187,7 +187,7 @@ def _model_a_rows(m: Measurements) -> list[str]:
     here = "not measured" if top["here"] is None else f"{top['here'][0]} {top['here'][1]:.2f}"
     rows.append(f"| S_C, cavity volume (top main index in parentheses) | C, S_C >= 0.6 | 0.26 (bff 0.46) | "
                 f"{_g(base_c, '.2f')} ({here}) | " + "; ".join(f"{k}: {_g(v, '.2f')}" for k, v in c_main.items())
-                + f" (tops: {tops}) | {verdict(0.6, base_c, c_main)} |")
+                + f" (tops: {tops}) | {_c_statement(variants, base_c)} |")
     table.append(("S_C, cavity volume", 0.6, base_c, c_main))
     rows += ["", "Consistency: one variant would have to explain every row at once. Per variant, the rows it "
              "brings within a quarter of the gap of the original, and the rows where lvuq agrees with the original "
@@ -203,6 +203,26 @@ def _model_a_rows(m: Measurements) -> list[str]:
         else:
             rows.append(f"- {k}: explains {', '.join(good) or 'nothing'}; breaks {', '.join(bad) or 'nothing'}")
     return rows
+
+
+def _c_statement(variants: Mapping[str, dict | None], base_c: float | None) -> str:
+    """The original's statement 'C has the largest main index of all four QoIs, S_C >= 0.6' per variant."""
+    if base_c is None:
+        return "not measured"
+    full, part = [], []
+    for k, an in variants.items():
+        if an is None:
+            continue
+        n = sum(1 for q in QOIS if _top(an, q)[0] == "C" and an[q]["sobol_main"]["C"] >= 0.6)
+        top_c = sum(1 for q in QOIS if _top(an, q)[0] == "C")
+        c = an["cavity_volume"]["sobol_main"]["C"]
+        if n == len(QOIS):
+            full.append(k)
+        elif c - base_c >= 0.25 * (0.6 - base_c):
+            part.append(f"{k}: C top for {top_c} of 4 QoIs, S_C(cavity) {c:.2f}")
+    if full:
+        return "explained by " + ", ".join(full)
+    return (f"partly ({'; '.join(part)}), otherwise not explained" if part else "not explained")
 
 
 def _model_b_rows(m: Measurements) -> list[str]:
