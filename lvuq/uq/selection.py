@@ -29,6 +29,7 @@ are recorded.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import math
 from typing import Sequence
@@ -210,6 +211,20 @@ def criterion(c: dict, use_validation: bool) -> float:
     return float(v) if v is not None and np.isfinite(v) else math.inf
 
 
+_REC_CACHE: dict[tuple[str, int], np.ndarray] = {}
+
+
+def _recurrence(inputs: Sequence[dict], order: int) -> np.ndarray:
+    """Recurrence coefficients of the inputs up to ``order``, cached (chaospy's Stieltjes
+    procedure takes about a second at order 12; an adaptive design refits after every batch)."""
+    key = (json.dumps([dict(i) for i in inputs], sort_keys=True), int(order))
+    if key not in _REC_CACHE:
+        if len(_REC_CACHE) > 64:
+            _REC_CACHE.clear()
+        _REC_CACHE[key] = recurrence_coefficients(inputs, order)
+    return _REC_CACHE[key]
+
+
 @dataclasses.dataclass
 class _Rows:
     """The usable collocation and validation samples of one study, shared by all candidates."""
@@ -274,7 +289,7 @@ def _fit_candidates(data: StudyData, rows: _Rows, cands: list[Candidate]) -> tup
     fits: list[list[Surrogate | None]] = [[] for _ in range(q)]
     if not cands:
         return records, fits
-    rec = recurrence_coefficients(data.inputs, max(c.order for c in cands))
+    rec = _recurrence(data.inputs, max(max(data.rule.orders), max(c.order for c in cands)))
     basis: dict[int, tuple] = {}
     for cand in cands:
         if cand.order not in basis:  # one basis matrix per order, shared by its candidates

@@ -21,6 +21,7 @@ from lvuq.jsonsafe import to_json
 from lvuq.sweep import attachments
 from lvuq.sweep import store as st
 from lvuq.sweep.samples import ROLES
+from lvuq.uq.adaptive import candidate_rule
 from lvuq.uq.analysis import analyze_data
 from lvuq.uq.pce import Surrogate
 from lvuq.uq.selection import StudyData
@@ -41,7 +42,8 @@ def _study_data(arr: dict, attrs: dict, name: str) -> StudyData:
                      validation=role == _VALIDATION, qmc=role == _QMC,
                      inputs=list(attrs["inputs"]), qois=list(attrs.get("qois") or arr["qoi"]),
                      orders=list(design.get("orders", [1, 2, 3])),
-                     oversampling=list(design.get("oversampling", [1, 2, 3, 4])), name=name)
+                     oversampling=list(design.get("oversampling", [1, 2, 3, 4])), name=name,
+                     candidate_rule=candidate_rule(design))
 
 
 def load_study_data(store_path: str | Path, study: str) -> tuple[StudyData, dict, dict]:
@@ -83,6 +85,8 @@ def fit_study(store_path: str | Path, study: str, sparse: str = "none", rng=0) -
     out, surrogates = analyze_data(data, sparse=sparse, rng=rng)
     out["_study"] = to_json({"name": study, "model": attrs.get("model"), "inputs": data.input_names,
                              "qois": list(data.qois), "sparse": sparse, **summary})
+    if attrs.get("adaptive"):  # the error history of an adaptive design (lvuq.workflow.adaptive)
+        out["_adaptive"] = to_json(attrs["adaptive"])
     return out, surrogates
 
 

@@ -160,7 +160,14 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
     if not checked:
         preflight(task_spec(study, store, 0))  # an unrunnable model: one line, nothing written
     _refuse_changed(study, store)
-    if not analysis and _finished(study, store, retry_failed):  # a finished study needs no cluster
+    if study.design.adaptive:  # issue 12: nested batches until target_error or max_samples
+        with cluster_client(client=client, **connect_opts) as cl:
+            warming = _warm_up(cl, study, store)
+            _run_adaptive(cl, study, store, retry_failed, summary, report)
+            del warming
+            if analysis:
+                _analysis(cl, study, store, report_dir, summary, report)
+    elif not analysis and _finished(study, store, retry_failed):  # a finished study needs no cluster
         report(f"study {study.name!r}: all samples already recorded; nothing to run")
         summary.update(spec_hash=st.read_attrs(store, study.name)["spec_hash"], submitted=0, lost=[], failed={},
                        n_samples=int(st.read_status(store, study.name).size))
@@ -228,6 +235,16 @@ def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, r
     t0 = time.perf_counter()
     run_samples(client, study, spec_hash, task_spec(study, store, n), todo, arrays["x"], summary, report)
     summary["sample_time"] = time.perf_counter() - t0
+
+
+def _run_adaptive(client, study: Study, store: Path, retry_failed: bool, summary: dict, report) -> None:
+    """KL basis, then the batches of an adaptive design (:func:`lvuq.workflow.adaptive.run_adaptive`)."""
+    from lvuq.workflow.adaptive import run_adaptive
+
+    study, basis = _with_kl(study, store)
+    summary.update(spec_hash=study.spec_hash(), dashboard=client.dashboard_link)
+    run_adaptive(client, study, store, summary["spec_hash"], kl=basis, summary=summary, report=report,
+                 retry_failed=retry_failed)
 
 
 def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict]:

@@ -16,6 +16,7 @@ from typing import Any, Mapping
 
 from lvuq.jsonsafe import to_json
 from lvuq.lv.qoi import QOI_NAMES
+from lvuq.uq.adaptive import initial_count
 from lvuq.uq.pce import collocation_count
 
 __all__ = ["DesignSpec", "Study", "NOT_HASHED_MODEL_KEYS"]
@@ -50,7 +51,9 @@ class DesignSpec:
         return self.target_error is not None
 
     def n_collocation(self, d: int) -> int:
-        """Length of the nested collocation sequence for d uncertain inputs."""
+        """Length of the nested collocation sequence for d uncertain inputs (adaptive: the first batch)."""
+        if self.adaptive:
+            return initial_count(d)
         return max(collocation_count(n, d, r) for n in self.orders for r in self.oversampling)
 
 

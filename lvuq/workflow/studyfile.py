@@ -37,6 +37,7 @@ from lvuq.fem.elements import ELEMENTS
 from lvuq.lv.model import MODEL_A
 from lvuq.tomlcheck import MISSING, Checker, load_toml, show
 from lvuq.uq.distributions import DISTRIBUTIONS
+from lvuq.uq.adaptive import DEFAULT_MIN_RATIO
 from lvuq.workflow.study import DesignSpec, Study
 
 __all__ = ["MODELS", "RULES", "UNITS", "load_study", "study_from_doc"]
@@ -242,6 +243,14 @@ def _design(ck: Checker, t: dict) -> DesignSpec:
     budget = ck.integer(t, "max_samples", "design", None, 1) if "max_samples" in t else None
     if budget is not None and target is None:
         ck.fail("design.max_samples", budget, "a budget needs design.target_error (an adaptive design)")
+    if target is not None:  # adaptive (lvuq.uq.adaptive): orders / oversampling are optional bounds
+        if budget is None:
+            ck.fail("design.max_samples", MISSING, "an adaptive design (design.target_error) needs a budget: "
+                    "the largest number of model runs in all roles")
+        if "orders" not in t:
+            orders = tuple(range(1, MAX_ORDER + 1))
+        if "oversampling" not in t:
+            over = [DEFAULT_MIN_RATIO]
     return DesignSpec(orders=orders, oversampling=tuple(sorted(set(over))), rule=rule,
                       validation=ck.integer(t, "validation", "design", d.validation, 0),
                       qmc=ck.integer(t, "qmc", "design", d.qmc, 0),
