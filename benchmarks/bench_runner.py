@@ -53,9 +53,12 @@ def bench_overhead(folder: Path) -> dict:
             again = run_study(study, store=folder / f"{label}.zarr", scheduler=lc.scheduler_address,
                               analysis=False)
             n = res["n_samples"]
+            compaction = res["compaction"]["seconds"]  # at the end of the run, once per study
             out[label] = {"n_samples": n, "batch": res["batch"], "sample_time_s": res["sample_time"],
-                          "per_sample_overhead_ms": 1e3 * res["sample_time"] / n, "resume_noop_s": again["wall_time"],
-                          "ok": res["counts"]["ok"]}
+                          "compaction_s": compaction, "compaction_files": [res["compaction"]["files_before"],
+                                                                          res["compaction"]["files_after"]],
+                          "per_sample_overhead_ms": 1e3 * (res["sample_time"] - compaction) / n,
+                          "resume_noop_s": again["wall_time"], "ok": res["counts"]["ok"]}
         with Client(lc) as c:  # the bare Dask cost of 500 tasks on this machine now (the load varies)
             t0 = time.perf_counter()
             c.gather(c.map(_noop, range(500), pure=False))

@@ -20,7 +20,7 @@ from lvuq.sweep.query import load_results
 from lvuq.workflow.run import run_study
 
 ALL = ("x", "y", "role", "role_index", "status", "error", "wall_time", "newton_iterations", "attempts",
-       "run", "host", "worker", "started_at", "finished_at", "sample")
+       "run", "worker", "finished_at", "sample")
 
 
 def _same(a: dict, b: dict) -> None:
@@ -61,7 +61,7 @@ def test_compaction_merges_chunks_and_reads_the_same(finished):
     n_live = count_files(store / "c")
     _same(live, compacted)
     np.testing.assert_array_equal(_xarray_y(store, "c"), y_compacted)
-    assert n_live > 150 * 10 and n_compacted < 60, (n_live, n_compacted)
+    assert n_live > 150 * 7 and n_compacted < 60, (n_live, n_compacted)
     out = json.loads(run_cli("compact", "--store", str(store), "--study", "c").stdout)["c"]
     assert out["files_before"] == n_live and out["files_after"] == n_compacted and len(out["arrays"]) == len(ALL)
     _same(st.read_arrays(store, "c", ALL), live)

@@ -82,7 +82,7 @@ def test_a_format_1_study_is_upgraded_by_a_run(tmp_path, cluster_address):
     run_study(write_study(tmp_path / "a", name="old", design=design), store=store, scheduler=cluster_address,
               analysis=False)
     g = zarr.open_group(store=zarr.storage.LocalStore(store), path="old", mode="r+", use_consolidated=False)
-    for name in ("run", "host", "worker", "started_at"):
+    for name in ("run", "worker"):
         shutil.rmtree(store / "old" / name)
     attrs = dict(g.attrs)
     for k in ("block", "runs", "layout"):

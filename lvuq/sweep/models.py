@@ -13,7 +13,7 @@ skips samples already recorded as ok (so a sample is never computed twice),
 marks the others running, evaluates them, retries a failed solve once with
 ``careful=True`` load stepping, and writes the results to the store with one
 write per array and run of blocks (data first, status last), with the
-sample's provenance (run, host, worker, start and end times).
+sample's provenance (run, worker, end time).
 
 The task description ``task`` is a small dict built by the driver
 (:func:`task_spec`): model, options, the model's input names, the uncertain
@@ -258,7 +258,7 @@ def run_batch(task: Mapping, todo: Sequence[int], x: Sequence[Sequence[float]]) 
     t_task = time.perf_counter()
     store_path, name, n = task["store"], task["study"], task["n_samples"]
     arrays, block = _store.worker_arrays(store_path, name, n, writing=False)
-    host, worker = worker_identity()
+    worker = worker_identity()
     run = int(task.get("run", -1))
     q = len(task["qois"])
     todo = [int(i) for i in todo]
@@ -282,15 +282,13 @@ def run_batch(task: Mapping, todo: Sequence[int], x: Sequence[Sequence[float]]) 
     for lo, hi, compute, rows in plans:
         for p in compute:
             i, j = todo[p], todo[p] - lo
-            started = time.time()
             ev, attempts, wall = _evaluate_with_retry(task, i, x[p])
             rows["y"][j] = ev.y
             rows["error"][j] = ev.reason
             rows["wall_time"][j] = wall
             rows["newton_iterations"][j] = ev.newton_iterations
             rows["attempts"][j] = attempts
-            for k, v in (("run", run), ("host", host), ("worker", worker), ("started_at", started),
-                         ("finished_at", time.time())):
+            for k, v in (("run", run), ("worker", worker), ("finished_at", time.time())):
                 if k in rows:
                     rows[k][j] = v
             rows["status"][j] = _store.OK if ev.converged else _store.FAILED

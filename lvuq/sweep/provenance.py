@@ -8,9 +8,12 @@ attribute ``runs`` before submitting anything and completes it at the end
 ``started`` / ``ended`` (unix time; ``ended`` is null for a run that was
 killed), ``cluster`` (scheduler address and cluster class), ``submitted``,
 ``batch`` (samples per task), and at the end ``ok`` / ``failed`` / ``lost``.
-Workers write per sample ``run`` (the record's index), ``host``, ``worker``
-(the Dask worker's address), ``started_at`` and ``finished_at``
-(:func:`worker_identity`). :func:`sample_provenance` joins the two for queries.
+The record also maps the Dask workers' addresses to their host names
+(``hosts``, asked at the start and the end of the run). Workers write per
+sample ``run`` (the record's index), ``worker`` (the Dask worker's address,
+:func:`worker_identity`) and ``finished_at``; the start is ``finished_at -
+wall_time``. Two arrays more per sample and no more: each is one chunk write
+per task. :func:`sample_provenance` joins them into the query's columns.
 """
 
 from __future__ import annotations
@@ -49,6 +52,13 @@ def _cluster(client) -> dict:
     return out
 
 
+def _hosts(client) -> dict:
+    try:
+        return {str(k): str(v) for k, v in client.run(socket.gethostname).items()}
+    except Exception:  # noqa: BLE001 - provenance must never stop a run
+        return {}
+
+
 def begin_run(store_path: str | Path, study: str, *, client=None, submitted: int = 0,
               batch: int | None = None) -> int:
     """Append a run record to the study (driver only) and return its index."""
@@ -63,41 +73,55 @@ def begin_run(store_path: str | Path, study: str, *, client=None, submitted: int
     rec = {"index": len(runs), "id": uuid.uuid4().hex[:12], "host": socket.gethostname(), "user": user,
            "pid": os.getpid(), "lvuq_version": lvuq.__version__, "python": sys.version.split()[0],
            "started": time.time(), "ended": None, "cluster": _cluster(client), "submitted": int(submitted),
-           "batch": batch}
+           "batch": batch, "hosts": _hosts(client) if client is not None else {}}
     g.attrs["runs"] = runs + [rec]
     st.consolidate(store_path, study)
     return rec["index"]
 
 
-def end_run(store_path: str | Path, study: str, index: int, **fields) -> None:
+def end_run(store_path: str | Path, study: str, index: int, client=None, **fields) -> None:
     """Complete run record ``index`` with its end time and ``fields`` (counts, batch) (driver only)."""
     g = st.open_study(store_path, study, "r+")
     runs = run_records(dict(g.attrs))
-    runs[index].update(fields, ended=time.time())
+    hosts = dict(runs[index].get("hosts", {}), **(_hosts(client) if client is not None else {}))
+    runs[index].update(fields, hosts=hosts, ended=time.time())
     g.attrs["runs"] = runs
     st.consolidate(store_path, study)
 
 
-def worker_identity() -> tuple[str, str]:
-    """``(host name, Dask worker address)`` of the calling process (address "" outside a worker)."""
+def worker_identity() -> str:
+    """The Dask worker address of the calling process ("" outside a worker)."""
     try:
         from distributed import get_worker
 
-        address = get_worker().address
+        return get_worker().address
     except (ImportError, ValueError):
-        address = ""
-    return socket.gethostname(), address
+        return ""
+
+
+def _address_host(address: str) -> str:
+    rest = address.split("://", 1)[-1]
+    return rest.rsplit(":", 1)[0].strip("[]") if rest else ""
 
 
 def sample_provenance(arrays: dict, attrs: dict) -> dict[str, np.ndarray]:
     """Per-sample provenance columns: ``run_id``, ``lvuq_version``, ``host``, ``worker``,
-    ``started_at``, ``finished_at`` (unix s); empty / NaN for samples no run recorded."""
+    ``started_at``, ``finished_at`` (unix s); empty / NaN for samples no run recorded.
+
+    ``host`` is the worker's host name recorded by the run (its address's host
+    for a worker that joined and left between the run's start and end);
+    ``started_at`` is ``finished_at - wall_time``."""
     runs = run_records(attrs)
     run = np.asarray(arrays["run"], dtype=np.int64)
     ids = np.array([r["id"] for r in runs] + [""], dtype=object)
     versions = np.array([r.get("lvuq_version", "") for r in runs] + [""], dtype=object)
     idx = np.where((run >= 0) & (run < len(runs)), run, len(runs))
+    workers = np.asarray(arrays["worker"]).astype(object)
+    hosts = {}
+    for r in runs:
+        hosts.update(r.get("hosts", {}))
+    names = {w: hosts.get(w) or _address_host(w) for w in set(workers.tolist())}
+    finished = np.asarray(arrays["finished_at"], dtype=float)
     return {"run_id": ids[idx], "lvuq_version": versions[idx],
-            "host": np.asarray(arrays["host"]).astype(object), "worker": np.asarray(arrays["worker"]).astype(object),
-            "started_at": np.asarray(arrays["started_at"], dtype=float),
-            "finished_at": np.asarray(arrays["finished_at"], dtype=float)}
+            "host": np.array([names[w] for w in workers.tolist()], dtype=object), "worker": workers,
+            "started_at": finished - np.asarray(arrays["wall_time"], dtype=float), "finished_at": finished}

@@ -51,7 +51,7 @@ def load_results(store_path: str | Path, study: str):
     """
     import pandas as pd
 
-    a = st.read_arrays(store_path, study, list(st.DEFAULT_READ) + ["run", "host", "worker", "started_at"])
+    a = st.read_arrays(store_path, study, list(st.DEFAULT_READ) + ["run", "worker"])
     attrs = st.read_attrs(store_path, study)
     n = a["status"].shape[0]
     cols = {"sample": np.arange(n), "role": np.array(ROLES, dtype=object)[a["role"]],

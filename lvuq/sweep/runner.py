@@ -242,7 +242,7 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
         status = st.read_status(store, name)
         summary["lost"] = sorted(i for i in set(summary["lost"]) if status[i] != st.OK and status[i] != st.FAILED)
     summary["batch"] = size
-    end_run(store, name, run, batch=size, ok=prog.ok, failed=prog.failed, lost=len(summary["lost"]))
+    end_run(store, name, run, client=client, batch=size, ok=prog.ok, failed=prog.failed, lost=len(summary["lost"]))
     status = st.read_status(store, name)
     if compact and not np.any((status == st.PENDING) | (status == st.RUNNING)):
         summary["compaction"] = compact_study(store, name)

@@ -69,9 +69,7 @@ SAMPLE_ARRAYS = {
     "newton_iterations": ("int32", -1, "worker"),
     "attempts": ("int8", 0, "worker"),
     "run": ("int32", -1, "worker"),
-    "host": (str, "", "worker"),
     "worker": (str, "", "worker"),
-    "started_at": ("float64", np.nan, "worker"),
     "finished_at": ("float64", np.nan, "worker"),
     "status": ("int8", PENDING, "worker"),
 }
@@ -81,7 +79,7 @@ WORKER_ARRAYS = tuple(k for k, v in SAMPLE_ARRAYS.items() if v[2] == "worker")
 #: creating and reading large designs 2-3x faster. Workers never write these arrays.
 SHARD = 1024
 #: arrays added by format 2 (absent from format-1 stores; read as their fill values)
-PROVENANCE_ARRAYS = ("run", "host", "worker", "started_at")
+PROVENANCE_ARRAYS = ("run", "worker")
 DEFAULT_READ = ("x", "y", "role", "role_index", "status", "error", "wall_time", "newton_iterations",
                 "attempts", "finished_at")
 
@@ -271,7 +269,7 @@ def write_sample_result(store_path: str | Path, study_name: str, i: int, n_sampl
                         newton_iterations: int = -1, attempts: int = 1, **provenance) -> None:
     """Write the result of sample i (worker side; the caller owns the sample's block), status last.
 
-    ``provenance``: ``run``, ``host``, ``worker``, ``started_at``, ``finished_at`` (default: now).
+    ``provenance``: ``run``, ``worker``, ``finished_at`` (default: now).
     """
     import time
 
