@@ -100,7 +100,7 @@ def _csv_column(values) -> list[str]:
     return ["" if v is None else str(v) for v in arr.tolist()]
 
 
-def write_csv(df, stream) -> None:
+def write_csv(df, stream, rows_per_write: int = 65536) -> None:
     """Write the rows of :func:`records` as CSV (header, full float precision, NaN as empty).
 
     The same text as ``df.to_csv(stream, index=False)`` for these columns, about
@@ -112,5 +112,6 @@ def write_csv(df, stream) -> None:
 
     writer = csv.writer(stream, lineterminator="\n")
     writer.writerow(list(df.columns))
-    cols = [_csv_column(df[c].to_numpy()) for c in df.columns]
-    writer.writerows(zip(*cols))
+    values = [df[c].to_numpy() for c in df.columns]
+    for lo in range(0, len(df), rows_per_write):  # bounded memory: strings of one slice at a time
+        writer.writerows(zip(*(_csv_column(v[lo:lo + rows_per_write]) for v in values)))
