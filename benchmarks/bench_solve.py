@@ -20,7 +20,8 @@ each with the wall time, Newton iterations per load step, the share of time
 in assembly and in linear solves, and which element kernels ran (``numba``
 or the ``numpy`` reference; ``LVUQ_KERNELS=numpy`` selects the latter).
 
-``--beam`` adds Land et al. problem 1 (P2, K = 1000 kPa, load_steps = 10) on
+``--kernels`` measures only the element kernels (numpy reference vs numba,
+CPU time of one residual and one free-block tangent). ``--beam`` adds Land et al. problem 1 (P2, K = 1000 kPa, load_steps = 10) on
 a distorted 40 x 4 x 4 box (19,683 dofs), the stand-in for the unstructured
 gmsh beam of issue 9 (which stalled at a 3e-12 residual before the round-off
 floor of :mod:`lvuq.mechanics.newton`).
@@ -120,16 +121,55 @@ def run_beam() -> dict:
     }
 
 
+def run_kernels(mesh: str, element: str) -> dict:
+    """CPU time of one residual (with magnitude) and one free-block tangent, numpy reference vs numba kernels."""
+    import time
+
+    import numpy as np
+
+    from lvuq.fem.assembly import Space
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, Robin
+
+    m = read_mesh(ROOT / "meshes" / f"lv-{mesh}.msh")
+    space = Space(m, element)
+    axes = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
+    bcs = [Pressure("ENDO", 2.0), Robin("BASE", 1.0), Dirichlet("BASE", (2,))]
+    out = {"mesh": mesh, "element": element, "n_dofs": space.n_dofs}
+
+    def best(f, k):
+        f()
+        times = []
+        for _ in range(k):
+            c0 = time.process_time()
+            f()
+            times.append(time.process_time() - c0)
+        return round(min(times), 4)
+
+    for kernels in ("numpy", "numba"):
+        pb = MechanicsProblem(m, Guccione.model_a_mean(), axes, element, bcs, space=space, kernels=kernels)
+        u = 0.005 * np.random.default_rng(0).standard_normal(pb.n_dofs)
+        out[kernels] = {"residual_cpu_s": best(lambda: pb.residual(u, 1.0, True), 3),
+                        "jacobian_free_cpu_s": best(lambda: pb.jacobian(u, 1.0, pb.free), 2)}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", default="coarse,medium,fine", help="comma-separated; empty for none")
     ap.add_argument("--elements", default="P1,P2")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--beam", action="store_true", help="also the stiff Land beam (P2, ~20k dofs)")
+    ap.add_argument("--kernels", action="store_true",
+                    help="only the element kernels: numpy reference vs numba, CPU time per residual / tangent")
     ap.add_argument("--case", nargs=2, metavar=("MESH", "ELEMENT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case == ["beam", "P2"]:
         print(json.dumps(run_beam()))
+        return
+    if args.kernels:
+        print(json.dumps([run_kernels(m, e) for m in args.meshes.split(",") if m for e in args.elements.split(",")],
+                         indent=1))
         return
     if args.case:
         print(json.dumps(run_case(args.case[0], args.case[1], args.repeat)))
