@@ -24,6 +24,7 @@ from lvuq.sweep.analytic import ishigami_exact
 from lvuq.uq.adaptive import initial_count, next_count
 from lvuq.workflow.adaptive import adaptive_state
 from lvuq.workflow.analysis import analyze_study
+from lvuq.workflow.report import write_report
 from lvuq.workflow.run import run_study
 
 
@@ -87,6 +88,13 @@ def test_budget_is_never_exceeded_and_a_larger_one_extends(tmp_path, cluster_add
     miss = state["missed"]["y"]
     assert miss["error"] > 1e-9 and miss["factor"] == pytest.approx(miss["error"] / 1e-9)
     assert "budget of 60 runs spent" in err and "target 1e-09 missed by y" in err and "x target" in err
+    # the report: the error history (figure and table) and the chosen surrogate's order, method, terms
+    md = write_report(store, "bud", tmp_path / "report").read_text()
+    last = state["history"][-1]["qois"]["y"]
+    assert "## Adaptive design" in md and "![error history](error_history.png)" in md
+    assert "Budget of 60 model runs spent at 60 runs" in md
+    assert f"| y | {last['error']:.3e} | no | {last['order']} | {last['method']} | {last['terms']} | 35 |" in md
+    assert (tmp_path / "report" / "error_history.png").stat().st_size > 1000
     before = store_rows(store, "bud")
     first = call_counts(logs)
     assert first == {i: 1 for i in range(60)}

@@ -2,7 +2,9 @@
 
 One PNG per QoI: left, the surrogate's density with the mean, mean +- std
 and the 95% prediction interval marked; right, bars of the main and total
-Sobol indices per input.
+Sobol indices per input. For an adaptive design, the error history: the
+selected surrogate's error of every QoI against the number of model runs,
+with the target.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_qoi"]
+__all__ = ["plot_error_history", "plot_qoi"]
 
 
 def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
@@ -60,6 +62,41 @@ def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
     bx.set_ylabel("Sobol index")
     bx.set_title(f"{name}: Sobol indices", fontsize=9)
     bx.legend(fontsize=8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, format="png")
+    return path
+
+
+def plot_error_history(adaptive: dict, path: str | Path, dpi: int = 110) -> Path:
+    """The error history of an adaptive design (the ``_adaptive`` document) as a PNG.
+
+    One line per QoI: the selection error of its chosen surrogate (log scale)
+    against the model runs (all roles) at each refit; the target dashed, the
+    budget dotted.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    hist = adaptive.get("history") or []
+    qois = list(hist[-1]["qois"]) if hist else []
+    for k, q in enumerate(qois):
+        runs = [e["n_runs"] for e in hist]
+        err = [np.nan if e["qois"].get(q, {}).get("error") is None else e["qois"][q]["error"] for e in hist]
+        ax.plot(runs, err, marker="o", ms=3, color=f"C{k}", label=q)
+    target = adaptive.get("target_error")
+    if target:
+        ax.axhline(target, color="k", ls="--", lw=1, label=f"target {target:g}")
+    if adaptive.get("max_samples"):
+        ax.axvline(adaptive["max_samples"], color="0.4", ls=":", lw=1, label=f"budget {adaptive['max_samples']}")
+    ax.set_yscale("log")
+    ax.set_xlabel("model runs (collocation + validation + qmc)")
+    ax.set_ylabel("selected surrogate's error (relative MSE)")
+    ax.set_title(f"adaptive design: {adaptive.get('status', '')}", fontsize=9)
+    ax.legend(fontsize=8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, format="png")

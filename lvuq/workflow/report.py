@@ -4,7 +4,9 @@
 ``Quantity | mean | std (QMC) | cov | PI95`` (std shown as "pce (qmc)") and the
 Sobol table (rows: inputs; per QoI a column "main / total");
 :func:`write_report` writes ``report.md`` with those, the model-selection
-table and one figure per QoI (``<qoi>.png``), plus ``analysis.json``.
+table and one figure per QoI (``<qoi>.png``), plus ``analysis.json``; for an
+adaptive design also :func:`format_adaptive` and the error-history figure
+(``error_history.png``).
 """
 
 from __future__ import annotations
@@ -15,9 +17,9 @@ import re
 from pathlib import Path
 
 from lvuq.workflow.analysis import analyze_study
-from lvuq.workflow.plots import plot_qoi
+from lvuq.workflow.plots import plot_error_history, plot_qoi
 
-__all__ = ["format_moments", "format_selection", "format_tables", "write_report"]
+__all__ = ["format_adaptive", "format_moments", "format_selection", "format_tables", "write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +94,40 @@ def format_selection(analysis: dict) -> str:
     return "\n".join(lines)
 
 
+def format_adaptive(analysis: dict) -> str:
+    """The outcome of an adaptive design: status, and per QoI the last refit's error and surrogate.
+
+    >>> a = {"_adaptive": {"status": "converged", "target_error": 1e-3, "max_samples": 300,
+    ...      "n_runs": 120, "missed": {}, "history": [{"n_collocation": 70, "n_runs": 120,
+    ...      "qois": {"y": {"error": 4e-4, "criterion": "validation_error", "order": 6,
+    ...      "method": "lars", "terms": 20, "n_samples": 70}}}]}}
+    >>> print(format_adaptive(a).splitlines()[-1])
+    | y | 4.000e-04 | yes | 6 | lars | 20 | 70 |
+    """
+    ad = analysis.get("_adaptive") or {}
+    hist = ad.get("history") or []
+    if not hist:
+        return ""
+    target = ad.get("target_error")
+    status = ad.get("status")
+    head = {"converged": f"Target error {target:g} met for every QoI with {ad.get('n_runs')} model runs "
+                         f"(budget {ad.get('max_samples')}).",
+            "budget": f"Budget of {ad.get('max_samples')} model runs spent at {ad.get('n_runs')} runs; "
+                      f"target error {target:g} missed by "
+                      + ", ".join(f"{q} ({_g(v.get('error'), '.3e')}, {_g(v.get('factor'), '.3g')} x target)"
+                                  for q, v in (ad.get("missed") or {}).items()) + "."}.get(
+        status, f"Adaptive design {status} at {ad.get('n_runs')} model runs (target {target:g}).")
+    last = hist[-1]
+    lines = [head, "", f"{len(hist)} refits; the last, on {last['n_collocation']} collocation samples:", "",
+             "| Quantity | error | met | order | method | terms | samples |", "|---|---|---|---|---|---|---|"]
+    for q, v in last["qois"].items():
+        e = v.get("error")
+        met = "-" if e is None else ("yes" if e <= target else "no")
+        lines.append(f"| {q} | {_g(e, '.3e')} | {met} | {v.get('order', '-')} | {v.get('method', '-')} | "
+                     f"{v.get('terms', '-')} | {v.get('n_samples', '-')} |")
+    return "\n".join(lines)
+
+
 def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "qoi"
 
@@ -142,7 +178,14 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
               format_tables(analysis), "", format_moments(analysis), "", "## Model selection", "",
               "Chosen per QoI by the smallest validation error (LOO without validation "
               "samples); errors are mean squared errors relative to the sample variance.", "",
-              format_selection(analysis), "", "## Figures", ""]
+              format_selection(analysis), ""]
+    if analysis.get("_adaptive"):
+        png = plot_error_history(analysis["_adaptive"], out / "error_history.png")
+        parts += ["## Adaptive design", "",
+                  "Errors are the selection criterion of each QoI's chosen surrogate (validation error; "
+                  "LOO, corrected for sparse fits, without validation samples) after each batch.", "",
+                  format_adaptive(analysis), "", f"![error history]({png.name})", ""]
+    parts += ["## Figures", ""]
     for q in _qois(analysis):
         png = plot_qoi(q, analysis[q], out / f"{_slug(q)}.png")
         parts += [f"### {q}", "", f"![{q}]({png.name})", ""]
