@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lvuq.errors import ConvergenceError, InputError
-from lvuq.mechanics.linsolve import LinearSolver, make_linear_solver
+from lvuq.mechanics.linsolve import LinearSolver, choose_linear_solver, make_linear_solver
 
 __all__ = ["newton", "solve", "load_stepping", "Solution", "NewtonHistory", "NewtonOptions", "StepControl"]
 
@@ -432,9 +432,9 @@ def solve(
         See :class:`StepControl`; careful mode also allows 6 more iterations.
     linear_solver
         A :class:`LinearSolver`, a name, or None for the measured fastest
-        (``benchmarks/bench_linear_solvers.py``): ``"amg"`` for P1,
-        ``"lu-reuse"`` for P2. Passing the same object to neighbouring
-        solves keeps its factorisation / hierarchy.
+        (:func:`~lvuq.mechanics.linsolve.choose_linear_solver`,
+        ``benchmarks/bench_linear_solvers.py``). Passing the same object to
+        neighbouring solves keeps its factorisation / hierarchy.
     rtol, atol, inc_tol, max_iterations, forcing
         Newton tolerances at full load (see :class:`NewtonOptions`); the residual
         reference is the out-of-balance force of the full load at the start.
@@ -445,7 +445,7 @@ def solve(
     """
     t_start = time.perf_counter()
     if linear_solver is None or isinstance(linear_solver, str):
-        default = "amg" if getattr(problem, "element", "P1") == "P1" else "lu-reuse"
+        default = choose_linear_solver(getattr(problem, "element", "P1"), problem.n_dofs)
         linear_solver = make_linear_solver(linear_solver or default)
     linear_solver.bind(problem)
     linear0, assembly0 = dict(linear_solver.stats), problem.timers["assembly"]
