@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from lvuq.fem.generate import box
-from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, solve
+from lvuq.mechanics import Dirichlet, Guccione, MechanicsProblem, Pressure, make_linear_solver, solve
 
 AXES = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
 TIP = (10.0, 0.5, 1.0)
@@ -32,7 +32,8 @@ SKFEM_TIP_0_5 = (-0.794669, -0.009556, 3.096000)
 
 def solve_beam(mesh):
     problem = MechanicsProblem(mesh, MATERIAL, AXES, "P2", [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)])
-    sol = solve(problem, load_steps=10)
+    solver = make_linear_solver("auto", element="P2", n_dofs=problem.n_dofs)  # the chosen linear solver
+    sol = solve(problem, load_steps=10, linear_solver=solver)
     return problem, sol
 
 
