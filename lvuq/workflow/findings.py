@@ -240,10 +240,13 @@ def _model_b_rows(m: Measurements) -> list[str]:
             cause = "not measured"
         else:
             repro = REPRODUCTION["b_cavity_std"][length]
+            qmc = _stat(hi, "cavity_volume", "qmc_std")
+            within = ci[0] is not None and ci[0] <= repro <= ci[1]
             cause = ("not explained: " + ("not surrogate error (PCE std inside the QMC CI); " if inside else
-                                          "PCE std outside the QMC CI (surrogate error possible); ")
-                     + f"not discretisation (lv-coarse {std:.3g} vs lv-medium {repro:.3g}, "
-                     f"{std / repro - 1:+.0%}, far from the factor {ORIGINAL['b_cavity_std'][length] / repro:.1f})")
+                                          "the order-1 PCE misses part of the spread here (outside the QMC CI); ")
+                     + f"{'not' if within else 'possibly'} discretisation (lv-medium's {repro:.3g} is "
+                     f"{'inside' if within else 'outside'} lv-coarse's QMC CI); the original's "
+                     f"{ORIGINAL['b_cavity_std'][length]:g} is {ORIGINAL['b_cavity_std'][length] / qmc:.1f}x the QMC std")
         rows.append(f"| Model B sigma 0.5: cavity volume std (cm^3) | {length} | {ORIGINAL['b_cavity_std'][length]:g} | "
                     f"{REPRODUCTION['b_cavity_std'][length]:.3g} | {_g(std, '.3g')} "
                     f"(QMC {_g(_stat(hi, 'cavity_volume', 'qmc_std'), '.3g')} [{_g(ci[0], '.3g')}, {_g(ci[1], '.3g')}]) "
@@ -253,14 +256,18 @@ def _model_b_rows(m: Measurements) -> list[str]:
         trend = "grows" if stds[3] < stds[5] < stds[10] else "is not monotonic"
         rows.append(f"| (trend) | 3-10 | flat in l | grows with l | {trend} with l | | | the original's std does not "
                     "depend on l, lvuq's does (a smoother field averages less over the wall): not explained |")
+    shifts = {}
     for length in (10, 5, 3):
         hi, lo = m.get("b", sigma=0.5, length=float(length)), m.get("b", sigma=0.1, length=float(length))
-        shift = None
         if hi is not None and lo is not None:
-            shift = hi["cavity_volume"]["mean"] / lo["cavity_volume"]["mean"] - 1
+            shifts[length] = hi["cavity_volume"]["mean"] / lo["cavity_volume"]["mean"] - 1
+    for length in (10, 5, 3):
+        shift = shifts.get(length)
+        spread = (f"lvuq's shift is {min(shifts.values()):+.1%} to {max(shifts.values()):+.1%} for every l, the "
+                  "original's grows as l falls" if len(shifts) == 3 else "")
         cause = "not measured" if shift is None else (
-            f"not explained: lvuq's shift ({shift:+.1%}) is the curvature of the QoI in the fiber angle (second order "
-            f"in sigma); discretisation changes it by {shift - REPRODUCTION['b_cavity_mean_shift'][length]:+.1%} points")
+            f"not explained: {spread}; not discretisation (lv-coarse vs lv-medium: "
+            f"{shift - REPRODUCTION['b_cavity_mean_shift'][length]:+.1%} points)")
         rows.append(f"| Model B cavity volume mean, sigma 0.5 vs 0.1 | {length} | "
                     f"{ORIGINAL['b_cavity_mean_shift'][length]:+.1%} | {REPRODUCTION['b_cavity_mean_shift'][length]:+.1%} | "
                     f"{'not measured' if shift is None else format(shift, '+.1%')} | - | - | {cause} |")
@@ -390,7 +397,8 @@ def write_findings(store: str | Path, workflows: str | Path, out: str | Path) ->
              "## The issue's table", "",
              "A variant *explains* a difference when it lands within a quarter of the gap of the original value, "
              "*partly* when it moves at least a quarter of the gap towards it and ends closer to it.", ""]
-    parts += _model_a_rows(m) + [""] + _model_b_rows(m)
+    parts += _model_a_rows(m) + ["", "Model B (sigma = 0.5 rad; lv-coarse, order-1 PCE with the QMC check; load level and "
+                                 "loading type were not varied for Model B):", ""] + _model_b_rows(m)
     parts += ["", "## The Sobol statements of the original study", "",
               "The original study: C has the largest index for all four QoIs, S_C >= 0.6. Main indices per measured "
               "variant:", ""] + _sobol_statements(m)
