@@ -202,14 +202,14 @@ class _Ordered(LinearSolver):
             if not A.has_sorted_indices:
                 A = A.sorted_indices()
             if self.backend == "pardiso-sym" and not exact and not self._not_spd:
-                sym = self._sym
-                if sym is None or sym.key[:2] != (A.shape, A.nnz):
-                    self._sym = sym = _SymmetricPart(A)
-                if self._chol is None:
-                    self._chol = Pardiso(mtype=2)
                 try:
+                    sym = self._sym
+                    if sym is None or sym.key[:2] != (A.shape, A.nnz):
+                        self._sym = sym = _SymmetricPart(A)
+                    if self._chol is None:
+                        self._chol = Pardiso(mtype=2)
                     return _PardisoFactor(self._chol, sym(A), exact=False)
-                except PardisoError as exc:  # the symmetric part is not positive definite: LU from now on
+                except (PardisoError, ValueError) as exc:  # not positive definite (or no symmetric pattern): LU from now on
                     log.info("PARDISO Cholesky of the symmetric part failed (%s); using LU", exc)
                     self._not_spd = True
             if self._handle is None:

@@ -170,7 +170,7 @@ class Pardiso:
 
     def factor(self, A: sp.csr_matrix) -> None:
         """Numerical factorisation of ``A`` (CSR, sorted indices); the analysis is reused for the same pattern."""
-        if not sp.isspmatrix_csr(A):
+        if not (sp.issparse(A) and A.format == "csr"):
             A = sp.csr_matrix(A)
         if not A.has_sorted_indices:
             A = A.sorted_indices()
