@@ -26,6 +26,10 @@ rounds, best time kept) so that they see the same machine load. Per solver:
   Cholesky factorisation of the symmetric part) and a substitution with the
   factors kept, best of 3.
 
+``--factorizations``: only the tangent at full load, factorised by SuperLU
+(METIS), PARDISO LU and PARDISO Cholesky of the symmetric part (best of 3),
+with PARDISO's factor nonzeros and flops.
+
 Solvers (see :mod:`lvuq.mechanics.linsolve`): ``pardiso-sym`` (GMRES on
 kept PARDISO Cholesky factors of the tangent's symmetric part),
 ``pardiso-reuse`` and ``pardiso`` (MKL PARDISO LU, analysis once per
@@ -123,7 +127,45 @@ def one_system(name: str, problem, u) -> dict:
     return out
 
 
-def run_case(case: str, solvers: list[str], repeat: int) -> dict:
+def factorizations(problem, u, repeat: int) -> dict:
+    """Best-of-``repeat`` factorisation and substitution times of the tangent at ``u`` per backend, and PARDISO's flops."""
+    from lvuq.mechanics import pardiso
+    from lvuq.mechanics.linsolve import _Factor, _SymmetricPart, nested_dissection
+
+    A = problem.jacobian(u, 1.0, problem.free).tocsr()
+    A.sort_indices()
+    b = -problem.residual(problem.apply_dirichlet(np.zeros(problem.n_dofs), 1.0), 1.0)[problem.free]
+    perm = nested_dissection(A)
+    out = {"free_dofs": int(A.shape[0]), "nnz": int(A.nnz)}
+    backends = {"superlu_metis": lambda M: _Factor(M, perm)}
+    if pardiso.available():
+        sym = _SymmetricPart(A)
+        handles = {}
+        for name, mtype in (("pardiso_lu", 1), ("pardiso_cholesky_sym", 2)):
+            h = handles[name] = pardiso.Pardiso(mtype)
+            h.iparm[17] = h.iparm[18] = -1  # report factor nonzeros and Mflop
+        backends["pardiso_lu"] = lambda M: (handles["pardiso_lu"].factor(M), handles["pardiso_lu"])[1]
+        backends["pardiso_cholesky_sym"] = lambda M: (handles["pardiso_cholesky_sym"].factor(sym(M)),
+                                                       handles["pardiso_cholesky_sym"])[1]
+    for name, make in backends.items():
+        best_f = best_s = np.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            f = make(A)
+            best_f = min(best_f, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            f.solve(b)
+            best_s = min(best_s, time.perf_counter() - t0)
+        rec = {"factor_s": round(best_f, 4), "substitution_s": round(best_s, 4)}
+        if name.startswith("pardiso"):
+            rec.update(factor_nnz=int(f.iparm[17]), factor_gflop=round(int(f.iparm[18]) / 1e3, 2))
+        else:
+            rec["factor_nnz"] = int(f.lu.L.nnz + f.lu.U.nnz)
+        out[name] = rec
+    return out
+
+
+def run_case(case: str, solvers: list[str], repeat: int, factor_only: bool = False) -> dict:
     from lvuq.mechanics import Guccione, solve
 
     mesh, element = case.split(":")
@@ -142,6 +184,11 @@ def run_case(case: str, solvers: list[str], repeat: int) -> dict:
     out = {"case": case, "n_vertices": pb.mesh.n_vertices, "n_cells": pb.mesh.n_cells, "n_dofs": pb.n_dofs,
            "load_steps": load_steps, "solvers": {}}
     from lvuq.mechanics import make_linear_solver
+
+    if factor_only:
+        sol = solve(pb, load_steps=load_steps, linear_solver=make_linear_solver("auto"))
+        out["factorizations_at_full_load"] = factorizations(pb, sol.u, max(repeat, 3))
+        return out
 
     best: dict[str, dict] = {name: {} for name in solvers}
     u_ref = None
@@ -169,10 +216,12 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--solvers", default=None, help=f"comma-separated, default {','.join(SOLVERS)} (fewer on large cases)")
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--factorizations", action="store_true",
+                    help="only one-system factorisation / substitution times per backend (best of max(repeat, 3)) and flops")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.case:
-        print(json.dumps(run_case(args.case, args.solvers.split(","), args.repeat)))
+        print(json.dumps(run_case(args.case, args.solvers.split(","), args.repeat, args.factorizations)))
         return 0
     from lvuq.mechanics import pardiso
 
@@ -183,7 +232,8 @@ def main(argv=None) -> int:
             names = [s for s in names if not s.startswith("pardiso")]
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, __file__, "--case", case, "--solvers", ",".join(names),
-                               "--repeat", str(args.repeat)], capture_output=True, text=True)
+                               "--repeat", str(args.repeat)] + (["--factorizations"] if args.factorizations else []),
+                              capture_output=True, text=True)
         if proc.returncode != 0:
             results.append({"case": case, "error": proc.stderr.strip().splitlines()[-3:]})
         else:
