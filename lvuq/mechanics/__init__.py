@@ -1,7 +1,8 @@
 """Hyperelastic mechanics: Guccione material, problem (residual, Jacobian), Newton, linear solvers.
 
 Imports only numpy and scipy (pyamg / pymetis lazily, when chosen / installed;
-numba on the first assembly with the compiled kernels).
+numba on the first assembly with the compiled kernels; MKL's libmkl_rt
+through ctypes when a PARDISO solver is chosen or "auto" looks for it).
 """
 
 from lvuq.mechanics.guccione import Guccione, first_piola, second_piola, strain_energy, tangent
