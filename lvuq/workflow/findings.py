@@ -188,7 +188,6 @@ def _model_a_rows(m: Measurements) -> list[str]:
     rows.append(f"| S_C, cavity volume (top main index in parentheses) | C, S_C >= 0.6 | 0.26 (bff 0.46) | "
                 f"{_g(base_c, '.2f')} ({here}) | " + "; ".join(f"{k}: {_g(v, '.2f')}" for k, v in c_main.items())
                 + f" (tops: {tops}) | {_c_statement(variants, base_c)} |")
-    table.append(("S_C, cavity volume", 0.6, base_c, c_main))
     rows += ["", "Consistency: one variant would have to explain every row at once. Per variant, the rows it "
              "brings within a quarter of the gap of the original, and the rows where lvuq agrees with the original "
              "(within 2%) but the variant moves more than 5% away:", ""]
