@@ -32,6 +32,9 @@ from lvuq.errors import InputError, LvuqError
 from lvuq.tomlcheck import check_keys
 
 __all__ = [
+    "DEFAULT_DASHBOARD",
+    "BoundDashboardLink",
+    "bound_dashboard",
     "LOOPBACK",
     "ClusterConfigError",
     "SecurityOptions",
@@ -186,6 +189,39 @@ def scheduler_address_of(scheduler: str | None, scheduler_file: str | None) -> s
 
 
 # -------------------------------------------------------------------- errors
+def speaks_tls(address: str, timeout: float = 3.0) -> bool | None:
+    """Whether the server at ``tls://host:port`` answers a TLS handshake (None: cannot tell).
+
+    The handshake is tried without a client certificate and without verifying
+    the server: a TLS server answers (or sends an alert about the missing
+    certificate); a plain-TCP Dask scheduler answers with bytes that are not
+    TLS, or closes the connection. Dask's own error depends on timing, so the
+    explanation of a failed ``tls://`` connection asks the server directly.
+    """
+    import ssl
+
+    try:
+        host, port = address.split("://", 1)[1].rsplit(":", 1)
+        sock = socket.create_connection((host.strip("[]"), int(port)), timeout=timeout)
+    except (OSError, ValueError):
+        return None
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    ctx.check_hostname = False
+    ctx.verify_mode = ssl.CERT_NONE
+    try:
+        with ctx.wrap_socket(sock, server_hostname=host) as tls_sock:
+            tls_sock.do_handshake()
+        return True
+    except ssl.SSLError as exc:  # an alert (e.g. certificate required) is TLS; garbage is not
+        reason = (exc.reason or str(exc)).lower()
+        return not any(k in reason for k in ("wrong_version", "wrong version", "record_layer", "packet_length",
+                                            "unexpected_eof", "http_request"))
+    except (ConnectionError, socket.timeout, OSError):
+        return False
+    finally:
+        sock.close()
+
+
 def explain_connect_error(exc: BaseException, address: str, security: SecurityOptions | None,
                           source: str | None) -> LvuqError:
     """One-line error for a failed connection to the scheduler at ``address``.
@@ -199,7 +235,7 @@ def explain_connect_error(exc: BaseException, address: str, security: SecurityOp
     text = " ".join(str(exc).split()) or type(exc).__name__
     creds = f"the [security] credentials of {source}" if source and security else "your TLS credentials"
     tls = address.startswith("tls://")
-    if tls and ("not idle" in text or "wrong version number" in text.lower()):
+    if tls and ("not idle" in text or "wrong version number" in text.lower() or speaks_tls(address) is False):
         return ClusterConfigError(f"the Dask scheduler {address} does not answer in TLS "
                                   f"(a plain tcp:// scheduler?): {text}")
     if isinstance(exc, ValueError):  # an address Dask cannot parse
@@ -211,3 +247,33 @@ def explain_connect_error(exc: BaseException, address: str, security: SecurityOp
         return ClusterConfigError(f"the Dask scheduler {address} closed the connection; if it requires TLS, "
                                   f"use its tls:// address and a [security] section in --cluster-config ({text})")
     return LvuqError(f"cannot reach the Dask scheduler {address}: {text}")
+
+
+#: Dashboard of a cluster lvuq starts: loopback, any free port (the printed link says which).
+DEFAULT_DASHBOARD = f"{LOOPBACK}:0"
+
+
+class BoundDashboardLink:
+    """Mixin for clusters whose scheduler runs in this process: the link names the bound address.
+
+    Dask builds the link from the scheduler's host, which is wrong when the
+    dashboard listens elsewhere (loopback next to a cluster-network scheduler,
+    or every interface next to a loopback one).
+    """
+
+    @property
+    def dashboard_link(self) -> str:
+        bound = bound_dashboard(getattr(self, "scheduler", None))
+        return dashboard_link(*bound) if bound else super().dashboard_link
+
+
+def bound_dashboard(scheduler) -> tuple[str, int] | None:
+    """``(host, port)`` the HTTP server of an in-process scheduler listens on, or None."""
+    from distributed.comm.utils import get_tcp_server_addresses
+
+    server = getattr(scheduler, "http_server", None)
+    try:
+        host, port = get_tcp_server_addresses(server)[0][:2]
+    except Exception:  # noqa: BLE001 - not started, closed, or not in this process
+        return None
+    return str(host), int(port)

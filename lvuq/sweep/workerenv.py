@@ -17,9 +17,12 @@ import ctypes
 import ctypes.util
 import logging
 
-__all__ = ["tune_malloc"]
+__all__ = ["BLAS_ENV", "tune_malloc"]
 
 log = logging.getLogger(__name__)
+
+#: Environment of worker processes: one BLAS thread each (one task per core).
+BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 _M_TRIM_THRESHOLD = -1
 _M_TOP_PAD = -2
