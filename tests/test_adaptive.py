@@ -39,6 +39,27 @@ def _schedule(d: int, cap: int) -> list[int]:
     return out
 
 
+def test_adaptive_design_keys(tmp_path):
+    from lvuq.errors import StudyFileError
+    from lvuq.workflow.design import role_counts
+    from lvuq.workflow.studyfile import load_study
+
+    s = load_study(write_study(tmp_path, name="a", design=_design(1e-3, 100, validation=10, qmc=5)))
+    assert s.design.adaptive and s.design.orders == tuple(range(1, 13)) and s.design.oversampling == (1.5,)
+    assert role_counts(s) == {"collocation": 8, "validation": 10, "qmc": 5}  # the first batch
+    b = load_study(write_study(tmp_path, name="b", design=_design(1e-3, 100) + "\norders = [2, 3]\noversampling = 2"))
+    assert b.design.orders == (2, 3) and b.design.oversampling == (2.0,)
+    assert s.spec_hash() == load_study(write_study(tmp_path, name="a", design=_design(1e-5, 900))).spec_hash()
+    with pytest.raises(StudyFileError, match="design.max_samples.*needs a budget"):
+        load_study(write_study(tmp_path, name="c", design="target_error = 1e-3"))
+
+
+def test_a_budget_below_the_first_batch_is_bad_input(tmp_path, cluster_address, capsys):
+    p = write_study(tmp_path, name="small", design=_design(1e-3, 12, validation=5, qmc=0))
+    assert main(["run", str(p), "--store", str(tmp_path / "s.zarr"), "--scheduler", cluster_address]) == 2
+    assert "design.max_samples = 12 leaves 7 collocation samples" in capsys.readouterr().err
+
+
 def test_stops_at_the_target_with_the_exact_sobol_indices(tmp_path, cluster_address):
     p = write_study(tmp_path, name="ish", design=_design(1e-3, 400, validation=100))
     store = tmp_path / "st.zarr"
