@@ -269,7 +269,7 @@ def solve_problem(spec: ProblemSpec) -> dict:
     time spent in assembly and linear solves and the wall time.
     """
     from lvuq.mechanics.guccione import Guccione
-    from lvuq.mechanics.newton import solve
+    from lvuq.mechanics.solution import solve
     from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
 
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ import pytest
 
 from lvuq.fem.generate import box
 from lvuq.mechanics.guccione import Guccione
-from lvuq.mechanics.newton import solve
+from lvuq.mechanics import solve
 from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure
 
 AXES = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))

@@ -12,7 +12,7 @@ from lvuq.fibers.ldrb import ldrb
 from lvuq.lv.model import LV_QOIS, LVForwardMap, model_a_means
 from lvuq.lv.qoi import LVGeometry, lv_qois
 from lvuq.mechanics.guccione import Guccione
-from lvuq.mechanics.newton import solve
+from lvuq.mechanics import solve
 from lvuq.mechanics.problem import MechanicsProblem, Pressure, Robin
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"

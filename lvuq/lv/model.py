@@ -78,7 +78,7 @@ class ForwardResult:
     displacement : (n_dofs,) solution (the last converged state if not converged), in the
         canonical frame of the map (``LVForwardMap.frame``), cm
     reference_qoi : the QoIs of the unloaded mesh
-    solution : the :class:`~lvuq.mechanics.newton.Solution` (steps, timings)
+    solution : the :class:`~lvuq.mechanics.solution.Solution` (steps, timings)
     """
 
     qoi: dict[str, float]
@@ -205,7 +205,7 @@ class LVForwardMap:
               initial_guess: np.ndarray | None = None, careful: bool = False) -> ForwardResult:
         """Solve one sample; never raises for non-convergence (``converged=False``, ``reason``)."""
         from lvuq.lv.qoi import lv_qois
-        from lvuq.mechanics.newton import solve
+        from lvuq.mechanics.solution import solve
 
         t0 = time.perf_counter()
         problem = self.problem(params, fiber_angle)

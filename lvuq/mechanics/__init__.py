@@ -7,7 +7,9 @@ through ctypes when a PARDISO solver is chosen or "auto" looks for it).
 
 from lvuq.mechanics.guccione import Guccione, first_piola, second_piola, strain_energy, tangent
 from lvuq.mechanics.linsolve import AMGKrylov, DirectLU, LinearSolver, ReusedLU, choose_linear_solver, make_linear_solver
-from lvuq.mechanics.newton import NewtonHistory, NewtonOptions, Solution, StepControl, load_stepping, newton, solve
+from lvuq.mechanics.loadstep import StepControl, load_stepping
+from lvuq.mechanics.newton import NewtonHistory, NewtonOptions, newton
+from lvuq.mechanics.solution import Solution, solve
 from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
 
 __all__ = [
