@@ -376,6 +376,16 @@ def _inert(m: Measurements) -> list[str]:
         betas = [an[q]["sobol_total"].get(b) for q in QOIS if q in an for b in ("beta_endo", "beta_epi")]
         betas = [b for b in betas if b is not None]
         rows.append(f"| {name} | {', '.join(inert) or 'none'} | {_g(max(betas), '.4f') if betas else '-'} |")
+    missed = []
+    for name, an in m.analyses.items():
+        inert = (an.get("_inputs") or {}).get("inert_inputs") or []
+        if "beta_endo" in an[QOIS[0]]["sobol_total"] and not {"beta_endo", "beta_epi"} <= set(inert):
+            err = max((an[q].get("validation_error") or an[q].get("loo_error") or 0.0) for q in QOIS)
+            missed.append(f"{name} (largest validation error {err:.3f})")
+    if missed:
+        rows += ["", "Where a sheet angle is not flagged, its estimated total index is surrogate noise of the size of "
+                 "the validation error (the exact index is 0): " + ", ".join(missed) + ". The flag is only as good "
+                 "as the surrogate (tests/test_inert_inputs.py shows the same on the Sobol' G function)."]
     return rows
 
 
