@@ -130,7 +130,7 @@ def one_system(name: str, problem, u) -> dict:
 def factorizations(problem, u, repeat: int) -> dict:
     """Best-of-``repeat`` factorisation and substitution times of the tangent at ``u`` per backend, and PARDISO's flops."""
     from lvuq.mechanics import pardiso
-    from lvuq.mechanics.linsolve import _Factor, _SymmetricPart, nested_dissection
+    from lvuq.mechanics.linsolve import _Factor, nested_dissection
 
     A = problem.jacobian(u, 1.0, problem.free).tocsr()
     A.sort_indices()
@@ -139,7 +139,7 @@ def factorizations(problem, u, repeat: int) -> dict:
     out = {"free_dofs": int(A.shape[0]), "nnz": int(A.nnz)}
     backends = {"superlu_metis": lambda M: _Factor(M, perm)}
     if pardiso.available():
-        sym = _SymmetricPart(A)
+        sym = pardiso.SymmetricPart(A)
         handles = {}
         for name, mtype in (("pardiso_lu", 1), ("pardiso_cholesky_sym", 2)):
             h = handles[name] = pardiso.Pardiso(mtype)

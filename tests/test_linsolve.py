@@ -128,3 +128,14 @@ def test_choose_and_names():
         choose_linear_solver("Q1")
     with pytest.raises(InputError, match="backend"):
         make_linear_solver("lu", backend="mumps")
+
+
+def test_symmetric_part_upper_triangle(loaded):
+    _, A, _, _ = loaded
+    A = A.tocsr()
+    A.sort_indices()
+    S = pardiso.SymmetricPart(A)(A)
+    ref = sp.triu((A + A.T) * 0.5).tocsr()
+    assert abs(S - ref).max() <= 1e-14 * abs(A).max()
+    with pytest.raises(ValueError, match="structurally symmetric"):
+        pardiso.SymmetricPart(sp.csr_matrix(np.triu(np.ones((3, 3)))))

@@ -145,28 +145,6 @@ class _PardisoFactor:
         return self.handle.solve(b)
 
 
-class _SymmetricPart:
-    """Upper triangle of ``(A + A^T) / 2`` for matrices of one structurally symmetric CSR pattern, by two gathers."""
-
-    def __init__(self, A: sp.csr_matrix):
-        n, nnz = A.shape[0], A.nnz
-        rows = np.repeat(np.arange(n), np.diff(A.indptr))
-        P = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), A.indices, A.indptr), shape=A.shape)
-        PT = P.T.tocsr()
-        PT.sort_indices()
-        if not (np.array_equal(PT.indptr, A.indptr) and np.array_equal(PT.indices, A.indices)):
-            raise ValueError("pattern not structurally symmetric")
-        self.up = np.flatnonzero(A.indices >= rows)
-        self.up_t = PT.data[self.up].astype(np.intp) - 1
-        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[self.up], minlength=n))])
-        self.indices = A.indices[self.up]
-        self.key = (A.shape, nnz, A.indptr.tobytes().__hash__(), A.indices.tobytes().__hash__())
-
-    def __call__(self, A: sp.csr_matrix) -> sp.csr_matrix:
-        data = 0.5 * (A.data[self.up] + A.data[self.up_t])
-        return sp.csr_matrix((data, self.indices, self.indptr), shape=A.shape)
-
-
 def _pardiso_backend() -> str:
     from lvuq.mechanics import pardiso
 
@@ -197,7 +175,7 @@ class _Ordered(LinearSolver):
         """Factors of ``A`` (or, backend ``"pardiso-sym"`` unless ``exact``, of its symmetric part)."""
         self.stats["factorizations"] += 1
         if self.backend.startswith("pardiso"):
-            from lvuq.mechanics.pardiso import Pardiso, PardisoError
+            from lvuq.mechanics.pardiso import Pardiso, PardisoError, SymmetricPart
 
             if not A.has_sorted_indices:
                 A = A.sorted_indices()
@@ -205,7 +183,7 @@ class _Ordered(LinearSolver):
                 try:
                     sym = self._sym
                     if sym is None or sym.key[:2] != (A.shape, A.nnz):
-                        self._sym = sym = _SymmetricPart(A)
+                        self._sym = sym = SymmetricPart(A)
                     if self._chol is None:
                         self._chol = Pardiso(mtype=2)
                     return _PardisoFactor(self._chol, sym(A), exact=False)

@@ -30,7 +30,7 @@ from ctypes.util import find_library
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["Pardiso", "PardisoError", "available"]
+__all__ = ["Pardiso", "PardisoError", "SymmetricPart", "available"]
 
 _LIB = None
 _LIB_ERROR: str | None = None
@@ -204,3 +204,26 @@ class Pardiso:
             self.release()
         except Exception:  # pragma: no cover - interpreter shutdown
             pass
+
+
+class SymmetricPart:
+    """Upper triangle of ``(A + A^T) / 2`` (the input of a symmetric type) for CSR matrices of one
+    structurally symmetric pattern, by two gathers; ``ValueError`` for a pattern that is not symmetric."""
+
+    def __init__(self, A: sp.csr_matrix):
+        n, nnz = A.shape[0], A.nnz
+        rows = np.repeat(np.arange(n), np.diff(A.indptr))
+        P = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), A.indices, A.indptr), shape=A.shape)
+        PT = P.T.tocsr()
+        PT.sort_indices()
+        if not (np.array_equal(PT.indptr, A.indptr) and np.array_equal(PT.indices, A.indices)):
+            raise ValueError("pattern not structurally symmetric")
+        self.up = np.flatnonzero(A.indices >= rows)
+        self.up_t = PT.data[self.up].astype(np.intp) - 1
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[self.up], minlength=n))])
+        self.indices = A.indices[self.up]
+        self.key = (A.shape, nnz, A.indptr.tobytes().__hash__(), A.indices.tobytes().__hash__())
+
+    def __call__(self, A: sp.csr_matrix) -> sp.csr_matrix:
+        data = 0.5 * (A.data[self.up] + A.data[self.up_t])
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=A.shape)
