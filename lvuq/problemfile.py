@@ -26,15 +26,16 @@ from typing import Any
 import numpy as np
 
 from lvuq.errors import ProblemFileError
-from lvuq.tomlcheck import check_keys, get_list, get_number, get_table, load_toml
+from lvuq.fem.elements import ELEMENTS
+from lvuq.fibers.ldrb import DEFAULT_ANGLES
+from lvuq.tomlcheck import MISSING, Checker, load_toml
 
 __all__ = ["ProblemSpec", "load_problem_file", "solve_problem", "solve_problem_file"]
 
 log = logging.getLogger(__name__)
 
-ELEMENTS = ("P1", "P2")
 MATERIAL_KEYS = ("C", "K", "bff", "bxx", "bfx")
-LDRB_KEYS = ("alpha_endo", "alpha_epi", "beta_endo", "beta_epi")
+LDRB_KEYS = tuple(DEFAULT_ANGLES)
 TOP_KEYS = ("mesh", "element", "material", "fibers", "dirichlet", "pressure", "robin", "solver", "output",
             "units", "groups")
 SOLVER_KEYS = ("load_steps", "max_iterations", "rtol", "atol", "careful", "initial_guess")
@@ -62,180 +63,148 @@ class ProblemSpec:
 
 
 def load_problem_file(path: Path) -> ProblemSpec:
-    """Read and validate a problem file (SPEC 4.6)."""
+    """Read and validate a problem file (SPEC 4.6); every problem is one :class:`ProblemFileError` line."""
     path = Path(path)
-    E = ProblemFileError
-    doc = load_toml(path, E)
-    check_keys(doc, TOP_KEYS, "", path, E)
+    doc = load_toml(path, ProblemFileError)
+    ck = Checker(path, ProblemFileError)
+    ck.keys(doc, "", TOP_KEYS)
     base = path.parent
-
-    if "mesh" not in doc:
-        raise E(f"{path}: missing key 'mesh' (path of the mesh file, relative to the problem file)")
-    if not isinstance(doc["mesh"], str):
-        raise E(f"{path}: key 'mesh' must be a path string, got {doc['mesh']!r}")
-    mesh = (base / doc["mesh"]).resolve()
-    if not mesh.is_file():
-        raise E(f"{path}: key 'mesh': file not found: {doc['mesh']!r} (looked at {mesh})")
-
-    units, groups = _units_groups(doc, path)
-    element = doc.get("element", "P1")
-    if element not in ELEMENTS:
-        raise E(f"{path}: key 'element' = {element!r} is unknown; allowed: {', '.join(ELEMENTS)}")
-
-    mat = get_table(doc, "material", "", path, E)
-    check_keys(mat, MATERIAL_KEYS, "material", path, E)
-    material = {k: float(get_number(mat, k, "material", path, E, positive=True)) for k in MATERIAL_KEYS}
-
-    fibers = _fibers(get_table(doc, "fibers", "", path, E), base, path)
-
-    dirichlet = []
-    for i, bc in enumerate(get_list(doc, "dirichlet", "", path, E)):
-        where = f"dirichlet[{i}]"
-        _table(bc, where, path)
-        check_keys(bc, ("boundary", "components", "value", "normal"), where, path, E)
-        normal = bc.get("normal", False)
-        if not isinstance(normal, bool):
-            raise E(f"{path}: key '{where}.normal' must be true or false, got {normal!r}")
-        if normal and ("components" in bc or bc.get("value", 0.0) != 0.0):
-            raise E(f"{path}: '{where}': normal = true constrains u . N = 0 and excludes 'components' and a nonzero 'value'")
-        comps = bc.get("components", [0, 1, 2])
-        if not isinstance(comps, list) or not comps or any(
-                isinstance(c, bool) or not isinstance(c, int) or c not in (0, 1, 2) for c in comps):
-            raise E(f"{path}: key '{where}.components' = {comps!r}: components are a list of 0, 1, 2 (x, y, z)")
-        value = bc.get("value", 0.0)
-        if isinstance(value, list):
-            if len(value) != len(comps) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
-                raise E(f"{path}: key '{where}.value' = {value!r}: one number per component")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise E(f"{path}: key '{where}.value' = {value!r}: a number or a list of numbers")
-        dirichlet.append((_boundary(bc, where, path), tuple(comps), value, normal))
-
-    pressure = []
-    for i, bc in enumerate(get_list(doc, "pressure", "", path, E)):
-        where = f"pressure[{i}]"
-        _table(bc, where, path)
-        check_keys(bc, ("boundary", "value", "follower"), where, path, E)
-        follower = bc.get("follower", True)
-        if not isinstance(follower, bool):
-            raise E(f"{path}: key '{where}.follower' must be true or false, got {follower!r}")
-        pressure.append((_boundary(bc, where, path), float(get_number(bc, "value", where, path, E)), follower))
-
-    robin = []
-    for i, bc in enumerate(get_list(doc, "robin", "", path, E)):
-        where = f"robin[{i}]"
-        _table(bc, where, path)
-        check_keys(bc, ("boundary", "stiffness"), where, path, E)
-        robin.append((_boundary(bc, where, path),
-                      float(get_number(bc, "stiffness", where, path, E, nonnegative=True))))
-
-    sol = get_table(doc, "solver", "", path, E)
-    check_keys(sol, SOLVER_KEYS, "solver", path, E)
-    solver: dict[str, Any] = {}
-    if "load_steps" in sol:
-        solver["load_steps"] = int(get_number(sol, "load_steps", "solver", path, E, integer=True, minimum=1))
-    if "max_iterations" in sol:
-        solver["max_iterations"] = int(get_number(sol, "max_iterations", "solver", path, E, integer=True, minimum=1))
-    for key in ("rtol", "atol"):
-        if key in sol:
-            solver[key] = float(get_number(sol, key, "solver", path, E, positive=True))
-    if "careful" in sol:
-        if not isinstance(sol["careful"], bool):
-            raise E(f"{path}: key 'solver.careful' must be true or false, got {sol['careful']!r}")
-        solver["careful"] = sol["careful"]
-    if "initial_guess" in sol:
-        guess = (base / str(sol["initial_guess"])).resolve()
-        if not guess.is_file():
-            raise E(f"{path}: key 'solver.initial_guess': file not found: {sol['initial_guess']!r}")
-        solver["initial_guess"] = guess
-
-    out = get_table(doc, "output", "", path, E)
-    check_keys(out, OUTPUT_KEYS, "output", path, E)
-    probes = out.get("probes", [])
-    try:
-        probes_arr = np.asarray(probes, dtype=float).reshape(-1, 3) if len(probes) else np.zeros((0, 3))
-        if probes and any(len(p) != 3 for p in probes):
-            raise ValueError
-    except (TypeError, ValueError):
-        raise E(f"{path}: key 'output.probes' = {probes!r}: a list of [x, y, z] points") from None
-    vtu = out.get("vtu")
-    if vtu is not None and not isinstance(vtu, str):
-        raise E(f"{path}: key 'output.vtu' must be a path string, got {vtu!r}")
-    qoi = out.get("qoi")
-    if qoi is not None and not isinstance(qoi, bool):
-        raise E(f"{path}: key 'output.qoi' must be true or false, got {qoi!r}")
-
-    return ProblemSpec(path=path, mesh=mesh, element=element, material=material, fibers=fibers,
-                       dirichlet=dirichlet, pressure=pressure, robin=robin, solver=solver,
-                       probes=probes_arr, vtu=(base / vtu).resolve() if vtu else None, qoi=qoi,
-                       units=units, groups=groups)
+    mesh = _path(ck, doc, "mesh", "", base, "the mesh file, relative to the problem file")
+    units, groups = _units_groups(ck, doc)
+    mat = ck.table(doc, "material")
+    ck.keys(mat, "material", MATERIAL_KEYS)
+    out = _output(ck, ck.table(doc, "output"), base)
+    return ProblemSpec(path=path, mesh=mesh, element=ck.choice(doc, "element", "", ELEMENTS, "P1"),
+                       material={k: float(ck.number(mat, k, "material", positive=True)) for k in MATERIAL_KEYS},
+                       fibers=_fibers(ck, ck.table(doc, "fibers"), base),
+                       dirichlet=[_dirichlet(ck, bc, f"dirichlet[{i}]") for i, bc in enumerate(ck.list(doc, "dirichlet"))],
+                       pressure=[_pressure(ck, bc, f"pressure[{i}]") for i, bc in enumerate(ck.list(doc, "pressure"))],
+                       robin=[_robin(ck, bc, f"robin[{i}]") for i, bc in enumerate(ck.list(doc, "robin"))],
+                       solver=_solver(ck, ck.table(doc, "solver"), base), units=units, groups=groups, **out)
 
 
-def _units_groups(doc: dict, path: Path) -> tuple[str, dict]:
+def _path(ck: Checker, table: dict, key: str, where: str, base: Path, what: str) -> Path:
+    """An existing file named by ``table[key]``, relative to the problem file."""
+    name = ck.string(table, key, where, what=f"a path string is required ({what})")
+    full = (base / name).resolve()
+    if not full.is_file():
+        ck.fail(f"{where}.{key}" if where else key, name, f"file not found (looked at {full})")
+    return full
+
+
+def _units_groups(ck: Checker, doc: dict) -> tuple[str, dict]:
     """``units`` (length unit of the mesh) and ``[groups]`` (LV name -> mesh name or gmsh tag)."""
     from lvuq.fem.groups import LV_GROUPS
     from lvuq.fem.units import to_cm
 
     units = doc.get("units", "cm")
-    to_cm(units, str(path), ProblemFileError)
-    groups = get_table(doc, "groups", "", path, ProblemFileError)
-    check_keys(groups, LV_GROUPS, "groups", path, ProblemFileError)
+    to_cm(units, str(ck.path), ProblemFileError)
+    groups = ck.table(doc, "groups")
+    ck.keys(groups, "groups", LV_GROUPS)
     for k, v in groups.items():
         if isinstance(v, bool) or not isinstance(v, (str, int)):
-            raise ProblemFileError(f"{path}: groups.{k} = {v!r}: a group name of the mesh or a gmsh "
-                                   f"physical tag (integer)")
+            ck.fail(f"groups.{k}", v, "a group name of the mesh or a gmsh physical tag (integer)")
     return units, dict(groups)
 
 
-def _table(bc, where: str, path: Path) -> None:
+def _bc(ck: Checker, bc, where: str, keys: tuple[str, ...]) -> str:
+    """Check one boundary-condition table; returns its facet group name."""
     if not isinstance(bc, dict):
-        raise ProblemFileError(f"{path}: '{where}' must be a table, got {bc!r}")
-
-
-def _boundary(bc: dict, where: str, path: Path) -> str:
+        ck.fail(where, bc, "must be a table")
+    ck.keys(bc, where, keys)
     name = bc.get("boundary")
     if not isinstance(name, str) or not name:
-        raise ProblemFileError(f"{path}: key '{where}.boundary' must be a physical name of the mesh, got {name!r}")
+        ck.fail(f"{where}.boundary", MISSING if name is None else name, "a physical name of the mesh is required")
     return name
 
 
-def _fibers(fib: dict, base: Path, path: Path) -> dict:
-    E = ProblemFileError
-    check_keys(fib, ("constant", "ldrb", "file"), "fibers", path, E)
+def _dirichlet(ck: Checker, bc, where: str) -> tuple:
+    """``(boundary, components, value, normal)`` of one ``[[dirichlet]]``."""
+    name = _bc(ck, bc, where, ("boundary", "components", "value", "normal"))
+    normal = ck.boolean(bc, "normal", where, False)
+    if normal and ("components" in bc or bc.get("value", 0.0) != 0.0):
+        ck.fail(f"{where}.normal", normal, "normal = true constrains u . N = 0 and excludes 'components' "
+                                           "and a nonzero 'value'")
+    comps = bc.get("components", [0, 1, 2])
+    if not isinstance(comps, list) or not comps or any(
+            isinstance(c, bool) or not isinstance(c, int) or c not in (0, 1, 2) for c in comps):
+        ck.fail(f"{where}.components", comps, "components are a list of 0, 1, 2 (x, y, z)")
+    value = bc.get("value", 0.0)
+    if isinstance(value, list):
+        if len(value) != len(comps) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+            ck.fail(f"{where}.value", value, "one number per component")
+    elif isinstance(value, bool) or not isinstance(value, (int, float)):
+        ck.fail(f"{where}.value", value, "a number or a list of numbers")
+    return name, tuple(comps), value, normal
+
+
+def _pressure(ck: Checker, bc, where: str) -> tuple:
+    """``(boundary, value, follower)`` of one ``[[pressure]]`` (kPa; follower or dead load)."""
+    name = _bc(ck, bc, where, ("boundary", "value", "follower"))
+    return name, float(ck.number(bc, "value", where)), ck.boolean(bc, "follower", where, True)
+
+
+def _robin(ck: Checker, bc, where: str) -> tuple:
+    """``(boundary, stiffness)`` of one ``[[robin]]`` (kPa/cm)."""
+    name = _bc(ck, bc, where, ("boundary", "stiffness"))
+    return name, float(ck.number(bc, "stiffness", where, nonnegative=True))
+
+
+def _solver(ck: Checker, sol: dict, base: Path) -> dict:
+    ck.keys(sol, "solver", SOLVER_KEYS)
+    solver: dict[str, Any] = {}
+    for key in ("load_steps", "max_iterations"):
+        if key in sol:
+            solver[key] = ck.integer(sol, key, "solver", minimum=1)
+    for key in ("rtol", "atol"):
+        if key in sol:
+            solver[key] = float(ck.number(sol, key, "solver", positive=True))
+    if "careful" in sol:
+        solver["careful"] = ck.boolean(sol, "careful", "solver")
+    if "initial_guess" in sol:
+        solver["initial_guess"] = _path(ck, sol, "initial_guess", "solver", base, "an .npz with array 'u'")
+    return solver
+
+
+def _output(ck: Checker, out: dict, base: Path) -> dict:
+    """``probes`` (k, 3), ``vtu`` (resolved path or None) and ``qoi`` (bool or None) of ``[output]``."""
+    ck.keys(out, "output", OUTPUT_KEYS)
+    probes = out.get("probes", [])
+    try:
+        arr = np.asarray(probes, dtype=float).reshape(-1, 3) if len(probes) else np.zeros((0, 3))
+        if probes and any(len(p) != 3 for p in probes):
+            raise ValueError
+    except (TypeError, ValueError):
+        ck.fail("output.probes", probes, "a list of [x, y, z] points")
+    vtu = ck.string(out, "vtu", "output", what="a path string") if "vtu" in out else None
+    qoi = ck.boolean(out, "qoi", "output") if "qoi" in out else None
+    return {"probes": arr, "vtu": (base / vtu).resolve() if vtu else None, "qoi": qoi}
+
+
+def _fibers(ck: Checker, fib: dict, base: Path) -> dict:
+    ck.keys(fib, "fibers", ("constant", "ldrb", "file"))
     if len(fib) > 1:
-        raise E(f"{path}: table 'fibers' takes one of constant, ldrb, file; got {', '.join(fib)}")
+        ck.fail("fibers", fib, "takes one of constant, ldrb, file")
     if not fib:
         return {"constant": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]}}
     if "constant" in fib:
-        c = fib["constant"]
-        if not isinstance(c, dict):
-            raise E(f"{path}: key 'fibers.constant' must be a table {{f = [..], s = [..], n = [..]}}, got {c!r}")
-        check_keys(c, ("f", "s", "n"), "fibers.constant", path, E)
+        c = ck.table(fib, "constant", "fibers")
+        ck.keys(c, "fibers.constant", ("f", "s", "n"))
         for k in ("f", "s", "n"):
             v = c.get(k)
-            if v is None:
-                raise E(f"{path}: missing key 'fibers.constant.{k}'")
             if not isinstance(v, list) or len(v) != 3 or any(
                     isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-                raise E(f"{path}: key 'fibers.constant.{k}' = {v!r}: a vector of three numbers")
+                ck.fail(f"fibers.constant.{k}", MISSING if v is None else v, "a vector of three numbers")
         return {"constant": {k: [float(x) for x in c[k]] for k in ("f", "s", "n")}}
     if "ldrb" in fib:
-        c = fib["ldrb"]
-        if not isinstance(c, dict):
-            raise E(f"{path}: key 'fibers.ldrb' must be a table of angles, got {c!r}")
-        check_keys(c, LDRB_KEYS, "fibers.ldrb", path, E)
-        defaults = {"alpha_endo": 50.0, "alpha_epi": -40.0, "beta_endo": -65.0, "beta_epi": 25.0}
-        angles = {k: float(get_number(c, k, "fibers.ldrb", path, E, default=defaults[k])) for k in LDRB_KEYS}
+        c = ck.table(fib, "ldrb", "fibers")
+        ck.keys(c, "fibers.ldrb", LDRB_KEYS)
+        angles = {k: float(ck.number(c, k, "fibers.ldrb", DEFAULT_ANGLES[k])) for k in LDRB_KEYS}
         for k, v in angles.items():
             if abs(v) > 180:
-                raise E(f"{path}: key 'fibers.ldrb.{k}' = {v!r}: angles are degrees in [-180, 180]")
+                ck.fail(f"fibers.ldrb.{k}", v, "angles are degrees in [-180, 180]")
         return {"ldrb": angles}
-    f = fib["file"]
-    if not isinstance(f, str):
-        raise E(f"{path}: key 'fibers.file' must be a path string, got {f!r}")
-    fpath = (base / f).resolve()
-    if not fpath.is_file():
-        raise E(f"{path}: key 'fibers.file': file not found: {f!r}")
-    return {"file": fpath}
+    return {"file": _path(ck, fib, "file", "fibers", base, "a fiber field .npz or .vtu")}
 
 
 def solve_problem_file(path: Path) -> dict:
