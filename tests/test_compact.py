@@ -34,7 +34,7 @@ def _xarray_y(store, study):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a store left mid-compaction opens without consolidated metadata
-        return xr.open_zarr(store, group=study)["y"].values
+        return xr.open_zarr(store, group=study, chunks=None)["y"].values
 
 
 @pytest.fixture(scope="module")

@@ -117,7 +117,7 @@ def external_cluster(tmp_path_factory):
                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         from distributed import Client
 
-        with Client(scheduler_file=str(sfile)) as c:
+        with Client(scheduler_file=str(sfile), set_as_default=False) as c:
             c.wait_for_workers(2, timeout=60)
             address = c.scheduler.address
         yield {"scheduler_file": sfile, "address": address}
@@ -125,7 +125,7 @@ def external_cluster(tmp_path_factory):
         try:
             from distributed import Client
 
-            with Client(scheduler_file=str(sfile), timeout=5) as c:
+            with Client(scheduler_file=str(sfile), timeout=5, set_as_default=False) as c:
                 c.shutdown()  # scheduler and workers close together
         except Exception:  # noqa: BLE001 - fall back to SIGTERM below
             pass
@@ -157,7 +157,7 @@ def test_worker_sigkill_mid_task_on_an_external_cluster(tmp_path, external_clust
                             env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait(lambda: _n_ok(store, "wk") >= 3, 60, "3 samples")
-        with Client(scheduler_file=str(external_cluster["scheduler_file"])) as c:
+        with Client(scheduler_file=str(external_cluster["scheduler_file"]), set_as_default=False) as c:
             pids = c.run(os.getpid)
             running = {addr: list(v) for addr, v in c.processing().items()}
             victim = next(addr for addr, keys in running.items() if keys)

@@ -126,8 +126,8 @@ def batch_size(cost: float, remaining: int, workers: int, block: int) -> int:
 
     >>> batch_size(1.2, 500, 2, 1)     # an LV solve: one sample per task
     1
-    >>> batch_size(2e-5, 100000, 2, 1024)   # Ishigami: balance-limited
-    12288
+    >>> batch_size(2e-5, 100000, 2, 1024)   # Ishigami: balance-limited, 13 blocks
+    13312
     """
     b = 1.0 / max(cost, 1e-9) * TARGET_TASK_SECONDS
     b = min(b, remaining / (TASKS_PER_WORKER * max(workers, 1)))
