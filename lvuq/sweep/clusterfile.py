@@ -130,12 +130,12 @@ def load_cluster_file(path: Path) -> ClusterFile:
         table = get_table(doc, "dashboard", "", path, ClusterConfigError)
         check_keys(table, ["address"], "dashboard", path, ClusterConfigError)
         if "address" in table:
-            dashboard = parse_dashboard_address(table["address"], f"{path}: key 'dashboard.address' =")
+            dashboard = parse_dashboard_address(table["address"], f"{path}: dashboard.address =")
     local = get_table(doc, "local", "", path, ClusterConfigError)
     check_keys(local, ["security"], "local", path, ClusterConfigError)
     local_security = local.get("security", False)
     if not isinstance(local_security, bool):
-        raise ClusterConfigError(f"{path}: key 'local.security' = {local_security!r}: true or false")
+        raise ClusterConfigError(f"{path}: local.security = {local_security!r}: true or false")
     return ClusterFile(path, slurm, security, dashboard, local_security)
 
 
@@ -155,22 +155,22 @@ def _slurm_options(table: dict, path: Path) -> SlurmOptions:
         v = table[f.name]
         want = type(getattr(defaults, f.name))
         if want is int and (isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.name == "lifetime_margin" else 1)):
-            raise ClusterConfigError(f"{path}: key 'slurm.{f.name}' = {v!r}: a positive integer")
+            raise ClusterConfigError(f"{path}: slurm.{f.name} = {v!r}: a positive integer")
         if want is bool and not isinstance(v, bool):
-            raise ClusterConfigError(f"{path}: key 'slurm.{f.name}' = {v!r}: true or false")
+            raise ClusterConfigError(f"{path}: slurm.{f.name} = {v!r}: true or false")
         if want is str and not isinstance(v, str):
-            raise ClusterConfigError(f"{path}: key 'slurm.{f.name}' = {v!r}: a string")
+            raise ClusterConfigError(f"{path}: slurm.{f.name} = {v!r}: a string")
         if want is list and (not isinstance(v, list) or not all(isinstance(x, str) for x in v)):
-            raise ClusterConfigError(f"{path}: key 'slurm.{f.name}' = {v!r}: a list of strings")
+            raise ClusterConfigError(f"{path}: slurm.{f.name} = {v!r}: a list of strings")
         values[f.name] = v
     opts = SlurmOptions(**values)
     try:
         total = walltime_seconds(opts.walltime)
     except ValueError:
-        raise ClusterConfigError(f"{path}: key 'slurm.walltime' = {opts.walltime!r}: use HH:MM:SS") from None
+        raise ClusterConfigError(f"{path}: slurm.walltime = {opts.walltime!r}: use HH:MM:SS") from None
     if total <= opts.lifetime_margin:
         raise ClusterConfigError(
-            f"{path}: key 'slurm.lifetime_margin' = {opts.lifetime_margin!r} must be below the walltime ({total} s)")
+            f"{path}: slurm.lifetime_margin = {opts.lifetime_margin!r}: must be below the walltime ({total} s)")
     if opts.processes > opts.cores:
-        raise ClusterConfigError(f"{path}: key 'slurm.processes' = {opts.processes!r} exceeds slurm.cores = {opts.cores}")
+        raise ClusterConfigError(f"{path}: slurm.processes = {opts.processes!r}: exceeds slurm.cores = {opts.cores}")
     return opts

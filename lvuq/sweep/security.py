@@ -102,14 +102,14 @@ def parse_security_table(table: Mapping[str, Any], path: Path) -> SecurityOption
         v = table[name]
         if name == "require_encryption":
             if not isinstance(v, bool):
-                raise ClusterConfigError(f"{path}: key 'security.{name}' = {v!r}: true or false")
+                raise ClusterConfigError(f"{path}: security.{name} = {v!r}: true or false")
             values[name] = v
             continue
         if not isinstance(v, str) or not v:
-            raise ClusterConfigError(f"{path}: key 'security.{name}' = {v!r}: a path to a PEM file")
+            raise ClusterConfigError(f"{path}: security.{name} = {v!r}: a path to a PEM file")
         file = (path.parent / Path(v).expanduser()).resolve()
         if not file.is_file():
-            raise ClusterConfigError(f"{path}: key 'security.{name}' = {v!r}: file not found: {file}")
+            raise ClusterConfigError(f"{path}: security.{name} = {v!r}: file not found: {file}")
         values[name] = str(file)
     opts = SecurityOptions(**values)
     if opts.tls_client_key and not opts.tls_client_cert:
