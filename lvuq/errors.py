@@ -49,8 +49,10 @@ class AnalysisError(InputError):
     """Samples that cannot support the analysis asked for (e.g. too few usable samples)."""
 
 
-def did_you_mean(value: object, allowed) -> str:
+def did_you_mean(value: object, allowed, label: str = "allowed") -> str:
     """The one wording of every "unknown name" message: ``"did you mean 'x'? allowed: a, b"``.
+
+    ``label`` names the list where "allowed" would mislead (e.g. "facet groups in the mesh").
 
     >>> did_you_mean("elemnt", ["element", "mesh"])
     "did you mean 'element'? allowed: element, mesh"
@@ -61,7 +63,7 @@ def did_you_mean(value: object, allowed) -> str:
 
     allowed = [str(a) for a in allowed]
     hint = difflib.get_close_matches(value, allowed, n=1) if isinstance(value, str) else []
-    return (f"did you mean {hint[0]!r}? " if hint else "") + f"allowed: {', '.join(allowed)}"
+    return (f"did you mean {hint[0]!r}? " if hint else "") + f"{label}: {', '.join(allowed) or 'none'}"
 
 
 class ConvergenceError(LvuqError, RuntimeError):

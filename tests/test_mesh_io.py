@@ -107,9 +107,9 @@ def test_cell_sets_and_point_sets(tmp_path):
 
 
 def test_unknown_group_names_list_known(coarse):
-    with pytest.raises(MeshError, match=r"unknown facet group 'END0'.*did you mean 'ENDO'.*known: BASE, ENDO, EPI"):
+    with pytest.raises(MeshError, match=r"unknown facet group 'END0'; did you mean 'ENDO'\? facet groups in the mesh: BASE, ENDO, EPI"):
         coarse.facet_group("END0")
-    with pytest.raises(MeshError, match=r"unknown vertex group 'APEX'.*known: ENDOPT, ENDORING, EPIPT, EPIRING"):
+    with pytest.raises(MeshError, match=r"unknown vertex group 'APEX'; .*vertex groups in the mesh: ENDOPT, ENDORING, EPIPT, EPIRING"):
         coarse.vertex_group("APEX")
 
 

@@ -115,11 +115,11 @@ def test_groups_by_other_names_and_tags(original, nominal, tmp_path):
     (None, r"renamed\.msh: the LV model needs facet groups BASE, ENDO, EPI; missing BASE, ENDO, EPI"
            r".*facet groups in the mesh: 6, endocardium, epicardium"),
     ({"BASE": 6, "ENDO": "endocardum", "EPI": 8},
-     r"renamed\.msh: groups: ENDO = 'endocardum': no facet group 'endocardum' \(did you mean 'endocardium'\?\); "
+     r"renamed\.msh: groups: ENDO = 'endocardum': no facet group 'endocardum'; did you mean 'endocardium'\? "
      r"facet groups in the mesh: 6, endocardium, epicardium"),
     ({"BASE": 9, "ENDO": "endocardium", "EPI": 8},
      r"BASE = 9: no facet group with gmsh physical tag 9; facet tags in the mesh: 6 \(6\), 7 \(endocardium\)"),
-    ({"ENDOO": "endocardium"}, r"unknown LV group 'ENDOO' \(did you mean 'ENDO'\?\); allowed: BASE, ENDO"),
+    ({"ENDOO": "endocardium"}, r"unknown LV group 'ENDOO'; did you mean 'ENDO'\? allowed: BASE, ENDO"),
     ({"ENDO": 1.5}, r"ENDO = 1.5: a group name \(string\) or a gmsh physical tag"),
 ])
 def test_bad_groups_are_one_line_errors(original, tmp_path, groups, needle):

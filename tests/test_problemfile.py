@@ -53,7 +53,7 @@ def _run(tmp_path: Path, text: str, capsys) -> tuple[int, str, str]:
     ("bfx = 4.0", "bfx = 4.0\nbfz = 1.0", ("material.bfz", "unknown key")),
     ("components = [0, 1, 2]", "components = [0, 3]", ("dirichlet[0].components", "[0, 3]")),
     (f'mesh = "{BEAM}"', 'mesh = "no/such/mesh.msh"', ("mesh", "no/such/mesh.msh", "not found")),
-    ('boundary = "BOTTOM"', 'boundary = "BOTOM"', ("unknown facet group 'BOTOM'", "did you mean 'BOTTOM'?")),
+    ('boundary = "BOTTOM"', 'boundary = "BOTOM"', ("unknown facet group 'BOTOM'", "did you mean 'BOTTOM'? facet groups in the mesh:")),
     ("load_steps = 2", "load_stepz = 2", ("solver.load_stepz", "unknown key", "did you mean")),
     ("value = 0.004", "value = 'high'", ("pressure[0].value", "'high'", "number")),
     ("probes = [[10.0, 0.5, 1.0], [0.0, 0.5, 0.5]]", "probes = [[10.0, 0.5]]", ("output.probes",)),

@@ -18,13 +18,12 @@ import the mesh module, which imports it).
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import replace
 from typing import Mapping
 
 import numpy as np
 
-from lvuq.errors import MeshError
+from lvuq.errors import MeshError, did_you_mean
 
 __all__ = ["LV_GROUPS", "LV_FACETS", "facet_plane", "derive_lv_groups", "map_groups", "require_lv_facets"]
 
@@ -54,9 +53,6 @@ def facet_plane(points: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.nd
     return centroid, total / norm
 
 
-def _hint(name: str, names) -> str:
-    hint = difflib.get_close_matches(str(name), [str(n) for n in names], n=1)
-    return f" (did you mean {hint[0]!r}?)" if hint else ""
 
 
 def require_lv_facets(mesh, how: str = "groups={'ENDO': 'name'}") -> None:
@@ -66,9 +62,9 @@ def require_lv_facets(mesh, how: str = "groups={'ENDO': 'name'}") -> None:
         have = sorted(mesh.facets)
         g = missing[0]
         raise MeshError(
-            f"{mesh.source}: the LV model needs facet groups {', '.join(LV_FACETS)}; missing {', '.join(missing)}"
-            f"{_hint(g, have)}; facet groups in the mesh: {', '.join(have) or 'none'} (other names or gmsh "
-            f"physical tags are mapped with {how})")
+            f"{mesh.source}: the LV model needs facet groups {', '.join(LV_FACETS)}; missing {', '.join(missing)} "
+            f"(other names or gmsh physical tags are mapped with {how}); "
+            f"{did_you_mean(g, have, 'facet groups in the mesh')}")
 
 
 def derive_lv_groups(mesh):
@@ -123,8 +119,8 @@ def map_groups(mesh, groups: Mapping[str, str | int] | None, where: str = "group
     for lv_name, target in groups.items():
         kind = LV_GROUPS.get(lv_name)
         if kind is None:
-            raise MeshError(f"{mesh.source}: {where}: unknown LV group {lv_name!r}{_hint(lv_name, LV_GROUPS)}; "
-                            f"allowed: {', '.join(LV_GROUPS)}")
+            raise MeshError(f"{mesh.source}: {where}: unknown LV group {lv_name!r}; "
+                            f"{did_you_mean(lv_name, LV_GROUPS)}")
         table = given[kind]
         if isinstance(target, bool) or not isinstance(target, (str, int)):
             raise MeshError(f"{mesh.source}: {where}: {lv_name} = {target!r}: a group name (string) or a gmsh "
@@ -140,8 +136,8 @@ def map_groups(mesh, groups: Mapping[str, str | int] | None, where: str = "group
         else:
             name = target
             if name not in table:
-                raise MeshError(f"{mesh.source}: {where}: {lv_name} = {name!r}: no {kind} group {name!r}"
-                                f"{_hint(name, table)}; {kind} groups in the mesh: {', '.join(sorted(table)) or 'none'}")
+                raise MeshError(f"{mesh.source}: {where}: {lv_name} = {name!r}: no {kind} group {name!r}; "
+                                f"{did_you_mean(name, sorted(table), f'{kind} groups in the mesh')}")
         tables[kind][lv_name] = table[name]
     mapped = replace(mesh, facets=tables["facet"], vertex_groups=tables["vertex"], cell_groups=tables["cell"],
                      derived=())

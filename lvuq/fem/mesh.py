@@ -11,14 +11,13 @@ through :func:`read_mesh`) or VTU (for viewing).
 
 from __future__ import annotations
 
-import difflib
 import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from lvuq.errors import MeshError
+from lvuq.errors import MeshError, did_you_mean
 from lvuq.fem.groups import derive_lv_groups, facet_plane
 
 __all__ = [
@@ -101,9 +100,7 @@ class Mesh:
 
 def _unknown(source: str, kind: str, name: str, known: dict) -> str:
     names = sorted(known)
-    hint = difflib.get_close_matches(name, names, n=1)
-    did_you_mean = f" (did you mean {hint[0]!r}?)" if hint else ""
-    return f"{source}: unknown {kind} {name!r}{did_you_mean}; known: {', '.join(names) or 'none'}"
+    return f"{source}: unknown {kind} {name!r}; {did_you_mean(name, names, f'{kind}s in the mesh')}"
 
 
 # ------------------------------------------------------------------ checks
