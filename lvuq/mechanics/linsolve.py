@@ -374,7 +374,7 @@ def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
     """The measured fastest linear solver for an element and problem size (a name for :func:`make_linear_solver`).
 
     ``"pardiso-sym"`` for P1 and P2 at every size measured (P1 3.6k-60k
-    dofs, P2 20k-24k; lv-medium P2, 100k, not yet) when MKL is installed: GMRES preconditioned by PARDISO's Cholesky
+    dofs, P2 20k-24k side by side; lv-medium P2, 91k, alone) with MKL: GMRES preconditioned by PARDISO's Cholesky
     factors of the symmetric part of a recent tangent, kept across Newton
     iterations, load steps and samples while that is cheaper than
     refactoring (analysis once per mesh; LU instead if the symmetric part is
