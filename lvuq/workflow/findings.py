@@ -333,21 +333,43 @@ def _discretisation(m: Measurements) -> list[str]:
         out.append(f"| {q} | {em:.2%} | {worst[q][0]:.2%} | {es:.1%} | {worst[q][1]:.1%} | "
                    f"{'yes' if worst[q][0] <= em else 'no'} | {'yes' if worst[q][1] <= es else 'no'} |")
     idx = []
+    coarse = m.analyses.get(cases["lv-coarse P1 (2 layers)"] or "")
+    if coarse is not None:  # the same order-2 design on both meshes
+        idx += [(abs(v - ref_an[q]["sobol_main"][i]), "lv-coarse P1 (2 layers), order 2", q, i)
+                for q in QOIS for i, v in coarse[q]["sobol_main"].items()]
+    ref1: dict | None = None
     for label, name in cases.items():
         an = m.analyses.get(name) if name else None
         if an is None or "coarse P1" in label:
             continue
-        for q in QOIS:
-            for i, v in an[q]["sobol_main"].items():
-                r = ref_an[q]["sobol_main"].get(i)
-                if v is not None and r is not None:
-                    idx.append((abs(v - r), label, q, i))
+        n = an[QOIS[0]]["n_samples"]
+        ref1 = ref1 or _order1_main(m.store, ref_name, n)  # lv-medium P1 with the same order-1 fit on the same points
+        idx += [(abs(v - ref1[q][i]), f"{label}, order 1 on {n} points", q, i)
+                for q in QOIS for i, v in an[q]["sobol_main"].items()]
     if idx:
         d, label, q, i = max(idx)
-        out += ["", f"Largest change of a main Sobol index against lv-medium P1: {d:.3f} ({i}, {q}, {label}; the "
-                "refined studies have only an order-1 fit on their first collocation points, so this includes the "
-                "difference between an order-1 and an order-2 surrogate)."]
+        sur = max(math.sqrt(max(ref_an[q].get("validation_error") or 0.0, 0.0)) for q in QOIS)
+        out += ["", f"Largest change of a main Sobol index against lv-medium P1 (same surrogate on the same points): "
+                f"{d:.3f} ({i}, {q}, {label}); the surrogate's own index error is of the order of sqrt(validation "
+                f"error), up to {sur:.3f} on lv-medium P1: {'below' if d <= sur else 'above'} it."]
     return out
+
+
+def _order1_main(store: Path, name: str, n: int) -> dict[str, dict]:
+    """Main indices of an order-1 least-squares PCE on the first ``n`` collocation points of a study."""
+    import dataclasses
+
+    from lvuq.uq.analysis import analyze_data
+    from lvuq.workflow.analysis import load_study_data
+
+    data, _, _ = load_study_data(store, name)
+    sub = data.prefix(n)
+    none = np.zeros(len(sub.usable), dtype=bool)
+    d = len(sub.input_names)
+    sub = dataclasses.replace(sub, validation=none, qmc=none, orders=[1], oversampling=[n / (d + 1)],
+                              candidate_rule=None)
+    an, _ = analyze_data(sub, n_surrogate_samples=2000)
+    return {q: an[q]["sobol_main"] for q in QOIS}
 
 
 def _qmc_table(m: Measurements) -> list[str]:
