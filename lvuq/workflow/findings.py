@@ -448,7 +448,10 @@ def write_findings(store: str | Path, workflows: str | Path, out: str | Path) ->
               "tested in tests/test_qmc_ci.py: 0.94-0.955 for independent samples of 500-1000, conservative for "
               "lvuq's scrambled-Halton QMC points). A PCE std inside the interval means the difference is QMC "
               "sampling error, not surrogate error: with 50 samples the interval is about +-20% wide, so the "
-              "demo's +10% differences are sampling error.", ""] + _qmc_table(m)
+              "demo's +10% differences are sampling error. The QMC points of every Model A study are the same "
+              "(the sequences are deterministic and nested, per number of inputs): lv-coarse at 2 kPa with the "
+              "follower load is the demo's model on the demo's 50 QMC points, and the +10-13% of the Model A rows "
+              "below are one draw of those points seen again, not independent confirmations.", ""] + _qmc_table(m)
     parts += ["", "## Figures of the scans", ""]
     for scan in m.scans.values():
         done = [p for p in scan.points if p.study.name in m.analyses]
