@@ -9,7 +9,11 @@
    meshes/lv-medium.msh (target: 2 workers >= 1.8x faster), and the
    warm-start effect (``--lv`` runs a sequence of solves with and without).
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_runner.py [--lv] [--lv-samples 8]
+3. With ``--against OLD_SRC``: one sample per task with this lvuq and with an
+   older one (``git archive <commit> lvuq | tar -x -C OLD_SRC``), alternating
+   ``--rounds`` times in fresh processes, so that both see the same machine load.
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_runner.py [--lv] [--lv-samples 8] [--against OLD_SRC --rounds 4]
 """
 
 from __future__ import annotations
@@ -118,11 +122,82 @@ def bench_warm_start(n: int) -> dict:
     return out
 
 
+_AGAINST = r'''
+import json, sys
+from pathlib import Path
+from distributed import LocalCluster
+from lvuq.workflow.run import run_study
+folder = Path(sys.argv[1])
+with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0", env={"OMP_NUM_THREADS": "1"}) as lc:
+    out = run_study(folder / "s.toml", store=folder / "s.zarr", scheduler=lc.scheduler_address, analysis=False)
+print(json.dumps({"sample_time": out["sample_time"], "n": out["n_samples"],
+                  "compaction": out.get("compaction", {}).get("seconds", 0.0)}))
+'''
+
+
+_TASK_ONLY = r'''
+import json, sys, time
+from pathlib import Path
+import numpy as np
+from lvuq.workflow.studyfile import load_study
+from lvuq.workflow.run import prepare
+from lvuq.workflow.design import design_rows
+import lvuq.sweep.models as m
+folder = Path(sys.argv[1])
+s = load_study(folder / "s.toml")
+prepare(folder / "t.zarr", s)
+task = m.task_spec(s, folder / "t.zarr", 500)
+x = design_rows(s).x
+ts = []
+for i in range(80):  # the task function in this process: store reads and writes of one sample, no Dask
+    t = time.perf_counter()
+    m.run_batch(task, [i], [x[i].tolist()]) if hasattr(m, "run_batch") else m.run_sample(task, i, x[i].tolist())
+    ts.append(time.perf_counter() - t)
+print(json.dumps({"task_ms": 1e3 * float(np.median(ts[10:]))}))
+'''
+
+
+def bench_against(old_src: Path, rounds: int) -> dict:
+    """Per-sample time with one sample per task: this lvuq vs the one in ``old_src`` (fresh processes)."""
+    import os
+    import statistics
+    import subprocess
+
+    res: dict = {"old": [], "new": []}
+    for _ in range(rounds):
+        for which in ("old", "new"):
+            with tempfile.TemporaryDirectory() as tmp:
+                Path(tmp, "s.toml").write_text(ISHIGAMI + ("batch = 1\n" if which == "new" else ""))
+                env = dict(os.environ, OMP_NUM_THREADS="1")
+                if which == "old":
+                    env["PYTHONPATH"] = str(old_src)
+                out = subprocess.run([sys.executable, "-c", _AGAINST, tmp], env=env, capture_output=True,
+                                     text=True, check=True)
+                r = json.loads(out.stdout.strip().splitlines()[-1])
+                task = subprocess.run([sys.executable, "-c", _TASK_ONLY, tmp], env=env, capture_output=True,
+                                      text=True, check=True)
+                res[which].append({"ms_per_sample": 1e3 * (r["sample_time"] - r["compaction"]) / r["n"],
+                                   "ms_per_sample_with_compaction": 1e3 * r["sample_time"] / r["n"],
+                                   "task_only_ms": json.loads(task.stdout.strip().splitlines()[-1])["task_ms"]})
+    for which in ("old", "new"):
+        for k in ("ms_per_sample", "ms_per_sample_with_compaction", "task_only_ms"):
+            res[f"{which}_median_{k}"] = statistics.median(r[k] for r in res[which])
+    res["ratio_new_vs_old"] = res["new_median_ms_per_sample"] / res["old_median_ms_per_sample"]
+    res["ratio_new_vs_old_task_only"] = res["new_median_task_only_ms"] / res["old_median_task_only_ms"]
+    return res
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lv", action="store_true", help="also the LV throughput and warm-start benchmarks")
     ap.add_argument("--lv-samples", type=int, default=8)
+    ap.add_argument("--against", type=Path, default=None, help="source tree of an older lvuq to compare with")
+    ap.add_argument("--rounds", type=int, default=4)
     args = ap.parse_args(argv)
+    if args.against:
+        json.dump({"against": bench_against(args.against, args.rounds)}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         result = {"overhead": bench_overhead(Path(tmp))}
         if args.lv:
