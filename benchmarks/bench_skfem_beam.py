@@ -106,20 +106,20 @@ def skfem_solve(points: np.ndarray, cells: np.ndarray, load_steps: int = 10, tol
 
     @LinearForm
     def internal(v, w):
-        return _ddot(w["P"].value, grad(v))
+        return _ddot(np.asarray(w["P"]), grad(v))
 
     @BilinearForm
     def tangent(du, v, w):
-        return np.einsum("iJkL...,kL...,iJ...->...", w["A"].value, grad(du), grad(v))
+        return np.einsum("iJkL...,kL...,iJ...->...", np.asarray(w["A"]), grad(du), grad(v))
 
     @LinearForm
     def pressure(v, w):
-        t = w["p"] * w["J"].value * np.einsum("ij...,j...->i...", w["FinvT"].value, w.n)  # p J F^-T N
+        t = w["p"] * np.asarray(w["J"]) * np.einsum("ij...,j...->i...", np.asarray(w["FinvT"]), w.n)  # p J F^-T N
         return np.einsum("i...,i...->...", t, v)
 
     @BilinearForm
     def pressure_tangent(du, v, w):
-        FinvT, J = w["FinvT"].value, w["J"].value
+        FinvT, J = np.asarray(w["FinvT"]), np.asarray(w["J"])
         dF = grad(du)
         dcof = J * (_ddot(FinvT, dF) * FinvT - _mm(_mm(FinvT, _tr(dF)), FinvT))  # d(J F^-T)
         t = w["p"] * np.einsum("ij...,j...->i...", dcof, w.n)
