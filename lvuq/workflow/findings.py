@@ -168,8 +168,22 @@ def _model_a_rows(m: Measurements) -> list[str]:
 
     table: list[tuple[str, float, float | None, dict]] = []
 
+    # refined discretisations, for the means: lv-coarse's value x their pointwise ratio to lv-coarse P1
+    coarse = m.name("disc-p1", mesh="lv-coarse")
+    derived: dict[str, dict[str, float] | None] = {}
+    for label, name in (("4 layers (est.)", m.name("disc-ref", mesh="lv-coarse-l4")),
+                        ("lv-fine (est.)", m.name("disc-ref", mesh="lv-fine")),
+                        ("P2 (est.)", m.name("disc-p2", mesh="lv-coarse"))):
+        derived[label] = None
+        if name in m.analyses and coarse in m.analyses:
+            ya, yc = shared_points(m.store, name, coarse)
+            derived[label] = {q: float(np.mean(ya[:, k] / yc[:, k])) for k, q in enumerate(QOIS)}
+
     def row(label, key, qoi, stat, fmt=".4g"):
         vals = {k: _stat(a, qoi, stat) for k, a in variants.items()}
+        b = _stat(base, qoi, stat)
+        vals.update({k: (None if r is None or b is None or stat != "mean" else b * r[qoi])
+                     for k, r in derived.items() if stat == "mean"})
         table.append((label, ORIGINAL[key], _stat(base, qoi, stat), vals))
         cells = "; ".join(f"{k}: {_g(v, fmt)}" for k, v in vals.items())
         rows.append(f"| {label} | {ORIGINAL[key]:{fmt}} | {REPRODUCTION[key]:{fmt}} | {_g(_stat(base, qoi, stat), fmt)} "
@@ -191,13 +205,13 @@ def _model_a_rows(m: Measurements) -> list[str]:
     rows += ["", "Consistency: one variant would have to explain every row at once. Per variant, the rows it "
              "brings within a quarter of the gap of the original, and the rows where lvuq agrees with the original "
              "(within 2%) but the variant moves more than 5% away:", ""]
-    for k in variants:
-        good = [lab for lab, orig, b, vals in table if b is not None and vals[k] is not None
+    for k in list(variants) + list(derived):
+        good = [lab for lab, orig, b, vals in table if b is not None and vals.get(k) is not None
                 and abs(orig - b) > 0.02 * abs(orig) and abs(vals[k] - orig) <= 0.25 * abs(orig - b)]
         bad = [f"{lab} {vals[k]:.4g} (original {orig:g})" for lab, orig, b, vals in table
-               if b is not None and vals[k] is not None and abs(orig - b) <= 0.02 * abs(orig)
+               if b is not None and vals.get(k) is not None and abs(orig - b) <= 0.02 * abs(orig)
                and abs(vals[k] - orig) > 0.05 * abs(orig)]
-        if all(vals[k] is None for _, _, _, vals in table):
+        if all(vals.get(k) is None for _, _, _, vals in table):
             rows.append(f"- {k}: not measured")
         else:
             rows.append(f"- {k}: explains {', '.join(good) or 'nothing'}; breaks {', '.join(bad) or 'nothing'}")
@@ -428,8 +442,17 @@ def write_findings(store: str | Path, workflows: str | Path, out: str | Path) ->
              "## The issue's table", "",
              "A variant *explains* a difference when it lands within a quarter of the gap of the original value, "
              "*partly* when it moves at least a quarter of the gap towards it and ends closer to it.", ""]
-    parts += _model_a_rows(m) + ["", "Model B (sigma = 0.5 rad; lv-coarse, order-1 PCE with the QMC check; load level and "
-                                 "loading type were not varied for Model B):", ""] + _model_b_rows(m)
+    a_rows, b_rows = _model_a_rows(m), _model_b_rows(m)
+    summary = ["## Summary", ""]
+    for r in a_rows[2:] + b_rows[2:]:
+        cells = [c.strip() for c in r.strip("|").split("|")]
+        if r.startswith("| ") and len(cells) > 3 and not r.startswith("| (trend)"):
+            where = f" (l = {cells[1]} cm)" if r.startswith("| Model B") else ""
+            summary.append(f"- {cells[0]}{where}: original {cells[1 + bool(where)]}, lvuq here "
+                           f"{cells[3 + bool(where)].split(' (')[0]}: {cells[-1]}")
+    parts[parts.index("## The issue's table"):parts.index("## The issue's table")] = summary + [""]
+    parts += a_rows + ["", "Model B (sigma = 0.5 rad; lv-coarse, order-1 PCE with the QMC check; load level and "
+                       "loading type were not varied for Model B):", ""] + b_rows
     parts += ["", "## The Sobol statements of the original study", "",
               "The original study: C has the largest index for all four QoIs, S_C >= 0.6. Main indices per measured "
               "variant:", ""] + _sobol_statements(m)
