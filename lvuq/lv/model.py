@@ -109,8 +109,9 @@ class LVForwardMap:
         Initial number of pressure increments of a cold solve.
     linear_solver
         Name of the linear solver (see :mod:`lvuq.mechanics.linsolve`); default
-        ``"amg"`` for P1 and ``"lu-reuse"`` for P2, chosen by
-        ``benchmarks/bench_linear_solvers.py``. One solver object serves all
+        ``"auto"``: :func:`~lvuq.mechanics.linsolve.choose_linear_solver` for the
+        element and size, measured by ``benchmarks/bench_linear_solvers.py``
+        (``pardiso-sym`` with MKL, else ``lu-reuse``). One solver object serves all
         samples, so its AMG hierarchy or factorisation is reused.
     units
         Length unit of the mesh: "cm" (default), "mm" or "m". Pressures stay
@@ -150,7 +151,7 @@ class LVForwardMap:
         self.element, self.pressure, self.base_spring = element, float(pressure), float(base_spring)
         self.load_steps, self.follower = int(load_steps), bool(follower)
         self.space = Space(self.mesh, element)
-        self.linear_solver = make_linear_solver(linear_solver or ("amg" if element == "P1" else "lu-reuse"))
+        self.linear_solver = make_linear_solver(linear_solver or "auto", element=element, n_dofs=self.space.n_dofs)
         self.reference_qoi = lv_qois(self.geometry, self.mesh.points)
 
     @property
