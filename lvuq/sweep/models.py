@@ -298,7 +298,7 @@ def run_batch(task: Mapping, todo: Sequence[int], x: Sequence[Sequence[float]]) 
                 out["ok"] += 1
             else:
                 out["failed"][i] = ev.reason
-        _store.write_rows(arrays, lo, hi, rows)
+        _store.write_rows(arrays, lo, hi, rows, block=block, study_dir=Path(store_path) / name)
     out["task_time"] = time.perf_counter() - t_task
     return out
 

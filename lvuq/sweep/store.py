@@ -233,13 +233,29 @@ def read_rows(arrays: Mapping, start: int, stop: int, names: Sequence[str] | Non
     return {k: np.asarray(arrays[k][start:stop]) for k in (names or arrays)}
 
 
-def write_rows(arrays: Mapping, start: int, stop: int, rows: Mapping[str, np.ndarray]) -> None:
+def _unchanged_fill(arr, values: np.ndarray, fill, start: int, stop: int, block: int, study_dir: Path) -> bool:
+    """Whether writing ``values`` (all the fill value) to a 1-D live array would change nothing:
+    none of the blocks' chunk files exists (so they already read as the fill value)."""
+    if values.ndim != 1 or not np.all(values == fill):
+        return False
+    return not any(os.path.exists(study_dir / arr.basename / "c" / str(b))
+                   for b in range(start // block, (stop - 1) // block + 1))
+
+
+def write_rows(arrays: Mapping, start: int, stop: int, rows: Mapping[str, np.ndarray],
+               block: int | None = None, study_dir: Path | None = None) -> None:
     """Write rows ``start:stop`` (whole blocks of the caller's task): data first, ``status`` last.
 
-    One write per array; arrays absent from a format-1 store are skipped.
+    One write per array; arrays absent from a format-1 store are skipped. With
+    ``block`` and ``study_dir`` (the live layout on disk), a 1-D array whose new
+    rows are all its fill value and whose chunk files do not exist is not
+    written (e.g. ``error`` of samples that did not fail): one store call less.
     """
     for k in WORKER_ARRAYS:
         if k in rows and k in arrays and k != "status":
+            if block and study_dir is not None and _unchanged_fill(
+                    arrays[k], np.asarray(rows[k]), SAMPLE_ARRAYS[k][1], start, stop, block, study_dir):
+                continue
             arrays[k][start:stop] = rows[k]
     if "status" in rows:
         arrays["status"][start:stop] = rows["status"]
