@@ -340,12 +340,25 @@ def _discretisation(m: Measurements) -> list[str]:
             "the std below, beside the largest difference to a refined discretisation (4 layers, lv-fine, P2):", "",
             "| QoI | surrogate RMS error / mean | discretisation, mean | surrogate RMS error / std | discretisation, std "
             "| mean: discretisation below surrogate? | std: below? |", "|---|---|---|---|---|---|---|"]
+    below = {"mean": [], "std": []}
     for q in QOIS:
         e = ref_an[q]
         rms = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0)) * e["std"]
         em, es = rms / abs(e["mean"]), rms / e["std"]
+        below["mean"].append(worst[q][0] <= em)
+        below["std"].append(worst[q][1] <= es)
         out.append(f"| {q} | {em:.2%} | {worst[q][0]:.2%} | {es:.1%} | {worst[q][1]:.1%} | "
                    f"{'yes' if worst[q][0] <= em else 'no'} | {'yes' if worst[q][1] <= es else 'no'} |")
+    refined = [lab for lab, name in cases.items() if "coarse P1" not in lab and name in m.analyses]
+    out += ["", f"Verdict on the paper's default, lv-medium P1 (refined references measured: {', '.join(refined) or 'none'}): "
+            f"its discretisation error is below the surrogate's error in the mean for "
+            f"{sum(below['mean'])} of 4 QoIs and in the std for {sum(below['std'])} of 4 "
+            f"({', '.join(q for q, ok in zip(QOIS, below['std']) if ok) or 'none'}). "
+            + ("So the default is justified for the means and stds." if all(below["mean"] + below["std"]) else
+               "So the default is not justified by this criterion for every statistic: the means carry a "
+               f"discretisation error of up to {max(w[0] for w in worst.values()):.1%} (largest in the "
+               f"{max(worst, key=lambda q: worst[q][0])}), well below the differences to the original study "
+               "discussed above, but above the surrogate's error; a paper-grade number needs a refined mesh.")]
     idx = []
     coarse = m.analyses.get(cases["lv-coarse P1 (2 layers)"] or "")
     if coarse is not None:  # the same order-2 design on both meshes
