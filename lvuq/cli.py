@@ -49,9 +49,18 @@ def _cmd_mesh(args) -> int:
         _print_json(written)
         return 0
     if args.mesh_command == "info":
-        _print_json(geometry.mesh_info(Path(args.mesh)))
+        groups = dict(_group_pair(g) for g in (args.group or []))
+        _print_json(geometry.mesh_info(Path(args.mesh), units=args.units, groups=groups or None))
         return 0
     raise InputError("lvuq mesh: give a subcommand: generate or info")
+
+
+def _group_pair(text: str) -> tuple[str, str | int]:
+    """``--group ENDO=endocardium`` or ``--group ENDO=6`` (a gmsh physical tag)."""
+    name, sep, target = text.partition("=")
+    if not sep or not name or not target:
+        raise InputError(f"lvuq mesh info: --group = {text!r}: use LVNAME=MESHNAME or LVNAME=TAG")
+    return name, int(target) if target.isdigit() else target
 
 
 # ----------------------------------------------------------------------- run
@@ -286,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="N cell layers through the wall on the resolution's surface mesh: writes lv-<resolution>-lN.msh")
     i = msub.add_parser("info", help="size, groups and reference QoIs of a mesh (JSON)")
     i.add_argument("mesh")
+    i.add_argument("--units", choices=["cm", "mm", "m"], default="cm", help="length unit of the mesh file")
+    i.add_argument("--group", action="append", metavar="LVNAME=MESHNAME",
+                   help="map an LV group to the mesh's group name or gmsh tag (repeatable)")
     m.set_defaults(func=_cmd_mesh)
 
     r = sub.add_parser("run", help="run or resume a study (Dask, Zarr store)")

@@ -7,6 +7,7 @@ every study first.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -81,3 +82,31 @@ def test_study_on_a_cardiac_geometries_mesh(tmp_path, cluster_address, capsys):
     assert np.all(a["status"] == st.OK) and np.all(np.isfinite(a["y"]))
     cav = a["y"][:, 0]
     assert np.all((cav > 100) & (cav < 1000))  # cm^3: a 25 x 90 mm cavity filled at 1 kPa
+
+
+def test_random_field_of_a_mm_mesh_is_the_cm_field(tmp_path, capsys):
+    """The KL basis is computed on the mesh in cm: an mm copy has the same modes (the length is cm)."""
+    import meshio
+
+    from lvuq.workflow.run import _with_kl
+    from lvuq.workflow.studyfile import load_study
+
+    src = ROOT / "meshes" / "lv-coarse.msh"
+    m = meshio.read(src)
+    m.points = m.points * 10.0
+    mm = tmp_path / "lv-mm.msh"
+    meshio.write(mm, m, file_format="gmsh22", binary=False)
+    rf = "[random_field]\nsigma = 0.1\nlength = 10.0"
+    cm_study = write_study(tmp_path / "cm", name="cm", model="lv", model_opts=f'mesh = "{src}"', extra=rf,
+                           design=DESIGN)
+    mm_study = write_study(tmp_path / "mm", name="mm", model="lv", model_opts=f'mesh = "{mm}"\nunits = "mm"',
+                           extra=rf, design=DESIGN)
+    (a, basis_cm), (b, basis_mm) = (_with_kl(load_study(p), tmp_path / "none.zarr") for p in (cm_study, mm_study))
+    assert a.random_field["n_kl"] == b.random_field["n_kl"] >= 1
+    np.testing.assert_allclose(basis_mm.eigenvalues[:5], basis_cm.eigenvalues[:5], rtol=1e-6)
+    # and `lvuq mesh info --units mm` reports the same reference QoIs (cm, cm^3) as the cm file
+    assert main(["mesh", "info", str(mm), "--units", "mm"]) == 0
+    q_mm = json.loads(capsys.readouterr().out)["qoi"]
+    assert main(["mesh", "info", str(src)]) == 0
+    q_cm = json.loads(capsys.readouterr().out)["qoi"]
+    assert q_mm == pytest.approx(q_cm, rel=1e-9)

@@ -50,13 +50,15 @@ def _with_kl(study: Study, store: Path):
     if has_kl(store, study.name):
         n_kl = int(st.open_study(store, study.name)["kl"].attrs["n_kl"])
         return study.with_kl(n_kl), None
-    from lvuq.fem.mesh import read_mesh
     from lvuq.fibers.kl import compute_kl
+    from lvuq.lv.frame import load_lv_mesh
 
     rf = study.random_field
     t0 = time.perf_counter()
     kwargs = {"tol": rf["tol"]} if "tol" in rf else {}
-    basis = compute_kl(read_mesh(study.options["mesh"]), rf["sigma"], rf["length"], **kwargs)
+    opts = study.options  # the mesh in cm (the correlation length is cm), vertex numbering kept
+    mesh = load_lv_mesh(opts["mesh"], opts.get("units", "cm"), opts.get("groups"), where="[model.groups]").mesh
+    basis = compute_kl(mesh, rf["sigma"], rf["length"], **kwargs)
     log.info("KL basis: n_kl = %d in %.1f s", basis.n_kl, time.perf_counter() - t0)
     return study.with_kl(int(basis.n_kl)), basis
 
