@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from lvuq.errors import InputError
+from lvuq.errors import InputError, did_you_mean
 
 __all__ = [
     "LinearSolver", "DirectLU", "ReusedLU", "AMGKrylov", "make_linear_solver", "choose_linear_solver",
@@ -410,9 +410,5 @@ def make_linear_solver(name: str = "auto", *, element: str = "P1", n_dofs: int =
     if name == "auto":
         name = choose_linear_solver(element, n_dofs)
     if name not in _SOLVERS:
-        import difflib
-
-        hint = difflib.get_close_matches(name, ["auto", *_SOLVERS], n=1)
-        did_you_mean = f" (did you mean {hint[0]!r}?)" if hint else ""
-        raise InputError(f"linear solver {name!r} not known{did_you_mean}; allowed: auto, {', '.join(_SOLVERS)}")
+        raise InputError(f"linear solver {name!r} not known; {did_you_mean(name, ['auto', *_SOLVERS])}")
     return _SOLVERS[name](**options)

@@ -24,138 +24,22 @@ Numbers of studies not (yet) in the store are marked "not measured".
 from __future__ import annotations
 
 import logging
-import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Mapping
 
 import numpy as np
 
-from lvuq.sweep import store as st
-from lvuq.sweep.samples import ROLES
-from lvuq.workflow.analysis import fit_study
-from lvuq.workflow.scan import Scan, expand_scan, value_label
+from lvuq.workflow.scan import Scan
 from lvuq.workflow.scanreport import plot_scan_qoi
+from lvuq.workflow.discretisation import _discretisation
+from lvuq.workflow.measurements import (ORIGINAL, QOIS, REPRODUCTION, Measurements, _g, _stat, _top,
+                                        shared_points, verdict)
 
 __all__ = ["ORIGINAL", "REPRODUCTION", "Measurements", "shared_points", "verdict", "write_findings"]
 
 log = logging.getLogger(__name__)
 
-#: The original study's numbers quoted in issue 11 (cm^3, cm).
-ORIGINAL = {
-    "a_cavity_mean": 381.0, "a_cavity_cov": 0.08, "a_apex_mean": 0.83, "a_thickness_mean": 0.479,
-    "a_wall_volume_mean": 98.3, "a_top_cavity": ("C", 0.6),
-    "b_cavity_std": {3: 18.0, 5: 18.0, 10: 18.0},  # sigma = 0.5
-    "b_cavity_mean_shift": {10: 0.015, 5: 0.045, 3: 0.068},  # sigma 0.5 vs 0.1
-}
-#: lvuq's full reproduction (docs/reproduction.md: lv-medium, P1, orders 1-3, 1130 / 6 x ~500 solves).
-REPRODUCTION = {
-    "a_cavity_mean": 385.6, "a_cavity_cov": 0.0608, "a_apex_mean": 0.9843, "a_thickness_mean": 0.4798,
-    "a_wall_volume_mean": 137.5, "a_top_cavity": ("bff", 0.457),
-    "b_cavity_std": {3: 4.67, 5: 6.34, 10: 8.27},
-    "b_cavity_mean_shift": {3: 385.2 / 381.9 - 1, 5: 385.3 / 381.9 - 1, 10: 385.6 / 381.9 - 1},
-}
-QOIS = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
-_COLLOCATION = ROLES.index("collocation")
 
-
-def _g(v, fmt: str = ".4g") -> str:
-    return "not measured" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
-
-
-class Measurements:
-    """The scans of a workflows folder and the analyses of their studies that the store holds complete."""
-
-    def __init__(self, store: str | Path, workflows: str | Path):
-        self.store, self.workflows = Path(store), Path(workflows)
-        files = sorted((self.workflows / "scans").glob("*.toml")) + sorted((self.workflows / "discretisation").glob("*.toml"))
-        self.scans: dict[str, Scan] = {}
-        for f in files:
-            scan = expand_scan(f)
-            self.scans[scan.name] = scan
-        have = set(st.list_studies(self.store)) if (self.store / "zarr.json").is_file() else set()
-        self.analyses: dict[str, dict] = {}
-        for scan in self.scans.values():
-            for p in scan.points:
-                name = p.study.name
-                if name in have and self._complete(name):
-                    self.analyses[name], _ = fit_study(self.store, name)
-        log.info("findings: %d of %d scan studies complete in %s", len(self.analyses),
-                 sum(len(s.points) for s in self.scans.values()), self.store)
-
-    def _complete(self, name: str) -> bool:
-        status = st.read_status(self.store, name)
-        return status.size > 0 and not np.any((status == st.PENDING) | (status == st.RUNNING))
-
-    def name(self, scan: str, **values: Any) -> str | None:
-        """The study of ``scan`` whose scanned values (short keys) are ``values``; None if there is none."""
-        s = self.scans.get(scan)
-        if s is None:
-            return None
-        for p in s.points:
-            if all(value_label(p.values[k]) == value_label(values[s.short(k)]) for k in s.keys if s.short(k) in values):
-                return p.study.name
-        return None
-
-    def get(self, scan: str, **values: Any) -> dict | None:
-        """The analysis of that study, or None when it is not complete in the store."""
-        name = self.name(scan, **values)
-        return self.analyses.get(name) if name else None
-
-
-def _stat(an: dict | None, qoi: str, key: str):
-    return None if an is None else an[qoi].get(key)
-
-
-def verdict(original: float, baseline: float | None, variants: Mapping[str, float | None]) -> str:
-    """Which measured variants explain the gap between lvuq's ``baseline`` and the ``original`` value.
-
-    >>> verdict(100.0, 120.0, {"dead load": 102.0, "fine mesh": 119.0})
-    'explained by dead load'
-    >>> verdict(100.0, 120.0, {"K = 100": 112.0})
-    'partly (K = 100), otherwise not explained'
-    >>> verdict(100.0, 120.0, {"fine mesh": 121.0})
-    'not explained'
-    """
-    if baseline is None:
-        return "not measured"
-    gap = original - baseline
-    if abs(gap) <= 0.02 * abs(original):
-        return "agrees (within 2%)"
-    full = [k for k, v in variants.items() if v is not None and abs(v - original) <= 0.25 * abs(gap)]
-    part = [k for k, v in variants.items() if v is not None and k not in full and (v - baseline) * gap > 0
-            and abs(v - baseline) >= 0.25 * abs(gap) and abs(v - original) < abs(gap)]  # towards it, not past it
-    if full:
-        return "explained by " + ", ".join(full) + (f"; partly {', '.join(part)}" if part else "")
-    if part:
-        return f"partly ({', '.join(part)}), otherwise not explained"
-    return "not explained"
-
-
-def shared_points(store: Path, a: str, b: str) -> tuple[np.ndarray, np.ndarray]:
-    """QoIs (n, q) of two studies on the collocation points they share (same role index and inputs, both ok)."""
-    ra = st.read_arrays(store, a, ["x", "y", "role", "role_index", "status"])
-    rb = st.read_arrays(store, b, ["x", "y", "role", "role_index", "status"])
-
-    def by_index(r):
-        m = (r["role"] == _COLLOCATION) & (r["status"] == st.OK)
-        return {int(i): k for k, i in zip(np.flatnonzero(m), r["role_index"][m])}
-
-    ia, ib = by_index(ra), by_index(rb)
-    common = sorted(set(ia) & set(ib))
-    rows_a = [ia[i] for i in common if np.allclose(ra["x"][ia[i]], rb["x"][ib[i]], rtol=1e-12, atol=1e-12)]
-    rows_b = [ib[i] for i in common if np.allclose(ra["x"][ia[i]], rb["x"][ib[i]], rtol=1e-12, atol=1e-12)]
-    return ra["y"][rows_a], rb["y"][rows_b]
-
-
-def _top(an: dict | None, qoi: str) -> tuple[str, float] | None:
-    if an is None:
-        return None
-    main = an[qoi]["sobol_main"]
-    k = max(main, key=lambda i: main[i] or 0.0)
-    return k, float(main[k])
-
-
-# ----------------------------------------------------------------------------------------------- sections
 def _model_a_rows(m: Measurements) -> list[str]:
     base = m.get("load", pressure=2.0, follower=True)
     variants = {"p = 0.5 kPa": m.get("load", pressure=0.5, follower=True),
@@ -302,101 +186,6 @@ def _sobol_statements(m: Measurements) -> list[str]:
             cells.append("not measured | -" if t is None else f"{t[0]} {t[1]:.2f} | {an[q]['sobol_main']['C']:.2f}")
         rows.append(f"| {label} | " + " | ".join(cells) + " |")
     return rows
-
-
-def _discretisation(m: Measurements) -> list[str]:
-    ref_name = m.name("disc-p1", mesh="lv-medium")
-    cases = {"lv-coarse P1 (2 layers)": m.name("disc-p1", mesh="lv-coarse"),
-             "lv-coarse-l4 P1 (4 layers)": m.name("disc-ref", mesh="lv-coarse-l4"),
-             "lv-medium-l4 P1 (4 layers)": m.name("disc-ref", mesh="lv-medium-l4"),
-             "lv-fine P1 (20,000 vertices, 3 layers)": m.name("disc-ref", mesh="lv-fine"),
-             "lv-coarse P2": m.name("disc-p2", mesh="lv-coarse"),
-             "lv-medium P2": m.name("disc-p2", mesh="lv-medium")}
-    out = ["Relative differences to lv-medium P1 (the paper's mesh and element) on the Model A "
-           "collocation points both studies hold (mean over the points of (y - y_medium) / y_medium, and of the "
-           "sample std over those points):", "",
-           "| discretisation | points | " + " | ".join(f"{q}: mean | std" for q in QOIS) + " |",
-           "|---|---|" + "---|---|" * len(QOIS)]
-    ref_an = m.analyses.get(ref_name) if ref_name else None
-    worst = {q: [0.0, 0.0] for q in QOIS}
-    for label, name in cases.items():
-        if ref_an is None or name is None or name not in m.analyses:
-            out.append(f"| {label} | not measured |" + " |" * (2 * len(QOIS)))
-            continue
-        ya, yr = shared_points(m.store, name, ref_name)
-        cells = []
-        for k, q in enumerate(QOIS):
-            dm = float(np.mean((ya[:, k] - yr[:, k]) / yr[:, k]))
-            ds = float(np.std(ya[:, k], ddof=1) / np.std(yr[:, k], ddof=1) - 1) if len(ya) > 2 else float("nan")
-            if "coarse P1" not in label:  # the refined ones estimate the error of lv-medium P1
-                worst[q] = [max(worst[q][0], abs(dm)), max(worst[q][1], abs(ds) if math.isfinite(ds) else 0.0)]
-            cells.append(f"{dm:+.2%} | {ds:+.2%}")
-        out.append(f"| {label} | {len(ya)} | " + " | ".join(cells) + " |")
-    if ref_an is None:
-        return out + ["", "lv-medium P1 (workflows/discretisation/p1.toml) is not measured yet."]
-    out += ["", "The surrogate's own error on lv-medium P1 (order "
-            f"{ref_an['cavity_volume']['order']}, {ref_an['cavity_volume']['n_samples']} samples): RMS error "
-            "e = sqrt(validation error) x std bounds its error in the mean and in the std; relative to the mean and to "
-            "the std below, beside the largest difference to a refined discretisation (4 layers, lv-fine, P2):", "",
-            "| QoI | surrogate RMS error / mean | discretisation, mean | surrogate RMS error / std | discretisation, std "
-            "| mean: discretisation below surrogate? | std: below? |", "|---|---|---|---|---|---|---|"]
-    below = {"mean": [], "std": []}
-    for q in QOIS:
-        e = ref_an[q]
-        rms = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0)) * e["std"]
-        em, es = rms / abs(e["mean"]), rms / e["std"]
-        below["mean"].append(worst[q][0] <= em)
-        below["std"].append(worst[q][1] <= es)
-        out.append(f"| {q} | {em:.2%} | {worst[q][0]:.2%} | {es:.1%} | {worst[q][1]:.1%} | "
-                   f"{'yes' if worst[q][0] <= em else 'no'} | {'yes' if worst[q][1] <= es else 'no'} |")
-    refined = [lab for lab, name in cases.items() if "coarse P1" not in lab and name in m.analyses]
-    out += ["", f"Verdict on the paper's default, lv-medium P1 (refined references measured: {', '.join(refined) or 'none'}): "
-            f"its discretisation error is below the surrogate's error in the mean for "
-            f"{sum(below['mean'])} of 4 QoIs and in the std for {sum(below['std'])} of 4 "
-            f"({', '.join(q for q, ok in zip(QOIS, below['std']) if ok) or 'none'}). "
-            + ("So the default is justified for the means and stds." if all(below["mean"] + below["std"]) else
-               "So the default is not justified by this criterion for every statistic: the means carry a "
-               f"discretisation error of up to {max(w[0] for w in worst.values()):.1%} (largest in the "
-               f"{max(worst, key=lambda q: worst[q][0])}), well below the differences to the original study "
-               "discussed above, but above the surrogate's error; a paper-grade number needs a refined mesh.")]
-    idx = []
-    coarse = m.analyses.get(cases["lv-coarse P1 (2 layers)"] or "")
-    if coarse is not None:  # the same order-2 design on both meshes
-        idx += [(abs(v - ref_an[q]["sobol_main"][i]), "lv-coarse P1 (2 layers), order 2", q, i)
-                for q in QOIS for i, v in coarse[q]["sobol_main"].items()]
-    ref1: dict | None = None
-    for label, name in cases.items():
-        an = m.analyses.get(name) if name else None
-        if an is None or "coarse P1" in label:
-            continue
-        n = an[QOIS[0]]["n_samples"]
-        ref1 = ref1 or _order1_main(m.store, ref_name, n)  # lv-medium P1 with the same order-1 fit on the same points
-        idx += [(abs(v - ref1[q][i]), f"{label}, order 1 on {n} points", q, i)
-                for q in QOIS for i, v in an[q]["sobol_main"].items()]
-    if idx:
-        d, label, q, i = max(idx)
-        sur = max(math.sqrt(max(ref_an[q].get("validation_error") or 0.0, 0.0)) for q in QOIS)
-        out += ["", f"Largest change of a main Sobol index against lv-medium P1 (same surrogate on the same points): "
-                f"{d:.3f} ({i}, {q}, {label}); the surrogate's own index error is of the order of sqrt(validation "
-                f"error), up to {sur:.3f} on lv-medium P1: {'below' if d <= sur else 'above'} it."]
-    return out
-
-
-def _order1_main(store: Path, name: str, n: int) -> dict[str, dict]:
-    """Main indices of an order-1 least-squares PCE on the first ``n`` collocation points of a study."""
-    import dataclasses
-
-    from lvuq.uq.analysis import analyze_data
-    from lvuq.workflow.analysis import load_study_data
-
-    data, _, _ = load_study_data(store, name)
-    sub = data.prefix(n)
-    none = np.zeros(len(sub.usable), dtype=bool)
-    d = len(sub.input_names)
-    sub = dataclasses.replace(sub, validation=none, qmc=none, orders=[1], oversampling=[n / (d + 1)],
-                              candidate_rule=None)
-    an, _ = analyze_data(sub, n_surrogate_samples=2000)
-    return {q: an[q]["sobol_main"] for q in QOIS}
 
 
 def _qmc_table(m: Measurements) -> list[str]:
