@@ -20,3 +20,14 @@ def cluster_address():
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                       env=dict(ENV1)) as lc:
         yield lc.scheduler_address
+
+
+@pytest.fixture(autouse=True)
+def _sigpipe_ignored():
+    """Keep SIGPIPE ignored, as Python sets it: ``gmsh.initialize()`` (gmsh test meshes,
+    cardiac-geometries) resets it to the default action, and the next write of the
+    in-process scheduler to a closed socket would then kill the whole test run (exit 141)."""
+    import signal
+
+    yield
+    signal.signal(signal.SIGPIPE, signal.SIG_IGN)

@@ -81,6 +81,11 @@ def gmsh_box(size: float, lengths: tuple[float, float, float] = (10.0, 1.0, 1.0)
     finally:
         if owner:
             gmsh.finalize()
+        # gmsh.initialize() resets SIGPIPE to its default action (terminate); Python ignores it,
+        # and a later write to a closed socket (e.g. a Dask comm) must not kill the process
+        import signal
+
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
     # gmsh numbers some nodes on no tetrahedron (geometry points) only when asked; keep what the cells use
     used = np.unique(cells)
     if used.size != points.shape[0]:
