@@ -382,6 +382,15 @@ def test_compose_publishes_nothing_but_the_dashboard_on_loopback():
     assert published == [("scheduler", "127.0.0.1:8787:8787")]
 
 
+def _collect_failed_clients() -> None:
+    """Finalise the Client objects whose connection failed now: if the garbage collector ran their
+    ``__del__`` while the next Client starts its loop, distributed deadlocks (LoopRunner.stop waits
+    on the lock LoopRunner.start holds, seen once in a full run)."""
+    import gc
+
+    gc.collect()
+
+
 FAKE_SBATCH = """#!/bin/bash
 # sbatch stand-in: runs the job script here, in its own process group (the job id)
 d={folder}
@@ -438,9 +447,11 @@ def test_slurm_cluster_runs_over_tls_and_refuses_other_clients(fake_slurm):
             t0 = time.monotonic()
             with pytest.raises((OSError, TypeError)):
                 Client(address, timeout="10s", **kwargs)
+            _collect_failed_clients()
             assert time.monotonic() - t0 < 10
         with pytest.raises(OSError):
             Client(address.replace("tls://", "tcp://"), timeout="10s")
+        _collect_failed_clients()
     finally:
         handle.close()
     assert not list((fake_slurm / "creds").glob(".dask-jobqueue.*"))  # the workers' credentials are gone
@@ -481,8 +492,10 @@ def test_local_cluster_with_tls_refuses_other_clients(tmp_path):
         assert handle.client.submit(sum, [1, 2, 3], pure=False).result(timeout=60) == 6
         with pytest.raises(TypeError):  # no credentials: Dask refuses to try
             Client(address, timeout="10s")
+        _collect_failed_clients()
         with pytest.raises(OSError):
             Client(address.replace("tls://", "tcp://"), timeout="10s")
+        _collect_failed_clients()
     finally:
         handle.close()
     bad = _write(tmp_path / "b.toml", "[local]\nsecurity = 1\n")
