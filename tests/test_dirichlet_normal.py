@@ -113,5 +113,5 @@ def test_problem_file_normal_key(tmp_path):
     with pytest.raises(ProblemFileError, match="normal = true .* excludes 'components'"):
         load_problem_file(tmp_path / "bad.toml")
     (tmp_path / "bad2.toml").write_text(head + '[[dirichlet]]\nboundary = "X0"\nnormal = 1\n')
-    with pytest.raises(ProblemFileError, match="'dirichlet\\[0\\].normal' must be true or false"):
+    with pytest.raises(ProblemFileError, match=r"dirichlet\[0\]\.normal = 1: must be true or false"):
         load_problem_file(tmp_path / "bad2.toml")
