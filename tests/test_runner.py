@@ -159,13 +159,14 @@ def test_random_field_inputs_and_kl_basis_in_the_store(tmp_path, cluster_address
 
     mesh = Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh"
     import lvuq.fibers.kl as kl
-    from lvuq.fem.mesh import read_mesh
     from lvuq.sweep.models import fiber_angle, task_spec
 
     p = write_study(tmp_path, name="mb", model="lv", model_opts=f'mesh = "{mesh}"',
                     extra="[random_field]\nsigma = 0.1\nlength = 10.0",
                     design="orders = [1]\noversampling = [1]\nvalidation = 1\nqmc = 2")
-    basis = kl.compute_kl(read_mesh(mesh), 0.1, 10.0)
+    from lvuq.lv.frame import load_lv_mesh
+
+    basis = kl.compute_kl(load_lv_mesh(mesh).mesh, 0.1, 10.0)  # the study computes it on the LV mesh in cm
     store = tmp_path / "st.zarr"
     dry = run_study(p, store=store, dry_run=True)
     names = [f"eta_{k}" for k in range(1, basis.n_kl + 1)]
