@@ -196,6 +196,12 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
     if attrs.get("lvuq_format") == 1 and attrs["spec_hash"] == spec_hash:
         _upgrade_format_1(g, store_path, study.name)
     n_old = int(attrs["n_samples"])
+    written = np.asarray(g["role_index"][:n_old]) >= 0  # rows a killed driver left unwritten: role_index -1
+    if not written.all():
+        n_old = int(np.argmin(written))  # rows are appended in order: everything from the first hole is redone
+        roles = np.asarray(g["role"][:n_old])
+        have = {r: int(np.sum(roles == c)) for c, r in enumerate(ROLES)}
+        log.warning("%s: rows from %d on were left unwritten by an interrupted run; writing them again", where, n_old)
     if want == have:
         if attrs["spec"] != study.spec():
             g.attrs.update({"spec": study.spec(), "design": dict(attrs["design"], **study.spec()["design"])})
