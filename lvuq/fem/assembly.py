@@ -173,7 +173,6 @@ class Pattern:
         # dof entry (3A + i, 3B + k) sits at 9 nodeptr[A] + 3 i deg[A] + 3 j + k
         base = 9 * nodeptr[row_node] + 3 * j  # (nnz_node,)
         step = 3 * deg[row_node]
-        i3 = np.arange(3)
         indices = np.empty(9 * nkeys.size, dtype=np.int32)
         for i in range(3):
             for k in range(3):

@@ -14,22 +14,13 @@ from __future__ import annotations
 import numpy as np
 
 from lvuq.errors import InputError
-from lvuq.fem.mesh import Mesh, boundary_faces
+from lvuq.fem.mesh import Mesh, boundary_faces, orient_positive
 
 __all__ = ["box", "sphere_octant"]
 
 # Kuhn split of the unit cube into 6 tetrahedra along the main diagonal 0-7;
 # corners numbered i + 2 j + 4 k.
 _KUHN = np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]])
-
-
-def _orient(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    x = points[cells]
-    det = np.einsum("ci,ci->c", x[:, 1] - x[:, 0], np.cross(x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]))
-    cells = cells.copy()
-    neg = det < 0
-    cells[neg, 2], cells[neg, 3] = cells[neg, 3].copy(), cells[neg, 2].copy()
-    return cells
 
 
 def _groups(points: np.ndarray, faces: np.ndarray, tests: dict) -> dict[str, np.ndarray]:
@@ -80,7 +71,7 @@ def box(
         tol = 1e-12 * max(lengths)
         interior = np.all((points > tol) & (points < np.array(lengths) - tol), axis=1)
         points[interior] += distort * h * gen.uniform(-1.0, 1.0, (int(interior.sum()), 3))
-    cells = _orient(points, cells)
+    cells = orient_positive(points, cells)
     tol = 1e-9 * max(lengths)
     faces, _ = boundary_faces(cells, points.shape[0])
     facets = _groups(
@@ -138,7 +129,7 @@ def sphere_octant(n_angle: int, n_radial: int, inner: float = 1.0, outer: float 
         a, b, c = (tris[:, k] + layer * m for k in range(3))
         at, bt, ct = a + m, b + m, c + m
         cells += [np.column_stack(t) for t in ((a, b, c, at), (b, c, at, bt), (c, at, bt, ct))]
-    cells = _orient(points, np.vstack(cells))
+    cells = orient_positive(points, np.vstack(cells))
     faces, _ = boundary_faces(cells, points.shape[0])
     tol = 1e-9 * outer
     r = lambda p: np.linalg.norm(p, axis=1)  # noqa: E731

@@ -21,6 +21,7 @@ from lvuq.errors import MeshError, did_you_mean
 from lvuq.fem.groups import derive_lv_groups, facet_plane
 
 __all__ = [
+    "orient_positive",
     "Mesh",
     "read_mesh",
     "read_meshio",
@@ -114,6 +115,14 @@ def signed_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     x = points[cells]
     d = x[:, 1:] - x[:, :1]
     return np.einsum("ci,ci->c", d[:, 0], np.cross(d[:, 1], d[:, 2])) / 6.0
+
+
+def orient_positive(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """A copy of ``cells`` (m, 4) with every negatively oriented tetrahedron's last two nodes swapped."""
+    cells = cells.copy()
+    neg = signed_volumes(points, cells) < 0
+    cells[neg, 2], cells[neg, 3] = cells[neg, 3].copy(), cells[neg, 2].copy()
+    return cells
 
 
 def check_cells(points: np.ndarray, cells: np.ndarray, source: str = "<memory>") -> np.ndarray:

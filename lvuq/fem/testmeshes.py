@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from lvuq.errors import InputError
-from lvuq.fem.mesh import Mesh, checked_mesh
+from lvuq.fem.mesh import Mesh, checked_mesh, orient_positive
 
 __all__ = ["gmsh_box"]
 
@@ -93,14 +93,5 @@ def gmsh_box(size: float, lengths: tuple[float, float, float] = (10.0, 1.0, 1.0)
         new[used] = np.arange(used.size)
         points, cells = points[used], new[cells]
         facets = {k: new[v] for k, v in facets.items()}
-    cells = _positive(points, cells)
+    cells = orient_positive(points, cells)
     return checked_mesh(points, cells, facets, source=f"<gmsh box {lengths}, size {size}, seed {seed}>")
-
-
-def _positive(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    x = points[cells]
-    det = np.einsum("ci,ci->c", x[:, 1] - x[:, 0], np.cross(x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]))
-    cells = cells.copy()
-    neg = det < 0
-    cells[neg, 2], cells[neg, 3] = cells[neg, 3].copy(), cells[neg, 2].copy()
-    return cells
