@@ -20,7 +20,7 @@ from typing import Mapping
 import numpy as np
 
 from lvuq.sweep.store import read_attrs
-from lvuq.workflow.plots import plot_qoi
+from lvuq.workflow.plots import plot_qoi, save_png
 from lvuq.workflow.report import format_tables
 
 __all__ = ["model_b_tables", "plot_model_b_densities", "write_paper_report"]
@@ -99,10 +99,7 @@ def plot_model_b_densities(cases: list[tuple[Mapping, dict]], path: Path, qois=D
             ax.set_xlabel(q)
             ax.set_ylabel("probability density")
             ax.legend(fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, format="png")
-    return path
+    return save_png(fig, path, 110)
 
 
 def write_paper_report(store_path: str | Path, analyses: Mapping[str, dict], out_dir: str | Path) -> Path:

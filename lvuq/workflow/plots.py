@@ -16,6 +16,14 @@ import numpy as np
 __all__ = ["plot_error_history", "plot_qoi"]
 
 
+def save_png(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Write a matplotlib figure as a PNG (folders made as needed); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, format="png")
+    return path
+
+
 def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
     """Write the figure of one QoI (an entry of the analysis document) to ``path`` (PNG)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -62,10 +70,7 @@ def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
     bx.set_ylabel("Sobol index")
     bx.set_title(f"{name}: Sobol indices", fontsize=9)
     bx.legend(fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, format="png")
-    return path
+    return save_png(fig, path, dpi)
 
 
 def plot_error_history(adaptive: dict, path: str | Path, dpi: int = 110) -> Path:
@@ -97,7 +102,4 @@ def plot_error_history(adaptive: dict, path: str | Path, dpi: int = 110) -> Path
     ax.set_ylabel("selected surrogate's error (relative MSE)")
     ax.set_title(f"adaptive design: {adaptive.get('status', '')}", fontsize=9)
     ax.legend(fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, format="png")
-    return path
+    return save_png(fig, path, dpi)

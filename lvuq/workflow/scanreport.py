@@ -23,6 +23,7 @@ from typing import Mapping
 
 import numpy as np
 
+from lvuq.workflow.plots import save_png
 from lvuq.workflow.scan import Scan, value_label
 
 __all__ = ["plot_scan_qoi", "point_label", "scan_sobol_tables", "scan_stats_table", "write_scan_report"]
@@ -158,10 +159,7 @@ def plot_scan_qoi(scan: Scan, analyses: Mapping[str, dict], qoi: str, path: Path
         a.set_xlabel(xlabel)
         if ticks is not None:
             a.set_xticks(np.arange(len(ticks)), ticks, rotation=20, ha="right", fontsize=7)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, format="png")
-    return path
+    return save_png(fig, path, 100)
 
 
 def write_scan_report(store_path: str | Path, scan: Scan, analyses: Mapping[str, dict], out_dir: str | Path) -> Path:
