@@ -131,3 +131,57 @@ def test_kl_roundtrip(tmp_path):
     e, m, attrs = read_kl(str(store), "ish")
     assert np.array_equal(e, ev) and np.array_equal(m, modes) and attrs["n_kl"] == 3
     assert Path(store, "ish", "kl", "modes", "zarr.json").is_file()
+
+
+@pytest.mark.parametrize("dtype, fill, values", [
+    ("float64", np.nan, [[1.5, -2.0], [np.nan, 3.25], [7.0, 8.0]]),
+    ("int8", 0, [2, 3, 1]), ("int32", -1, [5, -1, 9]), ("int64", -1, [1 << 40, 2, 3]),
+    (str, "", ["", "did not converge: ü", "x" * 300]),
+])
+@pytest.mark.parametrize("block", [1, 4])
+def test_direct_chunk_files_are_what_zarr_writes(tmp_path, dtype, fill, values, block):
+    """The workers' direct chunk-file writes (ChunkFiles) give the bytes Zarr writes and read back the same."""
+    from zarr.storage import LocalStore
+
+    values = np.asarray(values, dtype=object if dtype is str else dtype)
+    n = 10
+    shape = (n,) + values.shape[1:]
+    chunks = (block,) + values.shape[1:]
+    stores = {}
+    for who in ("zarr", "direct"):
+        g = zarr.open_group(store=LocalStore(tmp_path / f"{who}.zarr"), mode="w", zarr_format=3)
+        stores[who] = g.create_array("a", shape=shape, chunks=chunks, dtype=dtype, fill_value=fill,
+                                     dimension_names=["sample"] + ["q"] * (len(shape) - 1))
+    direct = st.ChunkFiles.of(tmp_path / "direct.zarr" / "a")
+    assert direct is not None
+    for lo in range(0, n, block):  # whole blocks, the last one short (10 = 2 * 4 + 2)
+        hi = min(lo + block, n)
+        rows = np.take(values, np.arange(lo, hi), axis=0, mode="wrap")
+        if lo == 4:
+            rows[...] = fill  # a block of fill values: no file, as with Zarr
+        stores["zarr"][lo:hi] = rows
+        direct[lo:hi] = rows
+    files = {who: {p.relative_to(tmp_path / f"{who}.zarr"): p.read_bytes()
+                   for p in (tmp_path / f"{who}.zarr" / "a" / "c").rglob("*") if p.is_file()}
+             for who in stores}
+    assert files["direct"] == files["zarr"] and files["zarr"]
+    want = stores["zarr"][...]
+    for got in (direct[:], zarr.open_array(LocalStore(tmp_path / "direct.zarr"), path="a")[...], direct[3:9]):
+        ref = want[:len(got)] if got.shape[0] == n else want[3:9]
+        assert np.array_equal(np.asarray(got).astype(object) if dtype is str else got,
+                              ref.astype(object) if dtype is str else ref, equal_nan=dtype is not str)
+
+
+def test_direct_chunk_files_only_for_the_live_layout(tmp_path):
+    from zarr.storage import LocalStore
+
+    g = zarr.open_group(store=LocalStore(tmp_path / "s.zarr"), mode="w", zarr_format=3)
+    g.create_array("sharded", shape=(8,), chunks=(2,), shards=(4,), dtype="int8", fill_value=0)
+    g.create_array("big_endian", shape=(8,), chunks=(2,), dtype="float64", fill_value=0.0,
+                   serializer=zarr.codecs.BytesCodec(endian="big"))
+    g.create_array("v2_keys", shape=(8,), chunks=(2,), dtype="int8", fill_value=0,
+                   chunk_key_encoding={"name": "v2", "separator": "."})
+    g.create_array("blosc", shape=(8,), chunks=(2,), dtype="int8", fill_value=0,
+                   compressors=zarr.codecs.BloscCodec())
+    for name in ("sharded", "big_endian", "v2_keys", "blosc"):
+        assert st.ChunkFiles.of(tmp_path / "s.zarr" / name) is None, name

@@ -128,7 +128,8 @@ def _relayout(g, gpath: Path, name: str, compacted: bool, block: int) -> bool:
     if _compacted_meta(meta) == compacted:
         return False
     arr = g[name]
-    data = arr[...]
+    direct = st.ChunkFiles.of(dst)
+    data = direct[:] if direct is not None else arr[...]
     scratch = g.require_group(SCRATCH)
     dtype = str if meta["data_type"] == "string" else arr.dtype
     new = scratch.create_array(name, shape=arr.shape, dtype=dtype, fill_value=arr.fill_value,

@@ -103,6 +103,10 @@ class Progress:
         return (f"{done}/{self.total} done ({self.ok} ok, {self.failed} failed, {self.skipped} already done), "
                 f"{rem} remaining, {self.lost} lost, {rate:.2f} samples/s, ETA {eta}")
 
+    def due(self) -> bool:
+        """Whether a progress line is due (``every`` seconds since the last one)."""
+        return time.monotonic() - self.last >= self.every
+
     def update(self, force: bool = False) -> None:
         now = time.monotonic()
         line = self.line()
@@ -157,6 +161,39 @@ def _n_workers(client) -> int:
         return 1
 
 
+def _gather(client, futures: list) -> dict:
+    """``{key: result}`` of finished futures, in one round trip (one by one if that fails)."""
+    if not futures:
+        return {}
+    try:
+        return dict(zip((f.key for f in futures), client.gather(futures)))
+    except Exception:  # noqa: BLE001 - e.g. a result lost with its worker: each on its own
+        out = {}
+        for f in futures:
+            with contextlib.suppress(Exception):
+                out[f.key] = f.result()
+        return out
+
+
+def _account(fut, res, samples, prog: Progress, summary: dict, killed) -> None:
+    """Count the result ``res`` of the finished batch future ``fut`` (None if it raised)."""
+    if not isinstance(res, dict):
+        exc = fut.exception()
+        prog.lost += len(samples)
+        summary["lost"].extend(int(i) for i in samples)
+        if isinstance(exc, killed):
+            log.warning("batch task %s lost with its worker (%s); its %d samples are left not done, "
+                        "not model failures", fut.key, exc, len(samples))
+        else:  # an infrastructure error of one task (e.g. the store): not a model failure either
+            log.warning("batch task %s raised %s: %s; left as recorded in the store", fut.key,
+                        type(exc).__name__, exc)
+        return
+    prog.ok += res["ok"]
+    prog.failed += len(res["failed"])
+    prog.skipped += res["skipped"]
+    summary["failed"].update({int(i): r for i, r in res["failed"].items()})
+
+
 def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
                 report: Callable[[str], None], batch: int | None = None, compact: bool = True) -> None:
     """Run the samples ``todo`` in batches (:func:`lvuq.sweep.models.run_batch`) and follow them to the end.
@@ -207,36 +244,34 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
 
     futures = submit(first)
     members = {f.key: b for f, b in zip(futures, first)}
-    ac = as_completed(futures, with_results=True, raise_errors=False)
+    ac = as_completed(futures)
     prog = Progress(int(todo.size), report)
-    for fut, res in ac:
-        if size is None:  # the first result sizes the remaining batches
-            cost = res["task_time"] / max(res["n"], 1) if isinstance(res, dict) else 1.0
-            rest = np.concatenate(rest) if rest else np.empty(0, np.int64)
-            size = batch_size(cost, int(rest.size), workers, block)
-            log.info("measured %.3g s per sample: %d samples per task", cost, size)
-            more = _batches(rest, block, size)
-            new = submit(more)
-            members.update({f.key: b for f, b in zip(new, more)})
-            ac.update(new)
-        samples = members.pop(fut.key)
-        if fut.status == "error" or isinstance(res, BaseException) or not isinstance(res, dict):
-            res = fut.exception()
-            prog.lost += len(samples)
-            summary["lost"].extend(int(i) for i in samples)
-            if isinstance(res, KilledWorker):
-                log.warning("batch task %s lost with its worker (%s); its %d samples are left not done, "
-                            "not model failures", fut.key, res, len(samples))
-            else:  # an infrastructure error of one task (e.g. the store): not a model failure either
-                log.warning("batch task %s raised %s: %s; left as recorded in the store", fut.key,
-                            type(res).__name__, res)
-        else:
-            prog.ok += res["ok"]
-            prog.failed += len(res["failed"])
-            prog.skipped += res["skipped"]
-            summary["failed"].update({int(i): r for i, r in res["failed"].items()})
-        fut.release()
-        prog.update()
+    held: list = []  # finished futures whose results are gathered at the next progress line, all at once
+
+    def account(futs) -> None:
+        results = _gather(client, [f for f in futs if f.status != "error"])  # (a lost result is recomputed)
+        for fut in futs:
+            _account(fut, results.get(fut.key), members.pop(fut.key), prog, summary, KilledWorker)
+            fut.release()
+        futs.clear()
+
+    for done in ac.batches():
+        for fut in done:
+            if size is None:  # the first result sizes the remaining batches
+                res = _gather(client, [fut]).get(fut.key)
+                cost = res["task_time"] / max(res["n"], 1) if isinstance(res, dict) else 1.0
+                rest = np.concatenate(rest) if rest else np.empty(0, np.int64)
+                size = batch_size(cost, int(rest.size), workers, block)
+                log.info("measured %.3g s per sample: %d samples per task", cost, size)
+                more = _batches(rest, block, size)
+                new = submit(more)
+                members.update({f.key: b for f, b in zip(new, more)})
+                ac.update(new)
+            held.append(fut)
+        if prog.due():
+            account(held)
+            prog.update()
+    account(held)
     prog.update(force=True)
     if summary["lost"]:  # only those still not done (a resubmitted task may have finished them)
         status = st.read_status(store, name)

@@ -16,9 +16,11 @@ provenance arrays) are blocks of one and read the same way.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
+import threading
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -166,7 +168,8 @@ def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None 
                 continue
             for _ in range(5):
                 before = _stamp(gpath / k)
-                data = np.asarray(g[k][...])
+                direct = ChunkFiles.of(gpath / k)  # live blocks: read the files here, ~10x faster than Zarr
+                data = direct[:] if direct is not None else np.asarray(g[k][...])
                 if _stamp(gpath / k) == before:
                     break
                 log.debug("%s/%s/%s: layout switched while reading; reading again", store_path, study, k)
@@ -196,6 +199,122 @@ def consolidate(store_path: str | Path, study: str) -> None:
 
 
 # -------------------------------------------------------------- worker side
+class ChunkFiles:
+    """Direct reads and writes of the chunk files of one live worker-written array.
+
+    The live layout (chunks of ``block`` samples, default chunk keys ``c/<k>``
+    or ``c/<k>/0``, no sharding, codecs ``bytes`` or ``vlen-utf8`` then
+    optionally ``zstd``) is simple enough to encode here, in the calling
+    thread: one atomic file write (temporary file, ``os.replace``) per block,
+    byte for byte what Zarr writes (tests/test_store.py checks it), without
+    Zarr's event-loop round trips (~1 ms per array and task, most of a
+    one-sample task's cost). As Zarr does by default, a block that is all
+    fill value has no file. :meth:`of` returns None for any other layout;
+    the caller then goes through Zarr.
+    """
+
+    def __init__(self, path: Path, meta: dict):
+        import numcodecs
+
+        self.path, self.shape = path, tuple(meta["shape"])
+        self.block = int(meta["chunk_grid"]["configuration"]["chunk_shape"][0])
+        self.string = meta["data_type"] == "string"
+        self.dtype = np.dtype(object) if self.string else np.dtype(meta["data_type"]).newbyteorder("<")
+        fill = meta["fill_value"]
+        self.fill = fill if self.string else np.array(float("nan") if fill == "NaN" else fill, self.dtype)[()]
+        zstd = [c for c in meta["codecs"][1:]]
+        self.zstd = numcodecs.Zstd(**zstd[0].get("configuration", {})) if zstd else None
+        self.vlen = numcodecs.VLenUTF8() if self.string else None
+        self.tail = "/0" if len(self.shape) == 2 else ""
+        self.root = f"{os.fspath(path)}{os.sep}c{os.sep}"  # str paths: pathlib costs ~20 us per chunk
+
+    @classmethod
+    def of(cls, path: Path) -> "ChunkFiles | None":
+        """The direct I/O of the array at ``path`` if its layout is the live one described above."""
+        import json
+
+        meta = json.loads((path / "zarr.json").read_text())
+        grid, codecs = meta.get("chunk_grid", {}), meta.get("codecs", [])
+        dtype = meta.get("data_type")
+        ok = (grid.get("name") == "regular"
+              and meta.get("chunk_key_encoding") == {"name": "default", "configuration": {"separator": "/"}}
+              and len(meta["shape"]) in (1, 2) and not meta.get("storage_transformers")
+              and (len(meta["shape"]) == 1 or grid["configuration"]["chunk_shape"][1] == meta["shape"][1])
+              and codecs and all(c["name"] == "zstd" for c in codecs[1:]) and len(codecs) <= 2
+              and ((dtype == "string" and codecs[0]["name"] == "vlen-utf8")
+                   or (dtype in _NUMERIC and codecs[0]["name"] == "bytes"
+                       and codecs[0].get("configuration", {}).get("endian", "little") == "little")))
+        return cls(path, meta) if ok else None
+
+    def _file(self, k: int) -> str:
+        return f"{self.root}{k}{self.tail}"
+
+    def _decode(self, data: bytes) -> np.ndarray:
+        raw = self.zstd.decode(data) if self.zstd else data
+        if self.string:
+            return np.asarray(self.vlen.decode(raw), dtype=object).reshape((self.block,) + self.shape[1:])
+        return np.frombuffer(raw, dtype=self.dtype).reshape((self.block,) + self.shape[1:])
+
+    def _empty(self) -> np.ndarray:
+        return np.full((self.block,) + self.shape[1:], self.fill, dtype=self.dtype)
+
+    def __getitem__(self, sel: slice) -> np.ndarray:
+        lo, hi, _ = sel.indices(self.shape[0])
+        if hi <= lo:
+            return np.empty((0,) + self.shape[1:], dtype=self.dtype.newbyteorder("="))
+        parts = []
+        for k in range(lo // self.block, (hi - 1) // self.block + 1):
+            try:
+                with open(self._file(k), "rb") as f:
+                    parts.append(self._decode(f.read()))
+            except FileNotFoundError:
+                parts.append(self._empty())
+        first = (lo // self.block) * self.block
+        out = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        return np.array(out[lo - first:hi - first], dtype=self.dtype.newbyteorder("="))
+
+    def __setitem__(self, sel: slice, values) -> None:
+        """Write rows ``sel`` (whole blocks, or up to the end of the array), one atomic write per block."""
+        lo, hi, _ = sel.indices(self.shape[0])
+        if lo % self.block or (hi % self.block and hi != self.shape[0]):
+            raise ValueError(f"{self.path}: rows {lo}:{hi} are not whole blocks of {self.block}")
+        values = np.asarray(values, dtype=self.dtype).reshape((hi - lo,) + self.shape[1:])
+        for k in range(lo // self.block, -(-hi // self.block)):
+            rows = values[k * self.block - lo:min((k + 1) * self.block, hi) - lo]
+            if rows.shape[0] < self.block:  # the last block of the array is stored whole, padded
+                rows = np.concatenate([rows, self._empty()[rows.shape[0]:]])
+            path = self._file(k)
+            if _all_fill(rows, self.fill):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(path)
+                continue
+            raw = self.vlen.encode(rows.ravel()) if self.string else np.ascontiguousarray(rows).tobytes()
+            _atomic_write(path, self.zstd.encode(raw) if self.zstd else raw)
+
+
+_NUMERIC = {"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "float32", "float64"}
+
+
+def _all_fill(values: np.ndarray, fill) -> bool:
+    if values.dtype.kind == "f" and np.isnan(fill):
+        return bool(np.isnan(values).all())
+    return bool(np.all(values == fill))
+
+
+def _atomic_write(path: str, data: bytes) -> None:
+    """Write a file whole or not at all (temporary file in the same folder, then ``os.replace``)."""
+    folder, name = os.path.split(path)
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{threading.get_ident()}.partial")
+    try:
+        f = open(tmp, "wb")
+    except FileNotFoundError:
+        os.makedirs(folder, exist_ok=True)
+        f = open(tmp, "wb")
+    with f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
 @functools.lru_cache(maxsize=32)
 def _worker_arrays(store_path: str, study_name: str, n_samples: int, stamp: tuple) -> tuple[dict, int, bool]:
     import zarr
@@ -209,6 +328,9 @@ def _worker_arrays(store_path: str, study_name: str, n_samples: int, stamp: tupl
                          f"the task expected {n_samples}")
     block = block_of(g)
     live = all(arr.chunks[0] == block and arr.shards is None for arr in out.values())
+    if live:  # direct chunk-file I/O where the layout allows it (all of lvuq's live arrays)
+        gpath = Path(store_path) / study_name
+        out = {name: ChunkFiles.of(gpath / name) or arr for name, arr in out.items()}
     return out, block, live
 
 
@@ -233,29 +355,18 @@ def read_rows(arrays: Mapping, start: int, stop: int, names: Sequence[str] | Non
     return {k: np.asarray(arrays[k][start:stop]) for k in (names or arrays)}
 
 
-def _unchanged_fill(arr, values: np.ndarray, fill, start: int, stop: int, block: int, study_dir: Path) -> bool:
-    """Whether writing ``values`` (all the fill value) to a 1-D live array would change nothing:
-    none of the blocks' chunk files exists (so they already read as the fill value)."""
-    if values.ndim != 1 or not np.all(values == fill):
-        return False
-    return not any(os.path.exists(study_dir / arr.basename / "c" / str(b))
-                   for b in range(start // block, (stop - 1) // block + 1))
-
-
 def write_rows(arrays: Mapping, start: int, stop: int, rows: Mapping[str, np.ndarray],
                block: int | None = None, study_dir: Path | None = None) -> None:
     """Write rows ``start:stop`` (whole blocks of the caller's task): data first, ``status`` last.
 
-    One write per array; arrays absent from a format-1 store are skipped. With
-    ``block`` and ``study_dir`` (the live layout on disk), a 1-D array whose new
-    rows are all its fill value and whose chunk files do not exist is not
-    written (e.g. ``error`` of samples that did not fail): one store call less.
+    One write per array (per block with :class:`ChunkFiles`: one file each, a
+    block that is all fill value - e.g. ``error`` of samples that did not fail -
+    costs one ``unlink`` of a file that is not there); arrays absent from a
+    format-1 store are skipped. ``block`` and ``study_dir`` are accepted for
+    older callers and unused.
     """
     for k in WORKER_ARRAYS:
         if k in rows and k in arrays and k != "status":
-            if block and study_dir is not None and _unchanged_fill(
-                    arrays[k], np.asarray(rows[k]), SAMPLE_ARRAYS[k][1], start, stop, block, study_dir):
-                continue
             arrays[k][start:stop] = rows[k]
     if "status" in rows:
         arrays["status"][start:stop] = rows["status"]
