@@ -52,7 +52,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ["lv-coarse:P1", "lv-medium:P1", "lv-fine:P1", "lv-coarse:P2", "lv-medium:P2", "beam:P2"]
-SOLVERS = ["pardiso-sym", "pardiso-reuse", "pardiso", "lu-reuse", "lu", "amg"]
+SOLVERS = ["pardiso-sym", "pardiso-sym-single", "pardiso-reuse", "pardiso", "lu-reuse", "lu", "amg"]
 SLOW = {"lv-fine:P1": {"lu", "pardiso"}, "lv-coarse:P2": {"lu", "amg"}, "lv-medium:P2": {"lu", "amg", "pardiso"},
         "beam:P2": {"lu", "amg"}}
 

@@ -65,6 +65,7 @@ def _record(res) -> dict:
         "total_newton_iterations": sol.total_iterations,
         "assembly_share": round(sol.assembly_time / sol.wall_time, 3),
         "linear_share": round(sol.linear_time / sol.wall_time, 3),
+        "linear_stats": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in sol.linear_stats.items()},
         "qoi": res.qoi,
     }
 

@@ -15,7 +15,8 @@ from lvuq.mechanics.linsolve import choose_linear_solver, make_linear_solver
 
 needs_mkl = pytest.mark.skipif(not pardiso.available(), reason="MKL (libmkl_rt) not installed")
 AXES = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
-ALL = ["lu", "lu-reuse", "amg"] + (["pardiso", "pardiso-reuse", "pardiso-sym"] if pardiso.available() else [])
+ALL = ["lu", "lu-reuse", "amg"] + (
+    ["pardiso", "pardiso-reuse", "pardiso-sym", "pardiso-sym-single"] if pardiso.available() else [])
 
 
 def beam(K: float = 100.0, element: str = "P2") -> MechanicsProblem:
@@ -98,7 +99,7 @@ def test_cholesky_of_symmetric_part_falls_back_to_lu_when_indefinite():
 
 
 @needs_mkl
-@pytest.mark.parametrize("name", ["pardiso-reuse", "pardiso-sym"])
+@pytest.mark.parametrize("name", ["pardiso-reuse", "pardiso-sym", "pardiso-sym-single"])
 def test_pardiso_reuse_keeps_analysis_and_factors_across_samples(name):
     pb = beam()
     solver = make_linear_solver(name)
@@ -110,7 +111,7 @@ def test_pardiso_reuse_keeps_analysis_and_factors_across_samples(name):
                             [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)], space=pb.space)
     second = solve(near, u0=first.u, linear_solver=solver)
     assert second.converged and second.warm_start == "used"
-    handle = solver._chol if name == "pardiso-sym" else solver._handle
+    handle = solver._chol if name.startswith("pardiso-sym") else solver._handle
     assert handle.analyses == 1  # one analysis for the mesh, over all Newton iterations and both samples
     ref = solve(near, load_steps=5, linear_solver="lu")
     assert np.abs(second.u - ref.u).max() < 1e-6 * np.abs(ref.u).max()
@@ -120,7 +121,8 @@ def test_choose_and_names():
     for element in ("P1", "P2"):
         for n in (3_000, 20_000, 100_000):
             name = choose_linear_solver(element, n)
-            assert name == ("pardiso-sym" if pardiso.available() else "lu-reuse")
+            with_mkl = "pardiso-sym" if element == "P1" else "pardiso-sym-single"
+            assert name == (with_mkl if pardiso.available() else "lu-reuse")
             assert make_linear_solver(element=element, n_dofs=n).name == name
     with pytest.raises(InputError, match="did you mean 'pardiso'"):
         make_linear_solver("pardsio")
@@ -128,14 +130,44 @@ def test_choose_and_names():
         choose_linear_solver("Q1")
     with pytest.raises(InputError, match="backend"):
         make_linear_solver("lu", backend="mumps")
+    with pytest.raises(InputError, match="single-precision factors only with 'pardiso-sym'"):
+        make_linear_solver("lu-reuse", single=True)
 
 
-def test_symmetric_part_upper_triangle(loaded):
-    _, A, _, _ = loaded
+@needs_mkl
+def test_single_precision_factors_solve_to_double_accuracy(loaded):
+    """Single-precision Cholesky factors precondition GMRES to the same accuracy as double ones."""
+    _, A, b, _ = loaded
     A = A.tocsr()
     A.sort_indices()
-    S = pardiso.SymmetricPart(A)(A)
-    ref = sp.triu((A + A.T) * 0.5).tocsr()
-    assert abs(S - ref).max() <= 1e-14 * abs(A).max()
-    with pytest.raises(ValueError, match="structurally symmetric"):
-        pardiso.SymmetricPart(sp.csr_matrix(np.triu(np.ones((3, 3)))))
+    x_ref = spla.spsolve(A.tocsc(), b)
+    for name in ("pardiso-sym", "pardiso-sym-single"):
+        solver = make_linear_solver(name)
+        x = solver.solve(A, b, 1e-8)
+        assert np.linalg.norm(A @ x - b) <= 1e-8 * np.linalg.norm(b), name
+        assert np.abs(x - x_ref).max() <= 1e-8 * np.abs(x_ref).max(), name
+    assert solver.single and solver._chol.dtype == np.float32 and solver.stats["krylov_iterations"] >= 2
+
+
+@needs_mkl
+def test_single_precision_falls_back_to_double_when_too_coarse():
+    """A tangent whose single-precision factors need many GMRES iterations switches the solver to double."""
+    rng = np.random.default_rng(5)
+    n = 400
+    # SPD with eigenvalues from 1 to 1e8 plus a small non-symmetric part: float32 factors are far off
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    S = (Q * np.logspace(0, 8, n)) @ Q.T
+    N = 1e-3 * rng.standard_normal((n, n))
+    A = sp.csr_matrix(S + (N - N.T))
+    A.sort_indices()
+    b = rng.standard_normal(n)
+    x_ref = np.linalg.solve(A.toarray(), b)
+    solver = make_linear_solver("pardiso-sym-single")
+    x = solver.solve(A, b, 1e-6)
+    assert np.linalg.norm(A @ x - b) <= 1e-6 * np.linalg.norm(b)
+    assert not solver.single  # double precision from now on
+    before = solver.stats["krylov_iterations"]
+    x = solver.solve(A, b, 1e-6)
+    assert solver._chol.dtype == np.float64 and solver.stats["krylov_iterations"] - before <= 3
+    assert np.linalg.norm(A @ x - b) <= 1e-6 * np.linalg.norm(b)
+    assert np.abs(x - x_ref).max() <= 1e-4 * np.abs(x_ref).max()

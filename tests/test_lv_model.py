@@ -133,3 +133,26 @@ def test_nominal_lv_qois_converge_under_uniform_refinement():
 def test_nominal_lv_converges_on_medium_mesh():
     res = LVForwardMap(MESHES / "lv-medium.msh").solve(model_a_means())
     assert res.converged, res.reason
+
+
+def test_p2_cold_solve_starts_from_p1_and_agrees_with_load_stepping_from_zero():
+    """A cold P2 solve starts from the sample's P1 solution (interpolated); its result is the P2 one."""
+    from lvuq.lv.geometry import lv_mesh
+
+    fm = LVForwardMap(lv_mesh(n_vertices=800, layers=1), element="P2")
+    p = dict(model_a_means(), C=1.2, bff=6.0)
+    res = fm.solve(p)
+    assert res.converged, res.reason
+    assert res.solution.warm_start == "P1" and res.solution.load_factors == [1.0]
+    problem = fm.problem(p)
+    ref = solve(problem, load_steps=4, linear_solver="lu")  # P2 from zero, exact linear solves
+    assert ref.converged and len(ref.load_factors) > 1
+    assert np.abs(res.displacement - ref.u).max() <= 1e-8 * np.abs(ref.u).max()
+    qref = lv_qois(fm.geometry, fm.mesh.points + problem.vertex_displacement(ref.u))
+    for k in LV_QOIS:
+        assert res.qoi[k] == pytest.approx(qref[k], rel=1e-8)
+    warm = fm.solve(dict(p, C=1.25), initial_guess=res.displacement)
+    cold = fm.solve(dict(p, C=1.25))
+    assert warm.solution.warm_start == "used" and cold.solution.warm_start == "P1"
+    for k in LV_QOIS:
+        assert warm.qoi[k] == pytest.approx(cold.qoi[k], rel=1e-8)

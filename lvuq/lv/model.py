@@ -152,6 +152,8 @@ class LVForwardMap:
         self.load_steps, self.follower = int(load_steps), bool(follower)
         self.space = Space(self.mesh, element)
         self.linear_solver = make_linear_solver(linear_solver or "auto", element=element, n_dofs=self.space.n_dofs)
+        self._linear_solver_name = linear_solver or "auto"
+        self._p1 = None  # (space, linear solver) of the P1 start of cold P2 solves, built on first use
         self.reference_qoi = lv_qois(self.geometry, self.mesh.points)
 
     @property
@@ -184,8 +186,8 @@ class LVForwardMap:
             field_ = rotate_frame(field_, angle)
         return field_
 
-    def problem(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None):
-        """The :class:`~lvuq.mechanics.problem.MechanicsProblem` of one sample."""
+    def problem(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None, space=None):
+        """The :class:`~lvuq.mechanics.problem.MechanicsProblem` of one sample (on ``space``, default the map's)."""
         from lvuq.mechanics.guccione import Guccione
         from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
 
@@ -199,12 +201,20 @@ class LVForwardMap:
         fib = self.fibers(params, fiber_angle)
         # canonical frame: z is the base-plane normal, the long axis
         bcs = [Pressure("ENDO", self.pressure, follower=self.follower), Robin("BASE", self.base_spring), Dirichlet("BASE", (2,))]
-        return MechanicsProblem(self.mesh, material, (fib.f, fib.s, fib.n), self.element, bcs, space=self.space)
+        space = space or self.space
+        return MechanicsProblem(self.mesh, material, (fib.f, fib.s, fib.n), space.element.name, bcs, space=space)
 
     # ----------------------------------------------------------------- solve
     def solve(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None,
               initial_guess: np.ndarray | None = None, careful: bool = False) -> ForwardResult:
-        """Solve one sample; never raises for non-convergence (``converged=False``, ``reason``)."""
+        """Solve one sample; never raises for non-convergence (``converged=False``, ``reason``).
+
+        A P2 solve without ``initial_guess`` starts from the P1 solution of the
+        same sample (load stepping on the P1 space, its nodal displacement
+        interpolated to the P2 nodes, then Newton at full load on P2; load
+        stepping on P2 if that fails): P1 costs a few percent of P2 and leaves
+        P2 a handful of Newton updates at one load level.
+        """
         from lvuq.lv.qoi import lv_qois
         from lvuq.mechanics.solution import solve
 
@@ -212,8 +222,14 @@ class LVForwardMap:
         problem = self.problem(params, fiber_angle)
         if initial_guess is not None and np.shape(initial_guess) != (problem.n_dofs,):
             initial_guess = None
+        start = "given" if initial_guess is not None else "none"
+        if initial_guess is None and self.element == "P2":
+            initial_guess = self._p1_start(params, fiber_angle, careful)
+            start = "P1" if initial_guess is not None else "none"
         sol = solve(problem, u0=initial_guess, load_steps=self.load_steps, careful=careful,
                     linear_solver=self.linear_solver)
+        if start == "P1":
+            sol.warm_start = {"used": "P1", "failed": "P1 failed"}[sol.warm_start]
         if sol.converged:
             positions = self.mesh.points + problem.vertex_displacement(sol.u)
             qoi = lv_qois(self.geometry, positions)
@@ -225,6 +241,25 @@ class LVForwardMap:
                                  self.reference_qoi, sol)
         return ForwardResult({k: float("nan") for k in LV_QOIS}, False, sol.reason, sol.total_iterations,
                              time.perf_counter() - t0, sol.u, self.reference_qoi, sol)
+
+    def _p1_start(self, params, fiber_angle, careful: bool) -> np.ndarray | None:
+        """The P1 solution of a sample interpolated to the P2 nodes (vertices, then edge midpoints), or None."""
+        from lvuq.fem.assembly import Space
+        from lvuq.mechanics.linsolve import make_linear_solver
+        from lvuq.mechanics.solution import solve
+
+        if self._p1 is None:
+            space = Space(self.mesh, "P1")
+            self._p1 = (space, make_linear_solver(self._linear_solver_name, element="P1", n_dofs=space.n_dofs))
+        space, linear_solver = self._p1
+        sol = solve(self.problem(params, fiber_angle, space=space), load_steps=self.load_steps, careful=careful,
+                    linear_solver=linear_solver)
+        if not sol.converged:
+            log.debug("P1 start of a P2 solve failed (%s); P2 from zero", sol.reason)
+            return None
+        U = sol.u.reshape(-1, 3)
+        edges = self.space.edges
+        return np.vstack([U, 0.5 * (U[edges[:, 0]] + U[edges[:, 1]])]).ravel()
 
     def __call__(self, params: Mapping[str, float], **kwargs) -> dict[str, float]:
         """QoIs of a sample (raises :class:`~lvuq.errors.ConvergenceError` if it fails)."""

@@ -7,9 +7,11 @@ are the same), ``reset()``, ``solve(A, b, rtol) -> x`` and a ``stats`` dict
 
 - :class:`DirectLU` ("lu" with SuperLU, "pardiso" with MKL PARDISO): a
   factorisation of every system.
-- :class:`ReusedLU` ("lu-reuse", "pardiso-reuse", "pardiso-sym"): the
-  factors of an earlier tangent ("pardiso-sym": PARDISO's Cholesky factors
-  of its symmetric part) precondition GMRES on the current one; the matrix is
+- :class:`ReusedLU` ("lu-reuse", "pardiso-reuse", "pardiso-sym",
+  "pardiso-sym-single"): the factors of an earlier tangent ("pardiso-sym":
+  PARDISO's Cholesky factors of its symmetric part, in single precision for
+  "-single") precondition right-preconditioned GMRES
+  (:mod:`lvuq.mechanics.krylov`) on the current one; the matrix is
   refactored when GMRES needed many iterations or took longer than a
   factorisation. The factors survive across Newton iterations, load steps
   and solves of neighbouring problems (a worker keeps one solver for many
@@ -164,6 +166,8 @@ class _Ordered(LinearSolver):
     backend = "superlu"
     _handle = _chol = _sym = None  # PARDISO handles (LU, Cholesky), symmetric-part map
     _not_spd = False
+    single = False  # "pardiso-sym": the Cholesky factors in single precision
+    single_rate = 0.1  # residual reduction per GMRES iteration on fresh single-precision factors above which double is used
 
     def reset(self) -> None:
         self._perm_key = None
@@ -185,8 +189,15 @@ class _Ordered(LinearSolver):
                     if sym is None or sym.key[:2] != (A.shape, A.nnz):
                         self._sym = sym = SymmetricPart(A)
                     if self._chol is None:
-                        self._chol = Pardiso(mtype=2)
-                    return _PardisoFactor(self._chol, sym(A), exact=False)
+                        self._chol = Pardiso(mtype=2, single=self.single)
+                    try:
+                        return _PardisoFactor(self._chol, sym(A), exact=False)
+                    except PardisoError:
+                        if not self.single:
+                            raise
+                        log.info("single-precision Cholesky of the symmetric part failed; double precision from now on")
+                        self.single, self._chol = False, Pardiso(mtype=2)
+                        return _PardisoFactor(self._chol, sym(A), exact=False)
                 except (PardisoError, ValueError) as exc:  # not positive definite (or no symmetric pattern): LU from now on
                     log.info("PARDISO Cholesky of the symmetric part failed (%s); using LU", exc)
                     self._not_spd = True
@@ -259,23 +270,39 @@ class ReusedLU(_Ordered):
         ``"pardiso-sym"``: Cholesky factors of the symmetric part
         ``(A + A^T) / 2`` as the preconditioner (half the flops of LU; the
         tangent's non-symmetric part, from the follower pressure, is small),
-        LU when the symmetric part is not positive definite; a GMRES failure
-        is answered by an exact LU of the current matrix.
+        LU when the symmetric part is not positive definite. GMRES is
+        preconditioned from the right (:func:`~lvuq.mechanics.krylov.right_gmres`),
+        so it stops on the true residual; a GMRES failure on stale factors is
+        answered by fresh factors, on fresh ones by an exact LU of the
+        current matrix.
     balance
-        Also refactor when GMRES took longer than the last factorisation.
+        Also refactor when GMRES took longer than ``balance`` times the last
+        numerical factorisation (0: never).
+    single
+        ``"pardiso-sym"`` only: single-precision Cholesky factors (half the
+        memory and about half the time of factorisation and substitution),
+        double precision from the first fresh factorisation on which GMRES
+        reduced the residual by less than ``1 / single_rate`` (10) per
+        iteration, or failed.
     """
 
     name = "lu-reuse"
 
     def __init__(self, rtol: float = 1e-12, refactor_after: int = 30, max_krylov: int = 40, ordering: str = "metis",
-                 backend: str = "superlu", balance: bool = True):
+                 backend: str = "superlu", balance: float = 1.0, single: bool = False):
         super().__init__()
+        self.single = bool(single)
         self.rtol, self.refactor_after, self.max_krylov = rtol, refactor_after, max_krylov
         self.ordering = ordering
         self.backend = _check_backend(backend)
-        self.balance = balance
+        self.balance = float(balance)
         self.name = {"superlu": "lu-reuse", "pardiso": "pardiso-reuse", "pardiso-sym": "pardiso-sym"}[backend]
+        if self.single:
+            if backend != "pardiso-sym":
+                raise InputError(f"linear solver {self.name!r}: single-precision factors only with 'pardiso-sym'")
+            self.name = "pardiso-sym-single"
         self._lu = None
+        self._fresh = False
         self._factor_seconds = np.inf
 
     def reset(self) -> None:
@@ -285,16 +312,18 @@ class ReusedLU(_Ordered):
     def _factor(self, A, exact: bool = False):
         t0 = time.perf_counter()
         self._lu = self._factor_of(A, exact)
-        self._factor_seconds = time.perf_counter() - t0
+        # the numerical factorisation alone (PARDISO's analysis runs once per pattern and is not redone)
+        handle = getattr(self._lu, "handle", None)
+        self._factor_seconds = handle.factor_seconds if handle is not None else time.perf_counter() - t0
+        self._fresh = True  # the factors are those of this very matrix (or its symmetric part)
 
     def _gmres(self, A, b, rtol):
-        M = spla.LinearOperator(A.shape, self._lu.solve)
-        count = _Counter()
-        x, info = spla.gmres(
-            A, b, M=M, rtol=rtol, atol=0.0, restart=self.max_krylov, maxiter=1, callback=count, callback_type="pr_norm"
-        )
-        self.stats["krylov_iterations"] += count.n
-        return x, info, count.n
+        from lvuq.mechanics.krylov import right_gmres
+
+        x, info, n, relres = right_gmres(A.dot, self._lu.solve, b, rtol, restart=self.max_krylov, cycles=1)
+        self.stats["krylov_iterations"] += n
+        self._rate = relres ** (1.0 / n) if n and relres > 0 else 0.0  # residual reduction per iteration
+        return x, info, n
 
     def _solve(self, A, b, rtol):
         if self._lu is None or self._lu.shape != A.shape:
@@ -303,13 +332,34 @@ class ReusedLU(_Ordered):
                 return self._lu.solve(b)
         t0 = time.perf_counter()
         x, info, n = self._gmres(A, b, rtol)
+        for retry in ("stale", "single"):
+            if info == 0:
+                break
+            if retry == "stale" and self._fresh or retry == "single" and not self.single:
+                continue
+            log.debug("GMRES did not converge in %d iterations on %s factors; refactoring", n, retry)
+            if retry == "single":
+                self._to_double()
+            self._factor(A)
+            if getattr(self._lu, "exact", True):
+                return self._lu.solve(b)
+            t0 = time.perf_counter()
+            x, info, n = self._gmres(A, b, rtol)
         if info != 0:
-            log.debug("reused factors: GMRES did not converge in %d iterations; exact refactorisation", n)
+            log.debug("fresh factors of the symmetric part: GMRES did not converge in %d iterations; LU", n)
             self._factor(A, exact=True)
             return self._lu.solve(b)
-        if n > self.refactor_after or (self.balance and time.perf_counter() - t0 > self._factor_seconds):
+        if self._fresh and self.single and self._rate > self.single_rate:
+            self._to_double()  # from the next factorisation on
+        self._fresh = False
+        if n > self.refactor_after or (self.balance and time.perf_counter() - t0 > self.balance * self._factor_seconds):
             self._lu = None  # refactor at the next system
         return x
+
+    def _to_double(self) -> None:
+        """Single-precision factors too coarse for these tangents (e.g. a nearly incompressible material)."""
+        log.info("single-precision Cholesky factors too coarse; double precision from now on")
+        self.single, self._chol, self._lu = False, None, None
 
 
 class AMGKrylov(LinearSolver):
@@ -367,25 +417,29 @@ _SOLVERS = {
     "pardiso": lambda **o: DirectLU(backend="pardiso", **o),
     "pardiso-reuse": lambda **o: ReusedLU(backend="pardiso", **o),
     "pardiso-sym": lambda **o: ReusedLU(backend="pardiso-sym", **o),
+    "pardiso-sym-single": lambda **o: ReusedLU(backend="pardiso-sym", single=True, **o),
 }
 
 
 def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
     """The measured fastest linear solver for an element and problem size (a name for :func:`make_linear_solver`).
 
-    ``"pardiso-sym"`` for P1 and P2 at every size measured (P1 3.6k-60k
-    dofs, P2 20k-24k side by side; lv-medium P2, 91k, alone) with MKL: GMRES preconditioned by PARDISO's Cholesky
-    factors of the symmetric part of a recent tangent, kept across Newton
-    iterations, load steps and samples while that is cheaper than
+    With MKL: ``"pardiso-sym"`` for P1 and ``"pardiso-sym-single"`` for P2:
+    right-preconditioned GMRES (:mod:`lvuq.mechanics.krylov`) with PARDISO's
+    Cholesky factors of the symmetric part of a recent tangent, kept across
+    Newton iterations, load steps and samples while that is cheaper than
     refactoring (analysis once per mesh; LU instead if the symmetric part is
     not positive definite). The follower pressure's non-symmetric part is so
-    small that GMRES needs about one iteration with fresh factors, and the
+    small that GMRES needs one or two iterations with fresh factors; the
     Cholesky factorisation costs 0.45-0.55 of PARDISO's LU, which itself is
-    2.2-5x faster than SuperLU. Without MKL: ``"lu-reuse"`` (SuperLU on a
-    METIS ordering, the same reuse). AMG-GMRES lost on every case: the
-    tangents near full load (stiff fibre direction, near-incompressibility)
-    need hundreds of Krylov iterations. Numbers: README, Benchmarks;
-    ``benchmarks/bench_linear_solvers.py``.
+    2.2-5x faster than SuperLU. For P2 the factors are single precision
+    (factorisation 1.9x, substitution 1.8x faster on lv-medium P2, the same
+    GMRES iterations there; double precision from the first fresh
+    factorisation on which GMRES gains less than a digit per iteration). For P1 single precision saves nothing
+    measurable. Without MKL: ``"lu-reuse"`` (SuperLU on a METIS ordering, the
+    same reuse). AMG-GMRES lost on every case: the tangents near full load
+    (stiff fibre direction, near-incompressibility) need hundreds of Krylov
+    iterations. Numbers: README, Benchmarks; ``benchmarks/bench_linear_solvers.py``.
 
     Parameters
     ----------
@@ -396,17 +450,20 @@ def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
 
     Examples
     --------
-    >>> choose_linear_solver("P2", 20_121) in ("pardiso-sym", "lu-reuse")
+    >>> choose_linear_solver("P2", 20_121) in ("pardiso-sym-single", "lu-reuse")
     True
     """
     if element not in ("P1", "P2"):
         raise InputError(f"choose_linear_solver: element {element!r} not known; allowed: P1, P2")
-    return "pardiso-sym" if _pardiso_backend() == "pardiso" else "lu-reuse"
+    if _pardiso_backend() != "pardiso":
+        return "lu-reuse"
+    return "pardiso-sym-single" if element == "P2" else "pardiso-sym"
 
 
 def make_linear_solver(name: str = "auto", *, element: str = "P1", n_dofs: int = 0, **options) -> LinearSolver:
     """A linear solver by name: ``"auto"`` (default: :func:`choose_linear_solver` for ``element`` and
-    ``n_dofs``), ``"pardiso-sym"``, ``"pardiso-reuse"``, ``"pardiso"``, ``"lu-reuse"``, ``"lu"`` or ``"amg"``."""
+    ``n_dofs``), ``"pardiso-sym"``, ``"pardiso-sym-single"``, ``"pardiso-reuse"``, ``"pardiso"``,
+    ``"lu-reuse"``, ``"lu"`` or ``"amg"``."""
     if name == "auto":
         name = choose_linear_solver(element, n_dofs)
     if name not in _SOLVERS:

@@ -11,6 +11,11 @@ The library is ``libmkl_rt`` from the ``mkl`` wheel (PyPI); :func:`available`
 says whether it can be loaded. Threads follow MKL's usual controls
 (``MKL_NUM_THREADS``, else ``OMP_NUM_THREADS``).
 
+``Pardiso(single=True)`` keeps single-precision factors (``iparm[27]``:
+matrix, right-hand side and solution in float32; half the memory, about
+half the time of factorisation and substitution), for use as a
+preconditioner.
+
 The matrix type is real structurally symmetric (``mtype = 1``): FE tangents
 have a symmetric pattern even when the follower pressure makes their values
 non-symmetric; this type pivots on the diagonal with pivot perturbation
@@ -25,6 +30,7 @@ import glob
 import hashlib
 import os
 import sys
+import time
 from ctypes.util import find_library
 
 import numpy as np
@@ -114,9 +120,10 @@ class Pardiso:
         Of the last factorisation (``iparm[13]``).
     """
 
-    def __init__(self, mtype: int = 1, refinement_steps: int = 0):
+    def __init__(self, mtype: int = 1, refinement_steps: int = 0, single: bool = False):
         self._lib = _library()
         self.mtype = int(mtype)
+        self.dtype = np.float32 if single else np.float64
         self.pt = np.zeros(64, dtype=np.int64)  # internal solver memory pointer
         self.iparm = np.zeros(64, dtype=np.int32)
         self.iparm[0] = 1  # no solver defaults: the values below
@@ -125,6 +132,7 @@ class Pardiso:
         self.iparm[9] = 13  # pivot perturbation 1e-13
         self.iparm[10] = 1 if mtype == 11 else 0  # scaling (non-symmetric type only)
         self.iparm[12] = 1 if mtype == 11 else 0  # weighted matching (non-symmetric type only)
+        self.iparm[27] = 1 if single else 0  # single-precision factors and substitutions (matrix, b, x in float32)
         self.iparm[34] = 1  # zero-based indices
         self._pattern = None
         self._n = 0
@@ -132,6 +140,7 @@ class Pardiso:
         self.analyses = 0
         self.factorizations = 0
         self.perturbed_pivots = 0
+        self.factor_seconds = 0.0  # of the last numerical factorisation (phase 22 alone)
 
     def _call(self, phase: int, data, b=None, x=None, nrhs: int = 1) -> None:
         err = ctypes.c_int32(0)
@@ -165,7 +174,7 @@ class Pardiso:
         self.release()
         self._n = int(A.shape[0])
         self._pattern = (A.indptr.astype(np.int32), A.indices.astype(np.int32), key)
-        self._call(11, np.ascontiguousarray(A.data, dtype=np.float64))
+        self._call(11, np.ascontiguousarray(A.data, dtype=self.dtype))
         self.analyses += 1
 
     def factor(self, A: sp.csr_matrix) -> None:
@@ -175,18 +184,21 @@ class Pardiso:
         if not A.has_sorted_indices:
             A = A.sorted_indices()
         self._set_pattern(A)
-        self._data = np.ascontiguousarray(A.data, dtype=np.float64)
+        self._data = np.ascontiguousarray(A.data, dtype=self.dtype)
+        t0 = time.perf_counter()
         self._call(22, self._data)
+        self.factor_seconds = time.perf_counter() - t0
         self.factorizations += 1
         self.perturbed_pivots = int(self.iparm[13])
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        """Solve with the last factors."""
+        """Solve with the last factors (float64 in and out, whatever the precision of the factors)."""
         if self._data is None:
             raise RuntimeError("Pardiso.solve before factor")
-        b = np.asfortranarray(b, dtype=np.float64)
+        b = np.asfortranarray(b, dtype=self.dtype)
         x = np.empty_like(b)
         self._call(33, self._data, b, x, 1 if b.ndim == 1 else b.shape[1])
+        x = x.astype(np.float64, copy=False)
         return x if b.ndim == 1 else np.ascontiguousarray(x)
 
     def release(self) -> None:

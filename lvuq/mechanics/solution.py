@@ -20,7 +20,7 @@ from lvuq.mechanics.linsolve import LinearSolver, choose_linear_solver, make_lin
 from lvuq.mechanics.loadstep import StepControl, StepRecord, load_stepping
 from lvuq.mechanics.newton import NewtonHistory, NewtonOptions, newton
 
-__all__ = ["Solution", "solve"]
+__all__ = ["Solution", "default_forcing", "solve"]
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ class Solution:
     newton_iterations : Newton updates per accepted step
     total_iterations : all Newton updates, failed attempts included
     failed_steps : attempts that were cut
-    warm_start : ``"used"``, ``"failed"`` or ``"none"``
+    warm_start : ``"used"``, ``"failed"`` or ``"none"`` (the LV model: ``"P1"`` or ``"P1 failed"`` for a P2 solve started from the P1 solution)
     residual_histories : residual norms of each accepted step
     wall_time, assembly_time, linear_time : seconds
     linear_stats : counters of the linear solver for this solve
@@ -110,6 +110,31 @@ class _Attempts:
         )
 
 
+def default_forcing(material) -> float:
+    """Largest forcing term of inexact Newton for a material: ``0.1 / sqrt(K / C)`` (at most 0.1).
+
+    A linear solve stopped at a relative residual ``eta`` leaves an error
+    that can be ``sqrt(kappa)`` times larger in the energy of the soft
+    (shear, bending) modes when the tangent's stiff volumetric modes are
+    ``kappa`` times stiffer; ``kappa ~ K / C`` for the nearly incompressible
+    Guccione law. Measured (whole solves, ``benchmarks/bench_solve.py``): the
+    LV (K / C = 9, 0.033) takes the same Newton updates as with 0.1, and the
+    Land beam (K / C = 500, 0.0045) reaches full load in 28 updates with no
+    cut step instead of 288 updates and 3 cuts with 0.1. Materials without
+    ``K`` and ``C`` get 0.1.
+
+    >>> from lvuq.mechanics.guccione import Guccione
+    >>> round(default_forcing(Guccione(C=2.0, K=1000.0, bff=8.0, bxx=2.0, bfx=4.0)), 5)
+    0.00447
+    """
+    K, C = getattr(material, "K", None), getattr(material, "C", None)
+    try:
+        ratio = float(K) / float(C)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return 0.1
+    return 0.1 / float(np.sqrt(ratio)) if ratio > 1.0 else 0.1
+
+
 def solve(
     problem,
     u0: np.ndarray | None = None,
@@ -125,7 +150,7 @@ def solve(
     min_step: float = 1e-4,
     max_steps: int = 200,
     predictor: bool = True,
-    forcing: float = 0.1,
+    forcing: float | None = None,
 ) -> Solution:
     """Solve ``problem`` at load factor 1 with adaptive load stepping.
 
@@ -148,6 +173,8 @@ def solve(
     rtol, atol, inc_tol, max_iterations, forcing
         Newton tolerances at full load (see :class:`NewtonOptions`); the residual
         reference is the out-of-balance force of the full load at the start.
+        ``forcing`` (largest relative tolerance of an iterative linear solve)
+        defaults to :func:`default_forcing` of the problem's material.
     step_rtol
         Looser relative residual tolerance of intermediate steps (relative to
         the load factor times the reference; no increment test there). The
@@ -161,6 +188,8 @@ def solve(
     linear0, assembly0 = dict(linear_solver.stats), problem.timers["assembly"]
     n = problem.n_dofs
     control = StepControl(load_steps, careful, min_step, max_steps, predictor)
+    if forcing is None:
+        forcing = default_forcing(getattr(problem, "material", None))
     options = NewtonOptions(rtol=rtol, atol=atol, inc_tol=inc_tol, forcing=forcing,
                             max_iterations=max_iterations + (6 if careful else 0))
     start = problem.to_basis(problem.apply_dirichlet(np.zeros(n), 1.0))
