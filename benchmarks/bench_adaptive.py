@@ -20,7 +20,9 @@
    there). Reported: the grid's chosen validation error per QoI, the adaptive
    error history, and the first refit at which every QoI's error is <= the
    grid's, with its number of solves. Both studies use the same 50
-   validation samples (same nested sequence), so the errors are comparable.
+   validation samples (same nested sequence), so the errors are comparable;
+   as an independent check, both chosen surrogates are also evaluated on the
+   grid's collocation samples that neither was fitted on.
 3. ``--lv``: the combined model at l = 3 cm (``workflows/adaptive/combined-l3.toml``,
    27 inputs, target 1e-3, budget 600): status, solves, errors and the chosen
    surrogates.
@@ -146,6 +148,16 @@ def bench_model_a(out: dict, store: Path) -> None:
     val = grid_data.validation & grid_data.usable
     cross = {q: float(relative_error(grid_data.y[val, k], sel[q]["surrogate"].evaluate(grid_data.x[val])))
              for k, q in enumerate(grid_data.qois)}
+    # an independent check: the grid's collocation samples that neither the grid's chosen surrogate
+    # nor the adaptive one was fitted on (same nested sequence; none for a QoI the grid fitted on all 880)
+    ind = {}
+    for k, q in enumerate(grid_data.qois):
+        first = max(grid[q]["surrogate"].n_samples, int(ad["n_collocation"]))
+        rows = grid_data.collocation & grid_data.usable & (grid_data.collocation_index >= first)
+        ind[q] = None if rows.sum() < 20 else {
+            "samples": int(rows.sum()),
+            "grid": float(relative_error(grid_data.y[rows, k], grid[q]["surrogate"].evaluate(grid_data.x[rows]))),
+            "adaptive": float(relative_error(grid_data.y[rows, k], sel[q]["surrogate"].evaluate(grid_data.x[rows])))}
     out["model_a"] = {
         "grid": {"solves": int(grid_data.collocation.sum() + grid_data.validation.sum()), "solves_with_qmc": 1130,
                  "chosen": {q: {"validation_error": v["error"], "order": v["surrogate"].order,
@@ -154,9 +166,10 @@ def bench_model_a(out: dict, store: Path) -> None:
                      "max_samples": ad["max_samples"],
                      "grid_accuracy_reached_at_solves": None if reached is None else reached["n_runs"],
                      "first_solves_per_qoi": first_per_qoi,
-                     "final": {q: {k: v[k] for k in ("error", "order", "method", "terms", "n_samples")}
+                     "final": {q: {k: v.get(k) for k in ("error", "order", "q_norm", "method", "terms", "n_samples")}
                                for q, v in ad["history"][-1]["qois"].items()},
                      "error_on_grid_validation_samples": cross,
+                     "independent_check": ind,
                      "history": [(h["n_runs"], {q: v["error"] for q, v in h["qois"].items()}) for h in ad["history"]]},
     }
 
@@ -167,7 +180,7 @@ def bench_combined(out: dict, store: Path) -> None:
     out["combined_l3"] = {
         "inputs": None, "status": ad["status"], "solves": ad["n_runs"], "target_error": ad["target_error"],
         "max_samples": ad["max_samples"], "missed": ad["missed"],
-        "final": {q: {k: v.get(k) for k in ("error", "order", "method", "terms", "n_samples")}
+        "final": {q: {k: v.get(k) for k in ("error", "order", "q_norm", "method", "terms", "n_samples")}
                   for q, v in ad["history"][-1]["qois"].items()},
         "history": [(h["n_runs"], {q: v["error"] for q, v in h["qois"].items()}) for h in ad["history"]],
     }

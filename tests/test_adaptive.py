@@ -80,7 +80,7 @@ def test_stops_at_the_target_with_the_exact_sobol_indices(tmp_path, cluster_addr
     a = analyze_study(store, "ish", write=False)
     e = a["y"]
     assert e["validation_error"] <= 1e-3 and e["n_samples"] == counts[-1]
-    assert {c["method"] for c in e["candidates"]} == {"ols", "lars", "omp"}
+    assert {c["method"] for c in e["candidates"]} == {"ols", "lars", "omp", "ridge"}
     assert max(c["order"] for c in e["candidates"]) > 3  # orders as far as the samples support
     assert (e["order"], e["method"], e["terms"]) == tuple(hist[-1]["qois"]["y"][k] for k in ("order", "method", "terms"))
     exact = ishigami_exact()

@@ -20,8 +20,9 @@ corrected for sparse fits - without validation samples); the study has
 converged when every error is <= ``target_error`` (:func:`assess`).
 
 Error history: one entry per refit (:func:`history_entry`) with the
-collocation count, the number of model runs so far (all roles) and per QoI
-the error and the chosen order, method and number of terms.
+collocation count, the number of model runs so far (all roles), the
+candidate set (:data:`CANDIDATES`) and per QoI the error and the chosen
+order, q-norm, method and number of terms.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from typing import Mapping
 
 from lvuq.uq.selection import AdaptiveCandidates
 
-__all__ = ["FAR", "GROWTH", "assess", "candidate_rule", "collocation_budget", "history_entry",
+__all__ = ["CANDIDATES", "FAR", "GROWTH", "assess", "candidate_rule", "collocation_budget", "history_entry",
            "initial_count", "next_count"]
 
 #: Each batch adds this fraction of the collocation samples run so far (at least d + 1, at least 4).
@@ -40,6 +41,9 @@ GROWTH = 0.25
 FAR = 10.0
 #: Least squares needs N_s >= DEFAULT_MIN_RATIO * M unless ``[design] oversampling`` says otherwise.
 DEFAULT_MIN_RATIO = 1.5
+#: The candidate set of the refits (recorded in every history entry): a resumed or extended study
+#: keeps the entries of earlier runs only when they were computed with the same set.
+CANDIDATES = AdaptiveCandidates().describe()
 
 
 def initial_count(d: int) -> int:
@@ -126,13 +130,15 @@ def history_entry(n_collocation: int, n_runs: int, selected: Mapping[str, Mappin
     for name, sel in selected.items():
         s = sel["surrogate"]
         err = float(sel["error"])
+        chosen = next((c for c in sel.get("candidates", []) if c.get("chosen")), {})
         qois[name] = {"error": err if math.isfinite(err) else None, "criterion": sel["criterion"],
-                      "order": int(s.order), "method": s.method, "terms": int(s.coefficients.size),
+                      "order": int(s.order), "q_norm": float(chosen.get("q_norm", 1.0)), "method": s.method,
+                      "terms": int(s.coefficients.size),
                       "n_samples": int(s.n_samples), "validation_error": _finite(s.errors.get("validation_error")),
                       "loo_error": _finite(s.errors.get("loo_error"))}
     errors = {q: v["error"] for q, v in qois.items()}
     return {"n_collocation": int(n_collocation), "n_runs": int(n_runs), "qois": qois,
-            "met": assess(errors, target)["met"], "fit_time": _finite(fit_time)}
+            "met": assess(errors, target)["met"], "fit_time": _finite(fit_time), "candidates": CANDIDATES}
 
 
 def _finite(v):

@@ -49,6 +49,7 @@ __all__ = [
     "collocation_count",
     "fit_surrogate",
     "gauss_rule",
+    "hyperbolic_indices",
     "multi_indices",
     "n_terms",
     "recurrence_coefficients",
@@ -80,17 +81,59 @@ def collocation_count(order: int, d: int, ratio: float) -> int:
     return math.ceil(float(ratio) * n_terms(order, d) - 1e-9)
 
 
-def multi_indices(order: int, d: int) -> np.ndarray:
+def multi_indices(order: int, d: int, q: float = 1.0) -> np.ndarray:
     """Multi-indices (M, d) of total degree <= order, in chaospy's term order.
+
+    With ``q < 1`` the hyperbolic truncation (Blatman & Sudret 2011): only the
+    indices with q-norm (sum_j alpha_j^q)^(1/q) <= order, which keeps every
+    univariate degree up to ``order`` but fewer and lower interactions
+    (:func:`hyperbolic_indices`; graded, then lexicographic).
 
     >>> multi_indices(1, 2).tolist()
     [[0, 0], [0, 1], [1, 0]]
+    >>> len(multi_indices(4, 9)), len(multi_indices(4, 9, q=0.75)), len(multi_indices(4, 9, q=0.5))
+    (715, 145, 73)
     """
+    if float(q) < 1.0:
+        return hyperbolic_indices(order, d, q)
     import numpoly
 
     idx = numpoly.glexindex(start=0, stop=int(order) + 1, dimensions=int(d),
                             graded=True, reverse=True)
     return np.asarray(idx, dtype=np.int64).reshape(-1, int(d))
+
+
+def hyperbolic_indices(order: int, d: int, q: float, limit: int | None = None) -> np.ndarray | None:
+    """Multi-indices with (sum_j alpha_j^q)^(1/q) <= order, enumerated directly (never the
+    whole total-degree set); None when there are more than ``limit``.
+
+    >>> hyperbolic_indices(3, 2, 0.5).tolist()
+    [[0, 0], [0, 1], [1, 0], [0, 2], [2, 0], [0, 3], [3, 0]]
+    >>> hyperbolic_indices(6, 27, 0.5, limit=100) is None
+    True
+    """
+    budget = float(order) ** float(q) * (1 + 1e-12)
+    powers = np.arange(int(order) + 1, dtype=float) ** float(q)
+    out: list[tuple[int, ...]] = []
+    cap = math.inf if limit is None else int(limit)
+
+    def walk(j: int, left: float, prefix: tuple[int, ...]) -> bool:
+        if j == d:
+            out.append(prefix)
+            return len(out) <= cap
+        for a in range(int(order) + 1):
+            if powers[a] > left:
+                break
+            if not walk(j + 1, left - powers[a], prefix + (a,)):
+                return False
+        return True
+
+    if not walk(0, budget, ()):
+        return None
+    idx = np.asarray(out, dtype=np.int64).reshape(-1, int(d))
+    # graded, then lexicographic (the last input varies fastest)
+    keys = [idx[:, j] for j in reversed(range(d))] + [idx.sum(axis=1)]
+    return idx[np.lexsort(keys)]
 
 
 def recurrence_coefficients(inputs: Sequence[Mapping], order: int) -> np.ndarray:

@@ -10,7 +10,9 @@ sequence. Which candidates exist is the design's *candidate rule*:
 - :class:`AdaptiveCandidates` (an adaptive design, issue 12): every order of
   its ``orders`` that the usable samples support, on *all* of them: least
   squares when N_s >= ``min_ratio`` M, LARS and OMP when M <= ``terms_per_sample``
-  N_s (sparse fits need fewer samples than terms).
+  N_s (sparse fits need fewer samples than terms), and the anisotropic ridge
+  fit (:mod:`lvuq.uq.ridge`, all M terms under a LOO-tuned prior) when
+  M <= ``ridge_terms_per_sample`` N_s and M <= ``ridge_max_terms``.
 
 Samples whose status is not ok or whose QoIs are not finite are masked and
 counted per candidate. A candidate without enough usable samples is recorded
@@ -37,12 +39,13 @@ from typing import Sequence
 import numpy as np
 
 from lvuq.errors import AnalysisError
-from lvuq.uq.pce import (Surrogate, basis_matrix, collocation_count, multi_indices, n_terms,
-                         recurrence_coefficients)
+from lvuq.uq.pce import (Surrogate, basis_matrix, collocation_count, hyperbolic_indices, multi_indices,
+                         n_terms, recurrence_coefficients)
 from lvuq.uq.regression import fit_ols, relative_error
+from lvuq.uq.ridge import fit_ridge
 from lvuq.uq.sparse import SPARSE_METHODS, fit_sparse
 
-__all__ = ["AdaptiveCandidates", "Candidate", "GridCandidates", "StudyData", "criterion",
+__all__ = ["AdaptiveCandidates", "Candidate", "GridCandidates", "StudyData", "basis_size", "criterion",
            "select_surrogates"]
 
 log = logging.getLogger(__name__)
@@ -53,7 +56,7 @@ SPARSE_MIN_SAMPLES = 3
 
 @dataclasses.dataclass(frozen=True)
 class Candidate:
-    """One fit to try: total degree ``order``, ``method``, on collocation samples with index < ``limit``.
+    """One fit to try: degree ``order`` (q-norm ``q``), ``method``, on collocation samples with index < ``limit``.
 
     ``oversampling`` is the design's ratio r of a grid candidate; None for an
     adaptive one (it is reported as N_s / M once the samples are counted).
@@ -63,6 +66,8 @@ class Candidate:
     method: str
     limit: int
     oversampling: float | None = None
+    #: q-norm of the basis: 1 = total degree <= order, q < 1 the hyperbolic truncation
+    q: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,16 +100,41 @@ class AdaptiveCandidates:
         Sparse methods fitted at every order with M(N, d) <= terms_per_sample * N_s.
     terms_per_sample
         How many candidate terms per usable sample a sparse basis may have.
+    ridge_terms_per_sample, ridge_max_terms
+        The ridge fit (:func:`lvuq.uq.ridge.fit_ridge`) at every order with
+        M <= ridge_terms_per_sample * N_s and M <= ridge_max_terms (its cost is
+        about 300 N_s^2 M flops; 0 switches it off).
+    q_norms
+        The bases tried at every order: q = 1 the total-degree basis, q < 1 the
+        hyperbolic truncation (:func:`lvuq.uq.pce.multi_indices`), each with
+        the methods its size M_q allows; a q whose basis is the one of a larger
+        q at the same order is skipped.
 
-    >>> rule = AdaptiveCandidates(orders=(1, 2, 3, 4), min_ratio=1.5, terms_per_sample=2.0)
-    >>> [(c.order, c.method) for c in rule.candidates(16, 3)]  # M = 4, 10, 20, 35
-    [(1, 'ols'), (1, 'lars'), (1, 'omp'), (2, 'ols'), (2, 'lars'), (2, 'omp'), (3, 'lars'), (3, 'omp')]
+    >>> rule = AdaptiveCandidates(orders=(1, 2, 3, 4), min_ratio=1.5, terms_per_sample=2.0,
+    ...                           ridge_terms_per_sample=1.0)
+    >>> [(c.order, c.method) for c in rule.candidates(16, 3) if c.q == 1]  # M = 4, 10, 20, 35
+    [(1, 'ols'), (1, 'lars'), (1, 'omp'), (1, 'ridge'), (2, 'ols'), (2, 'lars'), (2, 'omp'), (2, 'ridge'), (3, 'lars'), (3, 'omp')]
+    >>> sorted({(c.order, c.q) for c in rule.candidates(16, 3) if c.q < 1})  # M_0.75 = 7, 13, 22; M_0.5 = 7, 10, 16
+    [(2, 0.75), (3, 0.5), (3, 0.75), (4, 0.5), (4, 0.75)]
     """
 
     orders: tuple[int, ...] = tuple(range(1, 13))
     min_ratio: float = 1.5
     sparse_methods: tuple[str, ...] = ("lars", "omp")
     terms_per_sample: float = 4.0
+    ridge_terms_per_sample: float = 10.0
+    ridge_max_terms: int = 2500
+    q_norms: tuple[float, ...] = (1.0, 0.75, 0.5)
+
+    def describe(self) -> str:
+        """The candidate set apart from the design's bounds (``orders``, ``min_ratio``), one line.
+
+        >>> AdaptiveCandidates().describe()
+        'ols + lars/omp (M <= 4 N_s) + ridge (M <= 10 N_s, 2500); q-norms 1/0.75/0.5'
+        """
+        return (f"ols + {'/'.join(self.sparse_methods)} (M <= {self.terms_per_sample:g} N_s) + ridge "
+                f"(M <= {self.ridge_terms_per_sample:g} N_s, {self.ridge_max_terms}); "
+                f"q-norms {'/'.join(format(q, 'g') for q in self.q_norms)}")
 
     def candidates(self, n_usable: int, d: int, sparse: str = "none") -> list[Candidate]:
         """The candidates that ``n_usable`` samples in ``d`` inputs support (``sparse`` adds a method)."""
@@ -112,13 +142,34 @@ class AdaptiveCandidates:
         if sparse not in (None, "none") and sparse not in methods:
             methods.append(sparse)
         out = []
+        most = max(self.terms_per_sample, self.ridge_terms_per_sample, 1.0 / self.min_ratio) * n_usable
         for order in sorted(set(int(o) for o in self.orders)):
-            m = n_terms(order, d)
-            if n_usable >= self.min_ratio * m - 1e-9:
-                out.append(Candidate(order, "ols", math.inf))
-            if n_usable >= SPARSE_MIN_SAMPLES and m <= self.terms_per_sample * n_usable:
-                out += [Candidate(order, method, math.inf) for method in methods]
+            sizes = set()
+            for q in sorted(set(float(v) for v in self.q_norms), reverse=True):
+                m = n_terms(order, d) if q >= 1 else basis_size(order, d, q, limit=int(most))
+                if m is None or m in sizes:  # too large for any method, or the basis of a larger q
+                    continue
+                sizes.add(m)
+                if n_usable >= self.min_ratio * m - 1e-9:
+                    out.append(Candidate(order, "ols", math.inf, q=q))
+                if n_usable >= SPARSE_MIN_SAMPLES and m <= self.terms_per_sample * n_usable:
+                    out += [Candidate(order, method, math.inf, q=q) for method in methods]
+                if (n_usable >= SPARSE_MIN_SAMPLES and m <= self.ridge_terms_per_sample * n_usable
+                        and m <= self.ridge_max_terms):
+                    out.append(Candidate(order, "ridge", math.inf, q=q))
         return out
+
+
+def basis_size(order: int, d: int, q: float = 1.0, limit: int | None = None) -> int | None:
+    """Number of terms M_q of the (hyperbolic) basis; None when more than ``limit`` (q < 1).
+
+    >>> basis_size(4, 9), basis_size(4, 9, 0.75), basis_size(4, 9, 0.75, limit=100)
+    (715, 145, None)
+    """
+    if q >= 1:
+        return n_terms(order, d)
+    idx = hyperbolic_indices(order, d, q, limit=limit)
+    return None if idx is None else int(idx.shape[0])
 
 
 @dataclasses.dataclass
@@ -250,7 +301,7 @@ def _rows(data: StudyData) -> _Rows:
 
 def _record(cand: Candidate, m: int, n_use: int, n_range: int) -> dict:
     ratio = cand.oversampling if cand.oversampling is not None else round(n_use / m, 4)
-    return {"order": cand.order, "oversampling": ratio, "n_terms": m, "n_samples": n_use,
+    return {"order": cand.order, "q_norm": cand.q, "oversampling": ratio, "n_terms": m, "n_samples": n_use,
             "n_masked": n_range - n_use, "method": cand.method, "terms": None, "loo_error": None,
             "validation_error": None, "chosen": False}
 
@@ -282,6 +333,22 @@ def _fit_sparse_candidate(base: dict, psi, y, psi_val, y_val, alphas, rec, data,
     return out
 
 
+def _fit_ridge_candidate(base: dict, psi, y, psi_val, y_val, alphas, rec, data, use_val):
+    """One anisotropic ridge fit per QoI (every term kept): per QoI (record, surrogate)."""
+    out = []
+    for k in range(y.shape[1]):
+        coef, loo, corrected, _ = fit_ridge(psi, y[:, k], alphas)
+        verr = float(relative_error(y_val[:, k], psi_val @ coef)) if use_val else float("nan")
+        errors = {"loo_error": loo, "validation_error": verr, "loo_corrected": corrected}
+        s = Surrogate(alphas, coef, data.inputs, base["order"], base["n_samples"], errors, "ridge")
+        s._rec = rec
+        out.append((dict(base, terms=int(alphas.shape[0]), **errors), s))
+    return out
+
+
+_FITS = {"ols": _fit_ols_candidate, "ridge": _fit_ridge_candidate}
+
+
 def _fit_candidates(data: StudyData, rows: _Rows, cands: list[Candidate]) -> tuple[list, list]:
     """Fit every candidate; returns per QoI the records and the surrogates (None if not fitted)."""
     d, q = len(data.inputs), data.y.shape[1]
@@ -290,12 +357,13 @@ def _fit_candidates(data: StudyData, rows: _Rows, cands: list[Candidate]) -> tup
     if not cands:
         return records, fits
     rec = _recurrence(data.inputs, max(max(data.rule.orders), max(c.order for c in cands)))
-    basis: dict[int, tuple] = {}
+    basis: dict[tuple, tuple] = {}
     for cand in cands:
-        if cand.order not in basis:  # one basis matrix per order, shared by its candidates
-            alphas = multi_indices(cand.order, d)
-            basis[cand.order] = (alphas, basis_matrix(rows.x, alphas, rec), basis_matrix(rows.x_val, alphas, rec))
-        alphas, psi_all, psi_val = basis[cand.order]
+        key = (cand.order, cand.q)
+        if key not in basis:  # one basis matrix per (order, q), shared by its candidates
+            alphas = multi_indices(cand.order, d, cand.q)
+            basis[key] = (alphas, basis_matrix(rows.x, alphas, rec), basis_matrix(rows.x_val, alphas, rec))
+        alphas, psi_all, psi_val = basis[key]
         m = alphas.shape[0]
         use = rows.index < cand.limit
         n_use = int(use.sum())
@@ -307,7 +375,7 @@ def _fit_candidates(data: StudyData, rows: _Rows, cands: list[Candidate]) -> tup
                 records[k].append(dict(base, note=note))
                 fits[k].append(None)
             continue
-        fit = _fit_ols_candidate if cand.method == "ols" else _fit_sparse_candidate
+        fit = _FITS.get(cand.method, _fit_sparse_candidate)
         for k, (r, s) in enumerate(fit(base, psi_all[use], rows.y[use], psi_val, rows.y_val, alphas, rec,
                                        data, rows.use_validation)):
             records[k].append(r)
@@ -343,7 +411,7 @@ def select_surrogates(data: StudyData, sparse: str = "none") -> dict[str, dict]:
     sparse
         ``"none"`` (least squares only), ``"omp"`` or ``"lars"``: also fit every
         candidate by that sparse method (also with fewer samples than terms).
-        Adaptive designs always fit LARS and OMP as well.
+        Adaptive designs always fit LARS, OMP and ridge as well.
 
     Returns
     -------
@@ -352,7 +420,7 @@ def select_surrogates(data: StudyData, sparse: str = "none") -> dict[str, dict]:
     each candidate has ``order``, ``oversampling``, ``n_terms`` (M),
     ``n_samples`` (usable), ``n_masked`` (failed or not done in range),
     ``method``, ``terms`` (kept terms), ``loo_error``, ``validation_error``
-    (``loo_corrected`` for sparse fits), ``chosen`` and, when not fitted,
+    (``loo_corrected`` for sparse and ridge fits), ``chosen`` and, when not fitted,
     ``note``; ``error`` is the chosen candidate's criterion (inf if undefined).
     """
     if sparse not in (None, "none") and sparse not in SPARSE_METHODS:

@@ -34,7 +34,9 @@ see :func:`lvuq.uq.adaptive.history_entry`). Every decision is a function of
 the nested samples and the current collocation count, so a resumed run
 (after a driver kill mid-batch) recomputes what was lost and takes the same
 path as an uninterrupted one, and a rerun with a tighter target or a larger
-budget continues from the stored count, reusing every earlier sample.
+budget continues from the stored count, reusing every earlier sample. Refits
+of an earlier run made with another candidate set
+(:data:`lvuq.uq.adaptive.CANDIDATES`) are left out of the history.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ from lvuq.sweep import store as st
 from lvuq.sweep.models import task_spec
 from lvuq.sweep.prepare import prepare_study
 from lvuq.sweep.runner import run_samples, todo_samples
-from lvuq.uq.adaptive import (FAR, assess, collocation_budget, history_entry, initial_count,
+from lvuq.uq.adaptive import (CANDIDATES, FAR, assess, collocation_budget, history_entry, initial_count,
                               next_count)
 from lvuq.uq.selection import StudyData, select_surrogates
 from lvuq.workflow.analysis import load_study_data
@@ -142,7 +144,7 @@ class _Adaptive:
         except AnalysisError as exc:  # too few usable samples yet (failures): no error, go on
             entry = {"n_collocation": int(n_collocation), "n_runs": int(n_collocation + self.n_fixed),
                      "qois": {q: {"error": None} for q in self.study.qois}, "met": False,
-                     "fit_time": time.perf_counter() - t0, "note": str(exc)}
+                     "fit_time": time.perf_counter() - t0, "note": str(exc), "candidates": CANDIDATES}
         self.history[int(n_collocation)] = entry
         self.report(_line(entry, self.target))
         return entry
@@ -206,8 +208,10 @@ def _line(entry: dict, target: float) -> str:
     parts = []
     for q, v in entry["qois"].items():
         e = v.get("error")
+        qn = v.get("q_norm", 1.0)
         parts.append(f"{q} {'-' if e is None else format(e, '.2e')}"
-                     + (f" ({v['method']} N={v['order']}, {v['terms']} terms)" if "order" in v else ""))
+                     + (f" ({v['method']} N={v['order']}{'' if qn >= 1 else f' q={qn:g}'}, {v['terms']} terms)"
+                        if "order" in v else ""))
     return (f"adaptive: {entry['n_runs']} runs ({entry['n_collocation']} collocation): "
             f"{'; '.join(parts)}; target {target:.2e} {'met' if entry['met'] else 'not met'}")
 
@@ -249,7 +253,10 @@ def run_adaptive(client, study, store: str | Path, spec_hash: str, kl=None, summ
         attrs = st.read_attrs(run.store, study.name)
         have = _interrupted_extension(run.store, study.name, attrs)
         old = attrs.get("adaptive") or {}
-        run.history = {int(e["n_collocation"]): e for e in old.get("history", [])}
+        run.history = {int(e["n_collocation"]): e for e in old.get("history", []) if e.get("candidates") == CANDIDATES}
+        if len(run.history) < len(old.get("history", [])):
+            log.info("%s/%s: %d refits of an earlier run with another candidate set left out of the history",
+                     store, study.name, len(old["history"]) - len(run.history))
     c = max(c0, have)
     run.prepare(c, kl=kl)
     run.merge(run.run_todo())  # the first batch (with validation and qmc), or the rest of an interrupted one
