@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import warnings
 
 import numpy as np
 import pytest
-from helpers import cli_env, ishigami_y, make_store, run_cli, write_study
+from helpers import call_counts, cli_env, ishigami_y, make_store, run_cli, write_study
 
 from lvuq.errors import StoreError
 from lvuq.sweep import store as st
@@ -134,3 +135,107 @@ def test_compaction_refused_while_samples_run_and_format_1_compacts(tmp_path):
     for k in ("x", "y", "status", "role", "role_index"):
         assert np.array_equal(got[k], ref[k], equal_nan=True), k
     assert np.all(got["run"] == -1)  # format 1 recorded no provenance
+
+
+# ------------------------------------------------------------------ per-role compaction
+ROLE_DESIGN = "orders = [4]\noversampling = [2]\nvalidation = 16\nqmc = 64\nbatch = 1"  # 70 + 16 + 64 rows
+#: the CLI with per-role compaction from 40 blocks on (collocation 70 and qmc 64 rows are big roles)
+ROLE_DRIVER = ("import sys, lvuq.sweep.runner as r; r.ROLE_COMPACT_BLOCKS = 40; from lvuq.cli import main; "
+               "sys.exit(main(sys.argv[1:]))")
+SAME = ("x", "y", "role", "role_index", "status", "error", "attempts", "newton_iterations", "sample")
+
+
+def _staged_rows(store, study) -> int:
+    folder = store / study / st.STAGING / "status" / "c"
+    return sum(1 for p in folder.iterdir() if not p.name.startswith(".")) if folder.is_dir() else 0
+
+
+@pytest.fixture(scope="module")
+def staged(tmp_path_factory, cluster_address):
+    """The reference run (no per-role compaction) and a run SIGKILLed after its first role was compacted,
+    while the next role's samples were being written to the staging group."""
+    tmp = tmp_path_factory.mktemp("roles")
+    ref_store = tmp / "ref.zarr"
+    run_study(write_study(tmp / "ref", name="c", design=ROLE_DESIGN), store=ref_store, scheduler=cluster_address,
+              analysis=False)
+    logs = tmp / "calls"
+    p = write_study(tmp, name="c", design=ROLE_DESIGN, model_opts=f'delay = 0.02\ncall_log = "{logs}"')
+    store = tmp / "st.zarr"
+    cmd = [sys.executable, "-c", ROLE_DRIVER, "run", str(p), "--store", str(store), "--no-analysis",
+           "--scheduler", cluster_address]
+    proc = subprocess.Popen(cmd, env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while _staged_rows(store, "c") < 6:
+        assert proc.poll() is None, "the run ended before its first role was compacted"
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    time.sleep(0.5)  # the tasks in flight finish on the shared cluster (their rows are staged too)
+    return p, store, ref_store, logs, cmd
+
+
+def test_a_role_compacted_while_another_runs_reads_the_same(staged):
+    p, store, ref_store, logs, _ = staged
+    ref = st.read_arrays(ref_store, "c", ALL)
+    ref_rows = load_results(ref_store, "c")
+    assert is_compacted(store, "c") and (store / "c" / st.STAGING / "status" / "zarr.json").is_file()
+    a = st.read_arrays(store, "c", ALL)
+    coll, qmc = ref["role"] == 0, ref["role"] == 2
+    done = (a["status"] == st.OK) | (a["status"] == st.FAILED)
+    assert done[coll].all() and 0 < done[qmc].sum() < qmc.sum(), "collocation finished, qmc under way"
+    assert not done[ref["role"] == 1].any()  # validation (a small role) runs last
+    for k in SAME:  # finished rows, compacted or staged, read as in the reference; the rest as not done
+        assert np.array_equal(np.asarray(a[k])[done].astype(object), np.asarray(ref[k])[done].astype(object)) \
+            if np.asarray(a[k]).dtype.kind in "OUT" else np.array_equal(a[k][done], ref[k][done], equal_nan=True), k
+    assert np.all(np.isnan(a["y"][~done])) and np.all(a["status"][~done] <= st.RUNNING)
+    rows = load_results(store, "c")  # the query: the same columns and values for every finished row
+    cols = [c for c in ref_rows.columns if c not in ("wall_time", "run_id", "host", "worker", "started_at",
+                                                   "finished_at")]
+    assert rows[done][cols].reset_index(drop=True).equals(ref_rows[done][cols].reset_index(drop=True))
+    assert set(rows["run_id"][done]) == {st.read_attrs(store, "c")["runs"][0]["id"]}
+    # xarray opens the group: the compacted role in full; staged rows join it at the next merge
+    y = _xarray_y(store, "c")
+    np.testing.assert_array_equal(y[coll], ref["y"][coll])
+    assert count_files(store / "c" / "y") < 5  # the compacted role's rows are in shards, not per-sample files
+    assert _staged_rows(store, "c") == int(done[qmc].sum() + np.sum(a["status"] == st.RUNNING))
+
+
+def test_per_role_compaction_sigkilled_at_random_moments_then_the_run_finishes(staged, tmp_path):
+    p, killed, ref_store, logs, cmd = staged
+    store = tmp_path / "st.zarr"
+    shutil.copytree(killed, store)
+    before = st.read_arrays(store, "c", ALL)
+    before_rows = load_results(store, "c")
+    rng = np.random.default_rng(1402)
+    merge = [sys.executable, "-c", "import sys; from lvuq.sweep.compact import compact_study; "
+             "compact_study(sys.argv[1], 'c', force=True, keep_live=True)", str(store)]
+    kinds = set()
+    for k in range(8):  # the driver's step of a per-role compaction: staged rows merged, a fresh staging group
+        proc = subprocess.Popen(merge, env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        t0 = time.monotonic()
+        while not (store / "c" / SCRATCH).exists() and proc.poll() is None and time.monotonic() - t0 < 60:
+            time.sleep(0.002)
+        time.sleep(float(rng.uniform(0.0, 0.4 if k % 2 else 0.05)))  # a merge of these 150 rows takes ~0.2 s
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        kinds.add(((store / "c" / SCRATCH).exists(), (store / "c" / st.STAGING).exists()))
+        _same(st.read_arrays(store, "c", ALL), before)  # whatever the moment: lvuq reads the same rows
+        assert load_results(store, "c").equals(before_rows)
+        assert _xarray_y(store, "c").shape == before["y"].shape  # and xarray opens the group
+    assert any(k[0] for k in kinds), kinds  # at least one kill landed mid-merge
+    res = subprocess.run(cmd[:6] + [str(store)] + cmd[7:], env=cli_env(), capture_output=True, text=True,
+                         timeout=180)  # the same run, resumed: merges what is left, runs the rest, compacts
+    assert res.returncode == 0, res.stderr
+    ref = st.read_arrays(ref_store, "c", ALL)
+    after = st.read_arrays(store, "c", ALL)
+    for k in SAME:
+        assert np.array_equal(np.asarray(after[k]).astype(object), np.asarray(ref[k]).astype(object)) if \
+            np.asarray(after[k]).dtype.kind in "OUT" else np.array_equal(after[k], ref[k], equal_nan=True), k
+    assert is_compacted(store, "c") and not (store / "c" / st.STAGING).exists()
+    assert not list((store / "c").glob(f"{st.STAGING}*")) and not (store / "c" / SCRATCH).exists()
+    np.testing.assert_array_equal(_xarray_y(store, "c"), ref["y"])
+    done = (before["status"] == st.OK) | (before["status"] == st.FAILED)
+    calls = call_counts(logs)  # samples finished before the kill were never evaluated again
+    assert all(calls[i] == 1 for i in np.flatnonzero(done)), {i: calls[i] for i in np.flatnonzero(done)}
+    assert count_files(store / "c") < 60

@@ -36,6 +36,7 @@ import os
 import re
 import shutil
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +44,8 @@ import numpy as np
 from lvuq.errors import StoreError
 from lvuq.sweep import store as st
 
-__all__ = ["COMPACT_CHUNK", "COMPACT_SHARD", "compact_study", "count_files", "expand_study", "is_compacted",
-           "recover"]
+__all__ = ["COMPACT_CHUNK", "COMPACT_SHARD", "compact_study", "count_files", "expand_study", "has_staging",
+           "is_compacted", "recover"]
 
 log = logging.getLogger(__name__)
 
@@ -100,8 +101,13 @@ def _drop_consolidated(store_path: Path) -> None:
     os.replace(tmp, store_path / "zarr.json")
 
 
+def has_staging(store_path: str | Path, study: str) -> bool:
+    """Whether the study has a (complete) staging group: compacted, with rows written since."""
+    return (Path(store_path) / study / st.STAGING / "status" / "zarr.json").is_file()
+
+
 def recover(store_path: str | Path, study: str) -> None:
-    """Finish the clean-up of an interrupted compaction or expansion (driver only)."""
+    """Finish the clean-up of an interrupted compaction, expansion or staging change (driver only)."""
     gpath = Path(store_path) / study
     g = st.open_study(store_path, study)
     for name in _sample_arrays(g):
@@ -109,6 +115,39 @@ def recover(store_path: str | Path, study: str) -> None:
     if (gpath / SCRATCH).exists():
         log.info("%s: removing the scratch copies of an interrupted compaction", gpath)
         shutil.rmtree(gpath / SCRATCH)
+    for entry in gpath.glob(f"{st.STAGING}.merged-*"):  # merged staging groups not yet deleted
+        shutil.rmtree(entry)
+    staging = gpath / st.STAGING
+    if staging.exists() and not has_staging(store_path, study):  # interrupted creation: no worker wrote it
+        log.info("%s: removing an incomplete staging group", staging)
+        shutil.rmtree(staging)
+    elif staging.exists():
+        for name in st.WORKER_ARRAYS:
+            if (staging / name / "zarr.json").is_file():
+                _clean(staging / name)
+
+
+def _drop_staging(gpath: Path) -> None:
+    """Remove the staging group: one atomic rename (readers then no longer overlay it), then delete."""
+    if not (gpath / st.STAGING).exists():
+        return
+    gone = gpath / f"{st.STAGING}.merged-{uuid.uuid4().hex[:8]}"
+    os.rename(gpath / st.STAGING, gone)
+    shutil.rmtree(gone)
+
+
+def _create_staging(g, gpath: Path, block: int) -> None:
+    """An empty staging group (live layout, same shapes) for the rows still to run; ``status`` last."""
+    sg = g.require_group(st.STAGING)
+    for name in st.WORKER_ARRAYS:  # status is the last of them: its zarr.json marks the group complete
+        if name not in g:
+            continue
+        arr = g[name]
+        meta = _meta(gpath / name)
+        dtype = str if meta["data_type"] == "string" else arr.dtype
+        sg.create_array(name, shape=arr.shape, dtype=dtype, fill_value=arr.fill_value,
+                        dimension_names=meta.get("dimension_names"), attributes=dict(arr.attrs), overwrite=True,
+                        **_layout(name, tuple(arr.shape[1:]), False, block))
 
 
 def _layout(name: str, ndim_rest: tuple, compacted: bool, block: int) -> dict:
@@ -121,15 +160,17 @@ def _layout(name: str, ndim_rest: tuple, compacted: bool, block: int) -> dict:
             "chunk_key_encoding": {"name": "default", "separator": "/"}}
 
 
-def _relayout(g, gpath: Path, name: str, compacted: bool, block: int) -> bool:
-    """Rewrite one array in the compacted (or live) layout by the protocol above; False if it already is."""
+def _relayout(g, gpath: Path, name: str, compacted: bool, block: int, data=None) -> bool:
+    """Rewrite one array in the compacted (or live) layout by the protocol above, with ``data``
+    (default: its own); False if it already is in that layout and no ``data`` is given."""
     dst = gpath / name
     meta = _meta(dst)
-    if _compacted_meta(meta) == compacted:
+    if _compacted_meta(meta) == compacted and data is None:
         return False
     arr = g[name]
-    direct = st.ChunkFiles.of(dst)
-    data = direct[:] if direct is not None else arr[...]
+    if data is None:
+        direct = st.ChunkFiles.of(dst)
+        data = direct[:] if direct is not None else arr[...]
     scratch = g.require_group(SCRATCH)
     dtype = str if meta["data_type"] == "string" else arr.dtype
     new = scratch.create_array(name, shape=arr.shape, dtype=dtype, fill_value=arr.fill_value,
@@ -148,48 +189,58 @@ def _relayout(g, gpath: Path, name: str, compacted: bool, block: int) -> bool:
     return True
 
 
-def _rewrite(store_path: str | Path, study: str, compacted: bool) -> dict:
+def _rewrite(store_path: str | Path, study: str, compacted: bool, keep_live: bool = False) -> dict:
     store_path = Path(store_path)
     gpath = store_path / study
     recover(store_path, study)
     g = st.open_study(store_path, study, "r+")
     block = st.block_of(g)
-    names = [n for n in _sample_arrays(g) if _compacted_meta(_meta(gpath / n)) != compacted]
+    staged = has_staging(store_path, study)
+    merged = st.read_arrays(store_path, study, [n for n in st.WORKER_ARRAYS if n in g]) if staged else {}
+    names = [n for n in _sample_arrays(g) if _compacted_meta(_meta(gpath / n)) != compacted or n in merged]
+    live = keep_live and compacted  # rows still to run: a fresh staging group for them
     out = {"study": study, "layout": "compacted" if compacted else "live", "arrays": names,
-           "files_before": count_files(gpath)}
+           "merged_staging": staged, "files_before": count_files(gpath)}
     t0 = time.perf_counter()
-    if names:
+    if names or staged or (live and not has_staging(store_path, study)):
         _drop_consolidated(store_path)
-        for name in names:
-            _relayout(g, gpath, name, compacted, block)
+        for name in sorted(names, key=lambda n: n != "status"):  # status first: see "Per-role compaction"
+            _relayout(g, gpath, name, compacted, block, merged.get(name))
         if (gpath / SCRATCH).exists():
             shutil.rmtree(gpath / SCRATCH)
+        _drop_staging(gpath)  # every staged row is in the arrays now
+        if live:
+            _create_staging(g, gpath, block)
         g.attrs["layout"] = out["layout"]
         st.consolidate(store_path, study)
     out.update(files_after=count_files(gpath), seconds=time.perf_counter() - t0)
     return out
 
 
-def compact_study(store_path: str | Path, study: str, force: bool = False) -> dict:
+def compact_study(store_path: str | Path, study: str, force: bool = False, keep_live: bool = False) -> dict:
     """Merge the per-sample chunks of a study into shards (driver only; idempotent, crash-safe).
 
-    Refused (StoreError) while samples are recorded as running - a run may be
-    writing them - unless ``force``. Returns ``{"study", "layout", "arrays"
-    (rewritten), "files_before", "files_after", "seconds"}``.
+    Rows staged since an earlier compaction are merged too. With
+    ``keep_live`` (per-role compaction: the driver's run goes on with other
+    roles, no task in flight) a fresh staging group is created for the rows
+    still to run. Refused (StoreError) while samples are recorded as running -
+    a run may be writing them - unless ``force``. Returns ``{"study",
+    "layout", "arrays" (rewritten), "merged_staging", "files_before",
+    "files_after", "seconds"}``.
     """
     status = st.read_status(store_path, study)
     n_running = int(np.sum(status == st.RUNNING))
     if n_running and not force:
         raise StoreError(f"{store_path}/{study}: {n_running} samples are recorded as running (a run may be "
                          "writing them); finish them with `lvuq run` first, or pass --force if no run is active")
-    out = _rewrite(store_path, study, True)
+    out = _rewrite(store_path, study, True, keep_live)
     log.info("%s/%s: compacted %d arrays, %d -> %d files in %.2f s", store_path, study, len(out["arrays"]),
              out["files_before"], out["files_after"], out["seconds"])
     return out
 
 
 def expand_study(store_path: str | Path, study: str) -> dict:
-    """Back to the live layout (one chunk file per block) before workers write (driver only)."""
+    """Back to the live layout (one chunk file per block), staged rows merged (driver only)."""
     out = _rewrite(store_path, study, False)
     if out["arrays"]:
         log.info("%s/%s: expanded %d compacted arrays to the live layout in %.2f s", store_path, study,

@@ -29,8 +29,9 @@ import numpy as np
 
 from lvuq.sweep import store as st
 from lvuq.sweep.models import run_batch
+from lvuq.sweep.samples import ROLES
 
-__all__ = ["Progress", "TARGET_TASK_SECONDS", "batch_size", "cluster_client", "key_samples", "run_samples",
+__all__ = ["Progress", "ROLE_COMPACT_BLOCKS", "TARGET_TASK_SECONDS", "batch_size", "cluster_client", "key_samples", "run_samples",
            "task_key", "todo_samples"]
 
 log = logging.getLogger(__name__)
@@ -194,58 +195,39 @@ def _account(fut, res, samples, prog: Progress, summary: dict, killed) -> None:
     summary["failed"].update({int(i): r for i, r in res["failed"].items()})
 
 
-def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
-                report: Callable[[str], None], batch: int | None = None, compact: bool = True) -> None:
-    """Run the samples ``todo`` in batches (:func:`lvuq.sweep.models.run_batch`) and follow them to the end.
+#: A role whose rows span at least this many blocks, run together with other roles, is run first
+#: and compacted as soon as it is finished (per-role compaction); smaller roles wait for the study.
+ROLE_COMPACT_BLOCKS = 1024
 
-    ``batch``: samples per task (rounded up to whole blocks of the store;
-    default the study's ``[design] batch``); None sizes tasks from the measured cost of the first ones (:func:`batch_size`):
-    one block per task on each worker first, then batches for about
-    :data:`TARGET_TASK_SECONDS` of work each. A compacted study is expanded to
-    the live layout first, and a study finished by the run (no sample pending
-    or running) is compacted at the end (:mod:`lvuq.sweep.compact`) unless not
-    ``compact``. The run is recorded in the study (:mod:`lvuq.sweep.provenance`).
-    Fills ``summary["lost"]`` (samples left not done by lost workers or task
-    errors), ``summary["failed"]`` (sample -> reason of model failures) and
-    ``summary["batch"]`` / ``summary["run"]`` / ``summary["compaction"]``.
-    """
+
+def _phases(todo: np.ndarray, roles: np.ndarray, block: int) -> list[tuple[int | None, np.ndarray]]:
+    """``[(role code or None, rows)]``: the big roles of ``todo`` (>= ROLE_COMPACT_BLOCKS blocks of
+    rows in the study), largest first, each alone, then the rest; one phase if that splits nothing."""
+    todo_roles = roles[todo]
+    present = np.unique(todo_roles)
+    size = {int(r): int(np.sum(roles == r)) for r in present}
+    big = sorted((r for r in size if size[r] >= ROLE_COMPACT_BLOCKS * block), key=lambda r: -size[r])
+    if not big or len(present) < 2:
+        return [(None, todo)]
+    out = [(r, todo[todo_roles == r]) for r in big]
+    rest = todo[~np.isin(todo_roles, big)]
+    return out + ([(None, rest)] if rest.size else [])
+
+
+def _run_phase(client, todo: np.ndarray, block: int, size: int | None, workers: int, submit, prog: Progress,
+               summary: dict) -> int | None:
+    """Run the samples ``todo`` to the end (no task left in flight); returns the batch size used."""
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
-    from lvuq.sweep.compact import compact_study, expand_study
-    from lvuq.sweep.provenance import begin_run, end_run
-
-    store, name = task["store"], task["study"]
-    todo = np.sort(np.asarray(todo, dtype=np.int64))
-    if not todo.size:
-        return
-    expand_study(store, name)
-    block = st.block_of(st.open_study(store, name))
-    run = begin_run(store, name, client=client, submitted=int(todo.size), batch=batch)
-    task = dict(task, run=run)
-    summary["run"] = run
-    workers = _n_workers(client)
-    batch = batch or getattr(getattr(study, "design", None), "batch", None)
-    if batch:
-        size = -(-int(batch) // block) * block
-        if size != batch:
-            log.info("batch %d rounded up to %d (whole blocks of %d samples)", batch, size, block)
+    if size:
         first, rest = _batches(todo, block, size), []
     else:
         probe = _batches(todo, block, 1)
-        first = probe[:workers]
-        rest = probe[workers:]
-        size = None
-
-    def submit(batches):
-        keys = [task_key(study, spec_hash, int(b[0]), store, int(b[-1]) + 1) for b in batches]
-        return client.map(run_batch, [task] * len(batches), [b.tolist() for b in batches],
-                          [x[b].tolist() for b in batches], key=keys, pure=False)
-
+        first, rest = probe[:workers], probe[workers:]
     futures = submit(first)
     members = {f.key: b for f, b in zip(futures, first)}
     ac = as_completed(futures)
-    prog = Progress(int(todo.size), report)
     held: list = []  # finished futures whose results are gathered at the next progress line, all at once
 
     def account(futs) -> None:
@@ -272,6 +254,67 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
             account(held)
             prog.update()
     account(held)
+    return size
+
+
+def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
+                report: Callable[[str], None], batch: int | None = None, compact: bool = True) -> None:
+    """Run the samples ``todo`` in batches (:func:`lvuq.sweep.models.run_batch`) and follow them to the end.
+
+    ``batch``: samples per task (rounded up to whole blocks of the store;
+    default the study's ``[design] batch``); None sizes tasks from the measured cost of the first ones (:func:`batch_size`):
+    one block per task on each worker first, then batches for about
+    :data:`TARGET_TASK_SECONDS` of work each. A study finished by the run (no
+    sample pending or running) is compacted at the end
+    (:mod:`lvuq.sweep.compact`) unless not ``compact``; so is, before the run
+    goes on, a big role (:data:`ROLE_COMPACT_BLOCKS`) run with others, which
+    then runs first (:func:`_phases`). Rows of a compacted study (or of the
+    roles after such a role) are written to its staging group. The run is
+    recorded in the study (:mod:`lvuq.sweep.provenance`). Fills
+    ``summary["lost"]`` (samples left not done by lost workers or task
+    errors), ``summary["failed"]`` (sample -> reason of model failures) and
+    ``summary["batch"]`` / ``summary["run"]`` / ``summary["compaction"]`` /
+    ``summary["role_compactions"]``.
+    """
+    from lvuq.sweep.compact import compact_study, is_compacted
+    from lvuq.sweep.provenance import begin_run, end_run
+
+    store, name = task["store"], task["study"]
+    todo = np.sort(np.asarray(todo, dtype=np.int64))
+    if not todo.size:
+        return
+    if is_compacted(store, name):  # resume a compacted study: its new rows are staged, the rest stays sharded
+        compact_study(store, name, force=True, keep_live=True)
+    g = st.open_study(store, name)
+    block = st.block_of(g)
+    roles = st.read_arrays(store, name, ["role"])["role"]
+    phases = _phases(todo, roles, block) if compact else [(None, todo)]
+    run = begin_run(store, name, client=client, submitted=int(todo.size), batch=batch)
+    task = dict(task, run=run)
+    summary["run"] = run
+    workers = _n_workers(client)
+    batch = batch or getattr(getattr(study, "design", None), "batch", None)
+    size = None
+    if batch:
+        size = -(-int(batch) // block) * block
+        if size != batch:
+            log.info("batch %d rounded up to %d (whole blocks of %d samples)", batch, size, block)
+
+    def submit(batches):
+        keys = [task_key(study, spec_hash, int(b[0]), store, int(b[-1]) + 1) for b in batches]
+        return client.map(run_batch, [task] * len(batches), [b.tolist() for b in batches],
+                          [x[b].tolist() for b in batches], key=keys, pure=False)
+
+    prog = Progress(int(todo.size), report)
+    for k, (role, rows) in enumerate(phases):
+        size = _run_phase(client, rows, block, size, workers, submit, prog, summary)
+        if k + 1 < len(phases):  # no task in flight: compact the finished role, stage the rows still to run
+            status = st.read_status(store, name)[roles == role]
+            if np.all((status == st.OK) | (status == st.FAILED)):
+                out = compact_study(store, name, keep_live=True)
+                summary.setdefault("role_compactions", []).append(dict(out, role=ROLES[role]))
+                report(f"role {ROLES[role]} finished: compacted ({out['files_before']} -> {out['files_after']} "
+                       f"files in {out['seconds']:.1f} s); the other roles' rows are staged")
     prog.update(force=True)
     if summary["lost"]:  # only those still not done (a resubmitted task may have finished them)
         status = st.read_status(store, name)

@@ -29,8 +29,10 @@ import numpy as np
 from lvuq.errors import StoreError
 
 __all__ = [
+    "ChunkFiles",
     "SAMPLE_ARRAYS",
     "SHARD",
+    "STAGING",
     "WORKER_ARRAYS",
     "consolidate",
     "FORMAT",
@@ -80,6 +82,9 @@ WORKER_ARRAYS = tuple(k for k, v in SAMPLE_ARRAYS.items() if v[2] == "worker")
 #: ``role_index``) of studies with blocks smaller than this: one file per shard, which makes
 #: creating and reading large designs 2-3x faster. Workers never write these arrays.
 SHARD = 1024
+#: Subgroup of a compacted study holding, in the live layout, the rows workers wrote since the
+#: compaction (a role compacted while other roles run); readers overlay it, the driver merges it.
+STAGING = "_live"
 #: arrays added by format 2 (absent from format-1 stores; read as their fill values)
 PROVENANCE_ARRAYS = ("run", "worker")
 DEFAULT_READ = ("x", "y", "role", "role_index", "status", "error", "wall_time", "newton_iterations",
@@ -151,13 +156,29 @@ def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None 
     Each array is read whole, in one call, whatever its layout (live blocks or
     compacted shards). Provenance arrays missing from a format-1 store come
     back as their fill values. An array whose layout was switched by a
-    concurrent compaction while it was read is read again.
+    concurrent compaction while it was read is read again. Rows staged since
+    a compaction (:data:`STAGING`) replace the compacted ones (:func:`overlay`).
     """
-    import zarr
-
     g = open_study(store_path, study)
     gpath = Path(store_path) / study
     names = list(names or DEFAULT_READ)
+    for _ in range(5):  # the staging group read first, the compacted arrays after (see docs/store.md)
+        before = _stamp(gpath / STAGING / "status")
+        staged = _read(g[STAGING], gpath / STAGING, {"status", *names} & set(WORKER_ARRAYS)) if before else {}
+        out = _read(g, gpath, names)
+        if _stamp(gpath / STAGING / "status") == before:
+            break
+        log.debug("%s/%s: staging group merged while reading; reading again", store_path, study)
+    if staged:
+        overlay(staged, out)
+    out["input"] = [str(s) for s in g["input"][:]]
+    out["qoi"] = [str(s) for s in g["qoi"][:]]
+    return out
+
+
+def _read(g, gpath: Path, names) -> dict[str, np.ndarray]:
+    import zarr
+
     n = int(g["status"].shape[0])
     out = {}
     with zarr.config.set({"async.concurrency": 64, "codec_pipeline.batch_size": 256}):
@@ -174,8 +195,6 @@ def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None 
                     break
                 log.debug("%s/%s/%s: layout switched while reading; reading again", store_path, study, k)
             out[k] = data
-    out["input"] = [str(s) for s in g["input"][:]]
-    out["qoi"] = [str(s) for s in g["qoi"][:]]
     return out
 
 
@@ -315,8 +334,49 @@ def _atomic_write(path: str, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+class Overlay:
+    """A worker-written array of a compacted study together with its staging copy (:data:`STAGING`).
+
+    Reading row ``i`` gives the staged value when the staged ``status`` of
+    ``i`` is not pending (a task wrote it since the compaction), else the
+    compacted one; writing goes to the staging copy (live layout, one file per
+    block), so workers never touch the compacted shards.
+    """
+
+    def __init__(self, staged, compacted, staged_status):
+        self.staged, self.compacted, self.staged_status = staged, compacted, staged_status
+        self.shape = compacted.shape
+
+    def __getitem__(self, sel: slice) -> np.ndarray:
+        mask = np.asarray(self.staged_status[sel]) != PENDING
+        out = np.array(self.compacted[sel])
+        if mask.any():
+            out[mask] = np.asarray(self.staged[sel])[mask]
+        return out
+
+    def __setitem__(self, sel: slice, values) -> None:
+        self.staged[sel] = values
+
+
+def overlay(staged: Mapping[str, np.ndarray], arrays: dict) -> dict:
+    """``arrays`` (whole compacted arrays) with the rows of ``staged`` (whole staged arrays,
+    ``status`` among them) whose staged status is not pending; in place, returned."""
+    mask = np.asarray(staged["status"]) != PENDING
+    if mask.any():
+        for k, v in staged.items():
+            if k in arrays:
+                arrays[k] = np.array(arrays[k])
+                arrays[k][mask] = np.asarray(v)[mask]
+    return arrays
+
+
+def _open_direct(g, gpath: Path, names) -> dict:
+    return {name: ChunkFiles.of(gpath / name) or g[name] for name in names if name in g}
+
+
 @functools.lru_cache(maxsize=32)
-def _worker_arrays(store_path: str, study_name: str, n_samples: int, stamp: tuple) -> tuple[dict, int, bool]:
+def _worker_arrays(store_path: str, study_name: str, n_samples: int, stamp: tuple,
+                   staged_stamp: tuple | None = None) -> tuple[dict, int, bool]:
     import zarr
     from zarr.storage import LocalStore
 
@@ -328,22 +388,32 @@ def _worker_arrays(store_path: str, study_name: str, n_samples: int, stamp: tupl
                          f"the task expected {n_samples}")
     block = block_of(g)
     live = all(arr.chunks[0] == block and arr.shards is None for arr in out.values())
+    gpath = Path(store_path) / study_name
     if live:  # direct chunk-file I/O where the layout allows it (all of lvuq's live arrays)
-        gpath = Path(store_path) / study_name
-        out = {name: ChunkFiles.of(gpath / name) or arr for name, arr in out.items()}
+        out = _open_direct(g, gpath, out)
+    elif staged_stamp is not None:  # compacted, with a staging group for the rows still to run
+        staged = _open_direct(g[STAGING], gpath / STAGING, out)
+        if set(staged) != set(out) or staged["status"].shape[0] != n_samples:
+            raise StoreError(f"{gpath}/{STAGING}: incomplete staging group; run `lvuq compact` to repair it")
+        out = {name: Overlay(staged[name], arr, staged["status"]) for name, arr in out.items()}
+        live = True
     return out, block, live
 
 
 def worker_arrays(store_path: str | Path, study_name: str, n_samples: int, writing: bool = True) -> tuple[dict, int]:
     """``({name: zarr array}, block)`` of the worker-written arrays (cached per process).
 
-    The cache is keyed by the identity of ``status/zarr.json``, which every
-    resize or layout switch by the driver replaces, so a long-lived worker never
-    uses stale metadata. With ``writing``, StoreError unless the study is in the
-    live layout (a compacted study is written only after the driver expanded it).
+    The cache is keyed by the identity of ``status/zarr.json`` (and of the
+    staging group's), which every resize, layout switch or staging change by
+    the driver replaces, so a long-lived worker never uses stale metadata. In
+    the live layout the arrays are the study's own (:class:`ChunkFiles`); in a
+    compacted study with a staging group they are :class:`Overlay` views that
+    write the staging copy. With ``writing``, StoreError for a compacted study
+    without staging group (only the driver writes it).
     """
-    stamp = _stamp(Path(store_path) / study_name / "status")
-    arrays, block, live = _worker_arrays(str(store_path), study_name, int(n_samples), stamp)
+    gpath = Path(store_path) / study_name
+    stamp, staged = _stamp(gpath / "status"), _stamp(gpath / STAGING / "status")
+    arrays, block, live = _worker_arrays(str(store_path), study_name, int(n_samples), stamp, staged)
     if writing and not live:
         raise StoreError(f"{store_path}/{study_name}: compacted (not in the live layout of blocks of {block}); "
                          "only the driver writes a compacted study, after expanding it (lvuq run does)")
