@@ -239,3 +239,24 @@ def test_per_role_compaction_sigkilled_at_random_moments_then_the_run_finishes(s
     calls = call_counts(logs)  # samples finished before the kill were never evaluated again
     assert all(calls[i] == 1 for i in np.flatnonzero(done)), {i: calls[i] for i in np.flatnonzero(done)}
     assert count_files(store / "c") < 60
+
+
+def test_retry_failed_of_a_compacted_study_writes_staged_blocks(tmp_path, cluster_address):
+    """Blocks of 4 with failed and ok samples: a --retry-failed run of the compacted study reads the
+    ok rows through the overlay, stages its blocks, merges them; nothing else changes."""
+    p = write_study(tmp_path, name="r", design="orders = [6]\noversampling = [2]\nvalidation = 40\nqmc = 92",
+                    model_opts="fail_if = { x1 = 2.5 }")
+    store = tmp_path / "st.zarr"
+    run_study(p, store=store, scheduler=cluster_address, analysis=False)
+    assert is_compacted(store, "r") and st.read_attrs(store, "r")["block"] == 4
+    before = st.read_arrays(store, "r", ALL)
+    failed = before["status"] == st.FAILED
+    assert 0 < failed.sum() < 100
+    out = run_study(p, store=store, scheduler=cluster_address, analysis=False, retry_failed=True)
+    assert out["submitted"] == int(failed.sum()) and out["compaction"]["merged_staging"]
+    after = st.read_arrays(store, "r", ALL)
+    _same({k: v for k, v in after.items() if k not in ("run", "wall_time", "finished_at", "worker")} | {
+        k: before[k] for k in ("run", "wall_time", "finished_at", "worker")}, before)
+    assert np.array_equal(after["finished_at"][~failed], before["finished_at"][~failed])
+    assert np.all(after["run"][failed] == 1) and np.all(after["run"][~failed] == 0)
+    assert is_compacted(store, "r") and not (store / "r" / st.STAGING).exists()
