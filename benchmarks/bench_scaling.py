@@ -5,6 +5,11 @@
 
 Each run is a whole `run_study` (no analysis) into a new store: cluster start,
 worker warm-up (lvuq.sweep.warmup), the driver's preparation, the samples.
+``--running-cluster`` also times the study on a local cluster started
+beforehand whose workers already ran one study on the mesh (their forward
+maps and solver factors kept, as on a cluster that serves several studies):
+only the driver's preparation and the samples are left, so this is the
+runner's parallel efficiency.
 Model A (9 inputs) on the paper-size mesh by default; the samples are
 collocation points of a design with that many samples. Issue 9 asks for a
 speed-up of at least 1.8 with 2 workers on 20 samples.
@@ -45,20 +50,44 @@ def one_run(p: Path, workers: int) -> dict:
             "ok": out["counts"]["ok"], "n": out["n_samples"]}
 
 
+def on_running_cluster(p: Path, workers: int) -> dict:
+    from distributed import LocalCluster
+
+    from lvuq.sweep.workerenv import BLAS_ENV
+    from lvuq.workflow.run import run_study
+
+    with tempfile.TemporaryDirectory() as tmp, LocalCluster(
+            n_workers=workers, threads_per_worker=1, env=dict(BLAS_ENV), host="127.0.0.1",
+            dashboard_address=None) as lc:
+        run_study(p, store=Path(tmp) / "first.zarr", scheduler=lc.scheduler_address, analysis=False,
+                  progress=lambda s: None)
+        t0 = time.perf_counter()
+        out = run_study(p, store=Path(tmp) / "s.zarr", scheduler=lc.scheduler_address, analysis=False,
+                        progress=lambda s: None)
+        wall = time.perf_counter() - t0
+    return {"workers": workers, "wall_s": wall, "ok": out["counts"]["ok"], "n": out["n_samples"]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "lv-medium.msh"))
     ap.add_argument("--samples", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--running-cluster", action="store_true", help="also time it on a running, warmed cluster")
     args = ap.parse_args()
     os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
     with tempfile.TemporaryDirectory() as tmp:
         p = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples)
         runs = [one_run(p, w) for _ in range(args.repeat) for w in (1, 2)]
+        running = ([on_running_cluster(p, w) for _ in range(args.repeat) for w in (1, 2)]
+                   if args.running_cluster else [])
     best = {w: min(r["wall_s"] for r in runs if r["workers"] == w) for w in (1, 2)}
-    print(json.dumps({"mesh": args.mesh, "samples": runs[0]["n"], "runs": runs,
-                      "wall_1_worker_s": best[1], "wall_2_workers_s": best[2],
-                      "speedup": best[1] / best[2]}, indent=1))
+    out = {"mesh": args.mesh, "samples": runs[0]["n"], "load_average": os.getloadavg(), "runs": runs,
+           "wall_1_worker_s": best[1], "wall_2_workers_s": best[2], "speedup": best[1] / best[2]}
+    if running:
+        warm = {w: min(r["wall_s"] for r in running if r["workers"] == w) for w in (1, 2)}
+        out.update(running_cluster_runs=running, running_cluster_speedup=warm[1] / warm[2])
+    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

@@ -23,8 +23,9 @@ AXES = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
 TIP = (10.0, 0.5, 1.0)
 MATERIAL = Guccione(C=2.0, K=1000.0, bff=8.0, bxx=2.0, bfx=4.0)
 #: Newton updates allowed for the whole solve, failed attempts included. Plain
-#: Newton with 10 equal steps (scikit-fem) needs 52 on the gmsh mesh below.
-MAX_NEWTON = 80
+#: Newton with 10 equal steps (scikit-fem) needs 52 on the gmsh mesh below;
+#: lvuq 42 there and 32 on the perturbed box (forcing from K / C, right-preconditioned GMRES).
+MAX_NEWTON = 60
 #: scikit-fem's tip displacement on gmsh_box(0.5) (190 vertices, 434 cells, gmsh 4.15):
 #: bench_skfem_beam.py --size 0.5
 SKFEM_TIP_0_5 = (-0.794669, -0.009556, 3.096000)
