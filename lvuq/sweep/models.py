@@ -38,7 +38,7 @@ from lvuq.sweep import store as _store
 from lvuq.sweep.attachments import read_kl
 from lvuq.sweep.provenance import worker_identity
 
-__all__ = ["Evaluation", "LV_MAP_OPTIONS", "clear_caches", "evaluate", "lv_map_kwargs", "preflight",
+__all__ = ["Evaluation", "LV_MAP_OPTIONS", "clear_caches", "evaluate", "lv_map_kwargs", "preflight", "prime_lv",
            "run_batch", "run_sample", "task_spec"]
 
 log = logging.getLogger(__name__)
@@ -139,6 +139,23 @@ def _forward_map(opts: Mapping):
         fm = LVForwardMap(opts["mesh"], **kw)
         _FORWARD_MAPS[key] = fm
     return key, fm
+
+
+def prime_lv(opts: Mapping, params: Mapping[str, float]) -> dict:
+    """Build this worker's LV forward map for ``opts`` and solve ``params`` as its first warm start.
+
+    Nothing is solved when the map exists already (an earlier study or
+    warm-up built it). Returns ``{"built": bool, "converged": bool}``
+    (``converged`` only when something was solved).
+    """
+    before = len(_FORWARD_MAPS)
+    key, fm = _forward_map(opts)
+    if len(_FORWARD_MAPS) == before:
+        return {"built": False}
+    res = fm.solve(params)
+    if res.converged and opts.get("warm_start", WARM_START_DEFAULT):
+        _LAST_SOLUTION.setdefault(key, res.displacement)
+    return {"built": True, "converged": bool(res.converged)}
 
 
 def preflight(task: Mapping) -> None:

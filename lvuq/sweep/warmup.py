@@ -29,16 +29,9 @@ def warm_up(task: Mapping) -> dict:
     from lvuq.lv.model import model_a_means
 
     try:
-        before = len(models._FORWARD_MAPS)
-        key, fm = models._forward_map(task["options"])
-        if len(models._FORWARD_MAPS) == before:  # built by an earlier study or warm-up: nothing to do
-            return {"model": "lv", "built": False, "seconds": time.perf_counter() - t0}
         params = dict(model_a_means(), **{k: float(v) for k, v in task["fixed"].items()})
-        res = fm.solve({n: params[n] for n in task["model_inputs"]})
-        if res.converged and task["options"].get("warm_start", models.WARM_START_DEFAULT):
-            models._LAST_SOLUTION.setdefault(key, res.displacement)
-        return {"model": "lv", "built": True, "converged": bool(res.converged),
-                "seconds": time.perf_counter() - t0}
+        done = models.prime_lv(task["options"], {n: params[n] for n in task["model_inputs"]})
+        return {"model": "lv", **done, "seconds": time.perf_counter() - t0}
     except Exception as exc:  # noqa: BLE001 - the samples will report what is wrong
         log.warning("warm-up failed: %s: %s", type(exc).__name__, exc)
         return {"model": "lv", "built": False, "error": f"{type(exc).__name__}: {exc}",

@@ -1,0 +1,46 @@
+"""Worker warm-up: the first task builds and primes the forward map; a second one finds it built."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from lvuq.sweep import models
+from lvuq.sweep.warmup import warm_up
+from lvuq.workflow.studyfile import load_study
+
+MESH = Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh"
+
+
+@pytest.fixture
+def lv_task(tmp_path):
+    study = tmp_path / "lv.toml"
+    study.write_text(f'[study]\nname = "w"\nmodel = "lv"\n[model]\nmesh = "{MESH}"\n'
+                     '[inputs.C]\ndistribution = "lognormal"\nmean = 1.1\nstd = 0.165\n'
+                     '[fixed]\nK = 12.0\n[design]\norders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0\n')
+    models.clear_caches()
+    yield models.task_spec(load_study(study), tmp_path / "s.zarr", 4)
+    models.clear_caches()
+
+
+def test_warm_up_builds_solves_and_leaves_the_warm_start(lv_task):
+    first = warm_up(lv_task)
+    assert first["model"] == "lv" and first["built"] and first["converged"], first
+    assert len(models._LAST_SOLUTION) == 1
+    (key, u), = models._LAST_SOLUTION.items()
+    # the first sample of this worker starts from the nominal solution (fixed K = 12, the other means)
+    ev = models.evaluate(lv_task, [1.1])
+    assert ev.converged and ev.newton_iterations <= 4
+    again = warm_up(lv_task)
+    assert not again["built"] and "error" not in again  # an earlier study or warm-up built it
+
+
+def test_warm_up_reports_a_broken_model_as_data(lv_task):
+    broken = dict(lv_task, options=dict(lv_task["options"], mesh=str(MESH.with_name("missing.msh"))))
+    out = warm_up(broken)
+    assert out["built"] is False and "missing.msh" in out["error"]
+
+
+def test_warm_up_of_an_analytic_model_does_nothing():
+    assert warm_up({"model": "ishigami"}) == {"model": "ishigami", "built": False, "seconds": 0.0}
