@@ -24,7 +24,7 @@
    as an independent check, both chosen surrogates are also evaluated on the
    grid's collocation samples that neither was fitted on.
 3. ``--lv``: the combined model at l = 3 cm (``workflows/adaptive/combined-l3.toml``,
-   27 inputs, target 1e-3, budget 600): status, solves, errors and the chosen
+   27 inputs, target 4e-3, budget 600): status, solves, errors and the chosen
    surrogates.
 """
 
