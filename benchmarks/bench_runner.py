@@ -130,7 +130,8 @@ from lvuq.workflow.run import run_study
 folder = Path(sys.argv[1])
 with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0", env={"OMP_NUM_THREADS": "1"}) as lc:
     out = run_study(folder / "s.toml", store=folder / "s.zarr", scheduler=lc.scheduler_address, analysis=False)
-print(json.dumps({"sample_time": out["sample_time"], "n": out["n_samples"],
+import lvuq
+print(json.dumps({"sample_time": out["sample_time"], "n": out["n_samples"], "lvuq": lvuq.__file__,
                   "compaction": out.get("compaction", {}).get("seconds", 0.0)}))
 '''
 
@@ -168,14 +169,17 @@ def bench_against(old_src: Path, rounds: int) -> dict:
         for which in ("old", "new"):
             with tempfile.TemporaryDirectory() as tmp:
                 Path(tmp, "s.toml").write_text(ISHIGAMI + ("batch = 1\n" if which == "new" else ""))
-                env = dict(os.environ, OMP_NUM_THREADS="1")
-                if which == "old":
-                    env["PYTHONPATH"] = str(old_src)
+                # run in the temporary folder: `python -c` puts the working directory first on sys.path,
+                # so started from the repository it would import this lvuq in place of the old one
+                env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(old_src if which == "old" else ROOT))
                 out = subprocess.run([sys.executable, "-c", _AGAINST, tmp], env=env, capture_output=True,
-                                     text=True, check=True)
+                                     text=True, check=True, cwd=tmp)
                 r = json.loads(out.stdout.strip().splitlines()[-1])
+                expected = Path(old_src if which == "old" else ROOT).resolve() / "lvuq"
+                if Path(r["lvuq"]).resolve().parent != expected:
+                    raise RuntimeError(f"the {which} run imported {r['lvuq']}, not {expected}")
                 task = subprocess.run([sys.executable, "-c", _TASK_ONLY, tmp], env=env, capture_output=True,
-                                      text=True, check=True)
+                                      text=True, check=True, cwd=tmp)
                 res[which].append({"ms_per_sample": 1e3 * (r["sample_time"] - r["compaction"]) / r["n"],
                                    "ms_per_sample_with_compaction": 1e3 * r["sample_time"] / r["n"],
                                    "task_only_ms": json.loads(task.stdout.strip().splitlines()[-1])["task_ms"]})
