@@ -260,3 +260,22 @@ def test_retry_failed_of_a_compacted_study_writes_staged_blocks(tmp_path, cluste
     assert np.array_equal(after["finished_at"][~failed], before["finished_at"][~failed])
     assert np.all(after["run"][failed] == 1) and np.all(after["run"][~failed] == 0)
     assert is_compacted(store, "r") and not (store / "r" / st.STAGING).exists()
+
+
+def test_a_resumed_run_compacts_its_big_role_despite_stale_running_rows(staged, tmp_path, cluster_address,
+                                                                         monkeypatch):
+    import lvuq.sweep.runner as runner
+
+    p, killed, ref_store, _, _ = staged
+    store = tmp_path / "st.zarr"
+    shutil.copytree(killed, store)
+    a = st.read_arrays(store, "c", ["role", "status"])
+    v = int(np.flatnonzero(a["role"] == 1)[0])
+    st.mark_running(store, "c", v, a["status"].size)  # a validation sample left running by a killed run
+    assert st.read_status(store, "c")[v] == st.RUNNING
+    monkeypatch.setattr(runner, "ROLE_COMPACT_BLOCKS", 40)
+    out = run_study(p, store=store, scheduler=cluster_address, analysis=False)
+    assert [c["role"] for c in out["role_compactions"]] == ["qmc"] and out["compaction"]["merged_staging"]
+    ref, after = st.read_arrays(ref_store, "c", SAME), st.read_arrays(store, "c", SAME)
+    for k in SAME:
+        assert np.array_equal(np.asarray(after[k]).astype(object), np.asarray(ref[k]).astype(object)), k

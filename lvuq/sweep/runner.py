@@ -311,7 +311,7 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
         if k + 1 < len(phases):  # no task in flight: compact the finished role, stage the rows still to run
             status = st.read_status(store, name)[roles == role]
             if np.all((status == st.OK) | (status == st.FAILED)):
-                out = compact_study(store, name, keep_live=True)
+                out = compact_study(store, name, force=True, keep_live=True)  # "running": stale, none in flight
                 summary.setdefault("role_compactions", []).append(dict(out, role=ROLES[role]))
                 report(f"role {ROLES[role]} finished: compacted ({out['files_before']} -> {out['files_after']} "
                        f"files in {out['seconds']:.1f} s); the other roles' rows are staged")
