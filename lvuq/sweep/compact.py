@@ -26,6 +26,17 @@ never reads a stale layout (a store left mid-compaction opens unconsolidated).
 :func:`recover` (run first by both functions) deletes the files that the
 current ``zarr.json`` of each array does not describe and the scratch group;
 rerunning the same command then finishes the work.
+
+Per-role compaction (:mod:`lvuq.sweep.runner`: a big role finished while
+others still run) is :func:`compact_study` with ``keep_live``: a Zarr array
+has one chunk grid, so the whole study is compacted and an empty staging
+group (:data:`lvuq.sweep.store.STAGING`, live layout) is created for the
+rows still to run, which workers then write. Every later compaction or
+expansion merges the staged rows: they are read through the overlay, written
+into the arrays by the protocol above (``status`` first), and the staging
+group is renamed away (one atomic rename: readers stop overlaying it) and
+deleted. A staging group without ``status`` is an interrupted creation, which
+:func:`recover` removes (no worker writes a group without it).
 """
 
 from __future__ import annotations

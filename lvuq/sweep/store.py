@@ -10,8 +10,12 @@ Worker-written arrays are chunked in *blocks* of ``block`` samples (1 for the
 LV model; see :func:`lvuq.sweep.prepare.block_size`). A task owns whole
 blocks, so two tasks never write the same chunk file: :func:`write_rows`
 writes a contiguous range of whole blocks with one write per array, data
-first and ``status`` last. Format-1 stores (one chunk per sample, no
-provenance arrays) are blocks of one and read the same way.
+first and ``status`` last, through :class:`ChunkFiles` (the chunk files
+encoded here, as Zarr would, without its event loop). A compacted study that
+still has rows to run has a staging group (:data:`STAGING`) that workers
+write and readers overlay (:class:`Overlay`, :func:`overlay`). Format-1
+stores (one chunk per sample, no provenance arrays) are blocks of one and
+read the same way.
 """
 
 from __future__ import annotations
@@ -241,10 +245,10 @@ class ChunkFiles:
         self.dtype = np.dtype(object) if self.string else np.dtype(meta["data_type"]).newbyteorder("<")
         fill = meta["fill_value"]
         self.fill = fill if self.string else np.array(float("nan") if fill == "NaN" else fill, self.dtype)[()]
-        zstd = [c for c in meta["codecs"][1:]]
+        zstd = meta["codecs"][1:]
         self.zstd = numcodecs.Zstd(**zstd[0].get("configuration", {})) if zstd else None
         self.vlen = numcodecs.VLenUTF8() if self.string else None
-        self.tail = "/0" if len(self.shape) == 2 else ""
+        self.tail = f"{os.sep}0" if len(self.shape) == 2 else ""  # 2-D: one chunk across the columns
         self.root = f"{os.fspath(path)}{os.sep}c{os.sep}"  # str paths: pathlib costs ~20 us per chunk
 
     @classmethod
