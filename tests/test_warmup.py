@@ -27,11 +27,12 @@ def lv_task(tmp_path):
 def test_warm_up_builds_solves_and_leaves_the_warm_start(lv_task):
     first = warm_up(lv_task)
     assert first["model"] == "lv" and first["built"] and first["converged"], first
-    assert len(models._LAST_SOLUTION) == 1
-    (key, u), = models._LAST_SOLUTION.items()
+    assert len(models._WARM_STARTS) == 1
+    (key, starts), = models._WARM_STARTS.items()
+    assert starts.fallback is not None and len(starts) == 0
     # the first sample of this worker starts from the nominal solution (fixed K = 12, the other means)
     ev = models.evaluate(lv_task, [1.1])
-    assert ev.converged and ev.newton_iterations <= 4
+    assert ev.converged and ev.newton_iterations <= 4 and len(starts) == 1
     again = warm_up(lv_task)
     assert not again["built"] and "error" not in again  # an earlier study or warm-up built it
 
@@ -44,3 +45,16 @@ def test_warm_up_reports_a_broken_model_as_data(lv_task):
 
 def test_warm_up_of_an_analytic_model_does_nothing():
     assert warm_up({"model": "ishigami"}) == {"model": "ishigami", "built": False, "seconds": 0.0}
+
+
+def test_the_nearest_earlier_solution_starts_the_next_sample(lv_task):
+    """Of two earlier samples the nearer one is the warm start: fewer Newton updates than from the farther."""
+    for c in (1.5, 0.8):
+        assert models.evaluate(lv_task, [c]).converged
+    near = models.evaluate(lv_task, [1.45])  # starts from C = 1.5, not from the last one, C = 0.8
+    models.clear_caches()
+    assert models.evaluate(lv_task, [0.8]).converged
+    far = models.evaluate(lv_task, [1.45])  # only C = 0.8 kept
+    assert near.converged and far.converged
+    assert near.newton_iterations < far.newton_iterations
+    assert near.y == pytest.approx(far.y, rel=1e-8)

@@ -182,11 +182,10 @@ class Pattern:
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr))
         self.keys = rows * n + self.indices
         e = nmap.reshape(m, nb, nb)
-        be, se = base[e], step[e]
-        out = np.empty((m, nb, 3, nb, 3), dtype=np.intp)
-        for i in range(3):
-            for k in range(3):
-                out[:, :, i, :, k] = be + (i * se + k)
+        be, se = base[e].astype(np.intp), step[e].astype(np.intp)
+        three = np.arange(3, dtype=np.intp)
+        # one broadcast pass: entry (cell, a, i, b, k) = base + i * step + k
+        out = be[:, :, None, :, None] + three[None, None, :, None, None] * se[:, :, None, :, None] + three
         self.map = out.reshape(-1)
         return True
 

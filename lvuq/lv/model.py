@@ -252,8 +252,9 @@ class LVForwardMap:
             space = Space(self.mesh, "P1")
             self._p1 = (space, make_linear_solver(self._linear_solver_name, element="P1", n_dofs=space.n_dofs))
         space, linear_solver = self._p1
+        # only a start for P2, which differs from P1 by a few percent: no need for the full Newton tolerance
         sol = solve(self.problem(params, fiber_angle, space=space), load_steps=self.load_steps, careful=careful,
-                    linear_solver=linear_solver)
+                    linear_solver=linear_solver, rtol=1e-6, inc_tol=1e-3)
         if not sol.converged:
             log.debug("P1 start of a P2 solve failed (%s); P2 from zero", sol.reason)
             return None

@@ -44,7 +44,8 @@ __all__ = ["Evaluation", "LV_MAP_OPTIONS", "clear_caches", "evaluate", "lv_map_k
 log = logging.getLogger(__name__)
 
 _FORWARD_MAPS: dict[tuple, object] = {}
-_LAST_SOLUTION: dict[tuple, np.ndarray] = {}
+#: per forward map: the worker's earlier solutions, the nearest one starts the next sample
+_WARM_STARTS: dict[tuple, "WarmStarts"] = {}
 #: Warm starts for the LV model unless the study sets ``model.warm_start = false``. Measured
 #: (benchmarks/bench_runner.py --lv): 3x less time per solve on lv-medium (6.2 instead of
 #: 15.8 Newton iterations, 1.2 instead of 3.6 s), 2.5x on lv-coarse; QoIs differ from cold solves by < 1e-10
@@ -82,7 +83,7 @@ def task_spec(study, store_path: str | Path, n_samples: int) -> dict:
 def clear_caches() -> None:
     """Forget the cached forward maps and warm-start solutions of this process."""
     _FORWARD_MAPS.clear()
-    _LAST_SOLUTION.clear()
+    _WARM_STARTS.clear()
 
 
 def _over(opts: Mapping, key: str, values: Mapping[str, float]) -> str:
@@ -154,7 +155,9 @@ def prime_lv(opts: Mapping, params: Mapping[str, float]) -> dict:
         return {"built": False}
     res = fm.solve(params)
     if res.converged and opts.get("warm_start", WARM_START_DEFAULT):
-        _LAST_SOLUTION.setdefault(key, res.displacement)
+        starts = _warm_starts(key)
+        if starts.fallback is None:
+            starts.fallback = res.displacement
     return {"built": True, "converged": bool(res.converged)}
 
 
@@ -190,12 +193,19 @@ def fiber_angle(task: Mapping, values: Mapping[str, float]) -> np.ndarray | None
     return modes @ (np.sqrt(np.maximum(eig[:n_kl], 0.0)) * eta)
 
 
+def _warm_starts(key: tuple):
+    from lvuq.sweep.warmstarts import WarmStarts
+
+    return _WARM_STARTS.setdefault(key, WarmStarts())
+
+
 def _lv(task: Mapping, values: Mapping[str, float], careful: bool) -> Evaluation:
     opts = task["options"]
     key, fm = _forward_map(opts)
     params = {n: float(values[n]) for n in task["model_inputs"]}
     warm = bool(opts.get("warm_start", WARM_START_DEFAULT))
-    guess = _LAST_SOLUTION.get(key) if warm else None
+    z = [float(values[n]) for n in task["inputs"]]  # the sample's uncertain inputs (KL coefficients included)
+    guess = _warm_starts(key).nearest(z) if warm else None
     t0 = time.perf_counter()
     res = fm.solve(params, fiber_angle=fiber_angle(task, values), initial_guess=guess, careful=careful)
     wall = float(getattr(res, "wall_time", time.perf_counter() - t0))
@@ -203,7 +213,7 @@ def _lv(task: Mapping, values: Mapping[str, float], careful: bool) -> Evaluation
         return Evaluation([math.nan] * len(task["qois"]), False, str(res.reason or "not converged"),
                           int(res.newton_iterations), wall)
     if warm:
-        _LAST_SOLUTION[key] = res.displacement
+        _warm_starts(key).add(z, res.displacement)
     return Evaluation([float(res.qoi[q]) for q in task["qois"]], True, "", int(res.newton_iterations), wall)
 
 
