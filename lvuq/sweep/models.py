@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 
 _FORWARD_MAPS: dict[tuple, object] = {}
 #: per forward map: the worker's earlier solutions, the nearest one starts the next sample
-_WARM_STARTS: dict[tuple, "WarmStarts"] = {}
+_WARM_STARTS: dict[tuple, object] = {}  # key -> lvuq.sweep.warmstarts.WarmStarts
 #: Warm starts for the LV model unless the study sets ``model.warm_start = false``. Measured
 #: (benchmarks/bench_runner.py --lv): 3x less time per solve on lv-medium (6.2 instead of
 #: 15.8 Newton iterations, 1.2 instead of 3.6 s), 2.5x on lv-coarse; QoIs differ from cold solves by < 1e-10

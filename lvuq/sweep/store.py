@@ -20,17 +20,16 @@ read the same way.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import logging
 import os
-import threading
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from lvuq.errors import StoreError
+from lvuq.sweep.chunkfiles import ChunkFiles
 
 __all__ = [
     "ChunkFiles",
@@ -197,7 +196,7 @@ def _read(g, gpath: Path, names) -> dict[str, np.ndarray]:
                 data = direct[:] if direct is not None else np.asarray(g[k][...])
                 if _stamp(gpath / k) == before:
                     break
-                log.debug("%s/%s/%s: layout switched while reading; reading again", store_path, study, k)
+                log.debug("%s/%s: layout switched while reading; reading again", gpath, k)
             out[k] = data
     return out
 
@@ -222,122 +221,6 @@ def consolidate(store_path: str | Path, study: str) -> None:
 
 
 # -------------------------------------------------------------- worker side
-class ChunkFiles:
-    """Direct reads and writes of the chunk files of one live worker-written array.
-
-    The live layout (chunks of ``block`` samples, default chunk keys ``c/<k>``
-    or ``c/<k>/0``, no sharding, codecs ``bytes`` or ``vlen-utf8`` then
-    optionally ``zstd``) is simple enough to encode here, in the calling
-    thread: one atomic file write (temporary file, ``os.replace``) per block,
-    byte for byte what Zarr writes (tests/test_store.py checks it), without
-    Zarr's event-loop round trips (~1 ms per array and task, most of a
-    one-sample task's cost). As Zarr does by default, a block that is all
-    fill value has no file. :meth:`of` returns None for any other layout;
-    the caller then goes through Zarr.
-    """
-
-    def __init__(self, path: Path, meta: dict):
-        import numcodecs
-
-        self.path, self.shape = path, tuple(meta["shape"])
-        self.block = int(meta["chunk_grid"]["configuration"]["chunk_shape"][0])
-        self.string = meta["data_type"] == "string"
-        self.dtype = np.dtype(object) if self.string else np.dtype(meta["data_type"]).newbyteorder("<")
-        fill = meta["fill_value"]
-        self.fill = fill if self.string else np.array(float("nan") if fill == "NaN" else fill, self.dtype)[()]
-        zstd = meta["codecs"][1:]
-        self.zstd = numcodecs.Zstd(**zstd[0].get("configuration", {})) if zstd else None
-        self.vlen = numcodecs.VLenUTF8() if self.string else None
-        self.tail = f"{os.sep}0" if len(self.shape) == 2 else ""  # 2-D: one chunk across the columns
-        self.root = f"{os.fspath(path)}{os.sep}c{os.sep}"  # str paths: pathlib costs ~20 us per chunk
-
-    @classmethod
-    def of(cls, path: Path) -> "ChunkFiles | None":
-        """The direct I/O of the array at ``path`` if its layout is the live one described above."""
-        import json
-
-        meta = json.loads((path / "zarr.json").read_text())
-        grid, codecs = meta.get("chunk_grid", {}), meta.get("codecs", [])
-        dtype = meta.get("data_type")
-        ok = (grid.get("name") == "regular"
-              and meta.get("chunk_key_encoding") == {"name": "default", "configuration": {"separator": "/"}}
-              and len(meta["shape"]) in (1, 2) and not meta.get("storage_transformers")
-              and (len(meta["shape"]) == 1 or grid["configuration"]["chunk_shape"][1] == meta["shape"][1])
-              and codecs and all(c["name"] == "zstd" for c in codecs[1:]) and len(codecs) <= 2
-              and ((dtype == "string" and codecs[0]["name"] == "vlen-utf8")
-                   or (dtype in _NUMERIC and codecs[0]["name"] == "bytes"
-                       and codecs[0].get("configuration", {}).get("endian", "little") == "little")))
-        return cls(path, meta) if ok else None
-
-    def _file(self, k: int) -> str:
-        return f"{self.root}{k}{self.tail}"
-
-    def _decode(self, data: bytes) -> np.ndarray:
-        raw = self.zstd.decode(data) if self.zstd else data
-        if self.string:
-            return np.asarray(self.vlen.decode(raw), dtype=object).reshape((self.block,) + self.shape[1:])
-        return np.frombuffer(raw, dtype=self.dtype).reshape((self.block,) + self.shape[1:])
-
-    def _empty(self) -> np.ndarray:
-        return np.full((self.block,) + self.shape[1:], self.fill, dtype=self.dtype)
-
-    def __getitem__(self, sel: slice) -> np.ndarray:
-        lo, hi, _ = sel.indices(self.shape[0])
-        if hi <= lo:
-            return np.empty((0,) + self.shape[1:], dtype=self.dtype.newbyteorder("="))
-        parts = []
-        for k in range(lo // self.block, (hi - 1) // self.block + 1):
-            try:
-                with open(self._file(k), "rb") as f:
-                    parts.append(self._decode(f.read()))
-            except FileNotFoundError:
-                parts.append(self._empty())
-        first = (lo // self.block) * self.block
-        out = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        return np.array(out[lo - first:hi - first], dtype=self.dtype.newbyteorder("="))
-
-    def __setitem__(self, sel: slice, values) -> None:
-        """Write rows ``sel`` (whole blocks, or up to the end of the array), one atomic write per block."""
-        lo, hi, _ = sel.indices(self.shape[0])
-        if lo % self.block or (hi % self.block and hi != self.shape[0]):
-            raise ValueError(f"{self.path}: rows {lo}:{hi} are not whole blocks of {self.block}")
-        values = np.asarray(values, dtype=self.dtype).reshape((hi - lo,) + self.shape[1:])
-        for k in range(lo // self.block, -(-hi // self.block)):
-            rows = values[k * self.block - lo:min((k + 1) * self.block, hi) - lo]
-            if rows.shape[0] < self.block:  # the last block of the array is stored whole, padded
-                rows = np.concatenate([rows, self._empty()[rows.shape[0]:]])
-            path = self._file(k)
-            if _all_fill(rows, self.fill):
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(path)
-                continue
-            raw = self.vlen.encode(rows.ravel()) if self.string else np.ascontiguousarray(rows).tobytes()
-            _atomic_write(path, self.zstd.encode(raw) if self.zstd else raw)
-
-
-_NUMERIC = {"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "float32", "float64"}
-
-
-def _all_fill(values: np.ndarray, fill) -> bool:
-    if values.dtype.kind == "f" and np.isnan(fill):
-        return bool(np.isnan(values).all())
-    return bool(np.all(values == fill))
-
-
-def _atomic_write(path: str, data: bytes) -> None:
-    """Write a file whole or not at all (temporary file in the same folder, then ``os.replace``)."""
-    folder, name = os.path.split(path)
-    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{threading.get_ident()}.partial")
-    try:
-        f = open(tmp, "wb")
-    except FileNotFoundError:
-        os.makedirs(folder, exist_ok=True)
-        f = open(tmp, "wb")
-    with f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
 class Overlay:
     """A worker-written array of a compacted study together with its staging copy (:data:`STAGING`).
 
