@@ -92,3 +92,32 @@ def test_adaptive_selection_records_ridge_and_hyperbolic_candidates():
     assert sel["error"] == best < 1e-6
     ridge = [c for c in sel["candidates"] if c["method"] == "ridge"]
     assert all(c["terms"] == c["n_terms"] and c["loo_corrected"] >= c["loo_error"] for c in ridge)
+
+
+def test_refit_cost_stays_bounded_at_large_d(monkeypatch):
+    """d = 27, N_s = 600 (the combined model's budget): the ridge candidates are bounded in number and
+    size, and their hyperparameters are tuned on the first ridge_tune_samples samples only - the
+    LOO objective never sees all 600, so the L-BFGS iterations cost O(200^2 M) each, not O(600^2 M)."""
+    from lvuq.uq import ridge
+    from lvuq.uq.selection import basis_size
+
+    rule = AdaptiveCandidates()
+    sizes = [basis_size(c.order, 27, c.q) for c in rule.candidates(600, 27) if c.method == "ridge"]
+    assert len(sizes) <= 12 and max(sizes) <= rule.ridge_max_terms and sum(sizes) < 8000
+    assert rule.ridge_tune_samples == 200
+
+    seen = []
+    loo = ridge._loo
+    monkeypatch.setattr(ridge, "_loo", lambda theta, psi, *a, **k: seen.append(psi.shape[0]) or loo(theta, psi, *a, **k))
+    inputs = [{"name": f"x{j}", "distribution": "normal", "mean": 0.0, "std": 1.0} for j in range(27)]
+    x = np.random.default_rng(2).normal(size=(600, 27))
+    y = np.exp(0.3 * x[:, 0]) + 0.2 * x[:, 1] * x[:, 2] + 0.05 * x[:, 3:].sum(axis=1)
+    a = multi_indices(2, 27)  # 406 terms
+    psi = basis_matrix(x, a, recurrence_coefficients(inputs, 2))
+    coef, loo_err, corrected, hyper = fit_ridge(psi, y, a, tune_samples=rule.ridge_tune_samples)
+    assert seen and set(seen) == {200}
+    assert hyper["sample_evaluations"] < 200 * len(seen)  # counted on the 200 rows (the checks too)
+    x_test = np.random.default_rng(3).normal(size=(300, 27))
+    y_test = np.exp(0.3 * x_test[:, 0]) + 0.2 * x_test[:, 1] * x_test[:, 2] + 0.05 * x_test[:, 3:].sum(axis=1)
+    err = np.mean((basis_matrix(x_test, a, recurrence_coefficients(inputs, 2)) @ coef - y_test) ** 2) / np.var(y_test)
+    assert err < 1e-3 and loo_err < 1e-3

@@ -102,8 +102,13 @@ class AdaptiveCandidates:
         How many candidate terms per usable sample a sparse basis may have.
     ridge_terms_per_sample, ridge_max_terms
         The ridge fit (:func:`lvuq.uq.ridge.fit_ridge`) at every order with
-        M <= ridge_terms_per_sample * N_s and M <= ridge_max_terms (its cost is
-        about 300 N_s^2 M flops; 0 switches it off).
+        M <= ridge_terms_per_sample * N_s and M <= ridge_max_terms (0 switches it off).
+    ridge_tune_samples
+        The ridge prior is tuned on the first ridge_tune_samples usable samples of
+        the nested sequence and only the noise on all of them
+        (:func:`lvuq.uq.ridge.fit_ridge`): the optimiser's work is
+        O(T^2 M) per iteration, T = min(N_s, ridge_tune_samples), and the rest is
+        O(N_s^2 M + N_s min(N_s, M)^2) per fit, whatever N_s.
     q_norms
         The bases tried at every order: q = 1 the total-degree basis, q < 1 the
         hyperbolic truncation (:func:`lvuq.uq.pce.multi_indices`), each with
@@ -124,16 +129,18 @@ class AdaptiveCandidates:
     terms_per_sample: float = 4.0
     ridge_terms_per_sample: float = 10.0
     ridge_max_terms: int = 2500
+    ridge_tune_samples: int = 200
     q_norms: tuple[float, ...] = (1.0, 0.75, 0.5)
 
     def describe(self) -> str:
         """The candidate set apart from the design's bounds (``orders``, ``min_ratio``), one line.
 
         >>> AdaptiveCandidates().describe()
-        'ols + lars/omp (M <= 4 N_s) + ridge (M <= 10 N_s, 2500); q-norms 1/0.75/0.5'
+        'ols + lars/omp (M <= 4 N_s) + ridge (M <= 10 N_s, 2500, tuned on 200); q-norms 1/0.75/0.5'
         """
         return (f"ols + {'/'.join(self.sparse_methods)} (M <= {self.terms_per_sample:g} N_s) + ridge "
-                f"(M <= {self.ridge_terms_per_sample:g} N_s, {self.ridge_max_terms}); "
+                f"(M <= {self.ridge_terms_per_sample:g} N_s, {self.ridge_max_terms}, "
+                f"tuned on {self.ridge_tune_samples}); "
                 f"q-norms {'/'.join(format(q, 'g') for q in self.q_norms)}")
 
     def candidates(self, n_usable: int, d: int, sparse: str = "none") -> list[Candidate]:
@@ -335,9 +342,10 @@ def _fit_sparse_candidate(base: dict, psi, y, psi_val, y_val, alphas, rec, data,
 
 def _fit_ridge_candidate(base: dict, psi, y, psi_val, y_val, alphas, rec, data, use_val):
     """One anisotropic ridge fit per QoI (every term kept): per QoI (record, surrogate)."""
+    tune_samples = getattr(data.rule, "ridge_tune_samples", None)
     out = []
     for k in range(y.shape[1]):
-        coef, loo, corrected, _ = fit_ridge(psi, y[:, k], alphas)
+        coef, loo, corrected, _ = fit_ridge(psi, y[:, k], alphas, tune_samples=tune_samples)
         verr = float(relative_error(y_val[:, k], psi_val @ coef)) if use_val else float("nan")
         errors = {"loo_error": loo, "validation_error": verr, "loo_corrected": corrected}
         s = Surrogate(alphas, coef, data.inputs, base["order"], base["n_samples"], errors, "ridge")

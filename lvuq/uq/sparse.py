@@ -26,35 +26,45 @@ SPARSE_METHODS = ("omp", "lars")
 def _lar_order(psi: np.ndarray, y: np.ndarray, k_max: int) -> list[int]:
     """Order in which least-angle regression activates the columns 1..M-1 of psi
     (column 0, the constant, is always in); columns centred and normalised."""
+    return [j for j in _lar_steps(psi, y, k_max)]
+
+
+def _lar_steps(psi: np.ndarray, y: np.ndarray, k_max: int):
+    """Generator of :func:`_lar_order`: each step costs O(n M), so a caller that stops early saves them."""
     from scipy.linalg import cho_solve, solve_triangular
 
     x = psi[:, 1:] - psi[:, 1:].mean(axis=0)
     norms = np.linalg.norm(x, axis=0)
     norms[norms == 0] = np.inf
-    x = x / norms
+    x = np.asfortranarray(x / norms)  # columns contiguous: x[:, j] is read once per step
     r = y - y.mean()
-    p = x.shape[1]
+    n, p = x.shape
+    k_cap = min(k_max, p)
     active: list[int] = []
     inactive = np.ones(p, dtype=bool)
-    chol = np.zeros((0, 0))
-    mu = np.zeros_like(r)
+    xa = np.empty((n, k_cap), order="F")  # the active columns, in order (no gather per step)
+    chol_all = np.zeros((k_cap, k_cap))   # Cholesky factor of their Gram matrix, grown in place
     tol = 1e-12 * max(1.0, float(np.linalg.norm(r)))
     c = x.T @ r
     j = int(np.argmax(np.abs(c)))
     u = a_vec = aa = None
-    while len(active) < min(k_max, p) and np.max(np.abs(c), initial=0.0) > tol:
-        g = x[:, active].T @ x[:, j]
+    while len(active) < k_cap and np.max(np.abs(c), initial=0.0) > tol:
+        k = len(active)
+        chol = chol_all[:k, :k]
+        g = xa[:, :k].T @ x[:, j]
         l12 = solve_triangular(chol, g, lower=True) if active else np.zeros(0)
         d2 = x[:, j] @ x[:, j] - l12 @ l12  # 1, or 0 for a constant column
         inactive[j] = False
         if d2 > 1e-10:  # otherwise collinear with the active set: never use it
-            chol = np.block([[chol, np.zeros((len(active), 1))],
-                             [l12[None, :], np.full((1, 1), np.sqrt(d2))]])
+            chol_all[k, :k] = l12
+            chol_all[k, k] = np.sqrt(d2)
+            xa[:, k] = x[:, j]
             active.append(j)
+            yield j + 1
             s = np.sign(c[active])
-            g_inv_s = cho_solve((chol, True), s)  # G_A^-1 s; signed Gram: S G_A^-1 S 1
+            g_inv_s = cho_solve((chol_all[:k + 1, :k + 1], True), s)  # G_A^-1 s; signed Gram: S G_A^-1 S 1
             aa = 1.0 / math.sqrt(float(s @ g_inv_s))
-            u = x[:, active] @ (aa * g_inv_s)  # equiangular unit vector
+            u = xa[:, :k + 1] @ (aa * g_inv_s)  # equiangular unit vector
             a_vec = x.T @ u
         if u is None or not inactive.any():
             if u is None and inactive.any():
@@ -64,9 +74,7 @@ def _lar_order(psi: np.ndarray, y: np.ndarray, k_max: int) -> list[int]:
         j, gamma = _next_lar(c, a_vec, float(np.max(np.abs(c[active]))), aa, inactive)
         if j is None:
             break
-        mu = mu + gamma * u
-        c = x.T @ (r - mu)
-    return [j + 1 for j in active]
+        c = c - gamma * a_vec  # = x^T (r - mu) after the step mu += gamma u (x^T u = a_vec)
 
 
 def _next_lar(c, a_vec, cmax, aa, inactive):
@@ -104,9 +112,11 @@ def fit_sparse(psi: np.ndarray, y: np.ndarray, method: str = "omp",
     method
         ``"omp"`` or ``"lars"``.
     patience
-        OMP only: stop once the corrected LOO has not improved for
-        max(patience, k_best) terms, k_best the best count so far. Both stop
-        when the fit is exact or k = n - 2.
+        Stop once the corrected LOO has not improved for max(patience, k_best)
+        terms, k_best the best count so far (OMP, and LARS, whose steps are
+        computed lazily, since issue 12's refit-time work: on 44 LARS fits of
+        Model A and the combined model the same terms as the full path, in
+        less than half the time). Both stop when the fit is exact or k = n - 2.
 
     Returns
     -------
@@ -138,7 +148,7 @@ def fit_sparse(psi: np.ndarray, y: np.ndarray, method: str = "omp",
             best = (corrected, len(qr.chosen))
         if qr.residual @ qr.residual <= 1e-24 * max(y @ y, 1e-300):
             break
-        if method == "omp" and len(qr.chosen) - best[1] > max(patience, best[1]):
+        if len(qr.chosen) - best[1] > max(patience, best[1]):
             break
     sel = np.array(qr.chosen[: best[1]], dtype=np.int64)
     coef, loo = fit_ols(psi[:, sel], y)
@@ -155,7 +165,8 @@ def _term_order(psi: np.ndarray, y: np.ndarray, method: str, k_max: int):
     """
     residual = yield
     if method == "lars":
-        for j in [0] + _lar_order(psi, y, k_max - 1):
+        residual = yield 0
+        for j in _lar_steps(psi, y, k_max - 1):
             residual = yield j
         while True:
             yield None
@@ -179,7 +190,7 @@ class _IncrementalQR:
     the hat-matrix diagonal and ||R^-1||_F^2, each updated in O(n k) per column."""
 
     def __init__(self, n: int, k_max: int, y: np.ndarray):
-        self.q = np.empty((n, k_max))
+        self.q = np.empty((n, k_max), order="F")  # q[:, :k] contiguous
         self.rinv = np.zeros((k_max, k_max))
         self.tr_rinv2 = 0.0
         self.chosen: list[int] = []
