@@ -23,6 +23,10 @@
    validation samples (same nested sequence), so the errors are comparable;
    as an independent check, both chosen surrogates are also evaluated on the
    grid's collocation samples that neither was fitted on.
+4. ``--refit-time``: one refit of every candidate on the stored samples of
+   ``model-a-adaptive`` (232 and 282 collocation samples) and
+   ``combined-l3-adaptive`` (300 and 550) in ``--store``, in-process: wall
+   time per refit and per method, and the chosen surrogates' errors.
 3. ``--lv``: the combined model at l = 3 cm (``workflows/adaptive/combined-l3.toml``,
    27 inputs, target 4e-3, budget 600): status, solves, errors and the chosen
    surrogates.
@@ -189,11 +193,49 @@ def bench_combined(out: dict, store: Path) -> None:
     out["combined_l3"]["inputs"] = len(read_attrs(store, "combined-l3-adaptive")["inputs"])
 
 
+def bench_refit_time(out: dict, store: Path) -> None:
+    """Wall time of one refit (every candidate) on the nested prefixes of the stored LV studies."""
+    import lvuq.uq.selection as sel_mod
+    from lvuq.sweep.store import list_studies
+    from lvuq.workflow.analysis import load_study_data
+
+    spent: dict[str, float] = {}
+
+    def timed(fit):
+        def run(base, *args):
+            t0 = time.perf_counter()
+            res = fit(base, *args)
+            spent[base["method"]] = spent.get(base["method"], 0.0) + time.perf_counter() - t0
+            return res
+        return run
+
+    fits, sparse_fit = dict(sel_mod._FITS), sel_mod._fit_sparse_candidate
+    sel_mod._FITS = {k: timed(v) for k, v in fits.items()}
+    sel_mod._fit_sparse_candidate = timed(sparse_fit)
+    try:
+        for study, counts in (("model-a-adaptive", (232, 282)), ("combined-l3-adaptive", (300, 550))):
+            if study not in list_studies(store):
+                continue
+            data, _, _ = load_study_data(store, study)
+            for n in counts:
+                spent.clear()
+                t0 = time.perf_counter()
+                sel = sel_mod.select_surrogates(data.prefix(n))
+                out.setdefault("refit_time", []).append({
+                    "study": study, "collocation": n, "wall_time_s": round(time.perf_counter() - t0, 1),
+                    "by_method_s": {k: round(v, 1) for k, v in spent.items()},
+                    "chosen": {q: {"error": v["error"], "method": v["surrogate"].method, "order": v["surrogate"].order}
+                               for q, v in sel.items()}})
+    finally:
+        sel_mod._FITS, sel_mod._fit_sparse_candidate = fits, sparse_fit
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lv", action="store_true", help="also Model A (grid and adaptive) and the combined model")
     ap.add_argument("--store", default="bench-adaptive.zarr", help="store of the LV studies (resumed if there)")
     ap.add_argument("--skip-ishigami", action="store_true")
+    ap.add_argument("--refit-time", action="store_true", help="time one refit on the stored LV studies in --store")
     args = ap.parse_args(argv)
     out: dict = {}
     if not args.skip_ishigami:
@@ -203,6 +245,8 @@ def main(argv=None) -> int:
         store.parent.mkdir(parents=True, exist_ok=True)
         bench_model_a(out, store)
         bench_combined(out, store)
+    if args.refit_time:
+        bench_refit_time(out, Path(args.store).resolve())
     print(json.dumps(out, indent=1))
     return 0
 
