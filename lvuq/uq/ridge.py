@@ -33,7 +33,7 @@ that prior: one eigendecomposition of Psi W Psi^T (a thin SVD of Psi W^1/2
 when M < n) makes the LOO error of every lambda an O(n min(n, M)) sum, so the
 work on all n samples is a fixed O(n^2 M + n min(n, M)^2), whatever the
 number of iterations. On the combined model (27 inputs, 550 samples) this
-cuts the ridge fits of a refit from 190 s to about 15 s, and their
+cuts the ridge fits of a refit from 190 s to about 19 s, and their
 validation errors went down, not up (README, issue 12): tuning d + 2
 hyperparameters to the LOO error of all samples overfits them a little.
 L-BFGS stops at a relative decrease of 1e-6 of the log LOO error (``ftol``;
