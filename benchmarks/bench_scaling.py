@@ -9,7 +9,9 @@ worker warm-up (lvuq.sweep.warmup), the driver's preparation, the samples.
 beforehand whose workers already ran one study on the mesh (their forward
 maps and solver factors kept, as on a cluster that serves several studies):
 only the driver's preparation and the samples are left, so this is the
-runner's parallel efficiency.
+runner's parallel efficiency. (The earlier study has its means moved by 0.3
+standard deviations, so none of its samples is one of the timed ones: the
+workers' warm starts come from near, not equal, points.)
 Model A (9 inputs) on the paper-size mesh by default; the samples are
 collocation points of a design with that many samples. Issue 9 asks for a
 speed-up of at least 1.8 with 2 workers on 20 samples.
@@ -29,12 +31,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def study_file(folder: Path, mesh: Path, n: int) -> Path:
-    text = (f'[study]\nname = "scale"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n'
-            + "".join(f'[inputs.{k}]\ndistribution = "{d}"\nmean = {m}\nstd = {s}\n'
-                      for k, (d, m, s, _) in __import__("lvuq.lv.model", fromlist=["MODEL_A"]).MODEL_A.items())
+def study_file(folder: Path, mesh: Path, n: int, name: str = "scale", shift: float = 0.0) -> Path:
+    """Model A with ``n`` collocation samples; ``shift``: every mean moved by that many stds (other samples)."""
+    from lvuq.lv.model import MODEL_A
+
+    text = (f'[study]\nname = "{name}"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n'
+            + "".join(f'[inputs.{k}]\ndistribution = "{d}"\nmean = {m + shift * s:.6g}\nstd = {s}\n'
+                      for k, (d, m, s, _) in MODEL_A.items())
             + f"[design]\norders = [1]\noversampling = [{n / 10:.6g}]\nvalidation = 0\nqmc = 0\n")
-    p = folder / "scale.toml"
+    p = folder / f"{name}.toml"
     p.write_text(text)
     return p
 
@@ -50,7 +55,7 @@ def one_run(p: Path, workers: int) -> dict:
             "ok": out["counts"]["ok"], "n": out["n_samples"]}
 
 
-def on_running_cluster(p: Path, workers: int) -> dict:
+def on_running_cluster(p: Path, workers: int, other: Path) -> dict:
     from distributed import LocalCluster
 
     from lvuq.sweep.workerenv import BLAS_ENV
@@ -59,7 +64,8 @@ def on_running_cluster(p: Path, workers: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp, LocalCluster(
             n_workers=workers, threads_per_worker=1, env=dict(BLAS_ENV), host="127.0.0.1",
             dashboard_address=None) as lc:
-        run_study(p, store=Path(tmp) / "first.zarr", scheduler=lc.scheduler_address, analysis=False,
+        # another study on the same mesh first (means moved by 0.3 std: none of the timed samples)
+        run_study(other, store=Path(tmp) / "first.zarr", scheduler=lc.scheduler_address, analysis=False,
                   progress=lambda s: None)
         t0 = time.perf_counter()
         out = run_study(p, store=Path(tmp) / "s.zarr", scheduler=lc.scheduler_address, analysis=False,
@@ -79,7 +85,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         p = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples)
         runs = [one_run(p, w) for _ in range(args.repeat) for w in (1, 2)]
-        running = ([on_running_cluster(p, w) for _ in range(args.repeat) for w in (1, 2)]
+        other = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples, name="before", shift=0.3)
+        running = ([on_running_cluster(p, w, other) for _ in range(args.repeat) for w in (1, 2)]
                    if args.running_cluster else [])
     best = {w: min(r["wall_s"] for r in runs if r["workers"] == w) for w in (1, 2)}
     out = {"mesh": args.mesh, "samples": runs[0]["n"], "load_average": os.getloadavg(), "runs": runs,
