@@ -206,7 +206,10 @@ def test_resume_after_driver_sigkill_mid_batch(tmp_path, cluster_address):
     s_ref, s = adaptive_state(ref_store, "kill"), adaptive_state(store, "kill")
     assert s["status"] == "converged" and s["n_runs"] == s_ref["n_runs"]
     assert [e["n_collocation"] for e in s["history"]] == [e["n_collocation"] for e in s_ref["history"]]
-    assert [e["qois"]["y"]["error"] for e in s["history"]] == [e["qois"]["y"]["error"] for e in s_ref["history"]]
+    # the same refits; equal to round-off only: the resumed refits run in another process (BLAS
+    # reductions may be ordered differently) and the ridge fits are iterative
+    assert [e["qois"]["y"]["error"] for e in s["history"]] == pytest.approx(
+        [e["qois"]["y"]["error"] for e in s_ref["history"]], rel=1e-8)
     # samples done before the kill were never evaluated again
     calls = call_counts(logs)
     assert all(calls[i] == 1 for i in np.flatnonzero(left == st.OK))
