@@ -222,13 +222,13 @@ class LVForwardMap:
         problem = self.problem(params, fiber_angle)
         if initial_guess is not None and np.shape(initial_guess) != (problem.n_dofs,):
             initial_guess = None
-        start = "given" if initial_guess is not None else "none"
-        if initial_guess is None and self.element == "P2":
+        from_p1 = initial_guess is None and self.element == "P2"
+        if from_p1:
             initial_guess = self._p1_start(params, fiber_angle, careful)
-            start = "P1" if initial_guess is not None else "none"
+            from_p1 = initial_guess is not None
         sol = solve(problem, u0=initial_guess, load_steps=self.load_steps, careful=careful,
                     linear_solver=self.linear_solver)
-        if start == "P1":
+        if from_p1:
             sol.warm_start = {"used": "P1", "failed": "P1 failed"}[sol.warm_start]
         if sol.converged:
             positions = self.mesh.points + problem.vertex_displacement(sol.u)

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 __all__ = ["right_gmres"]
 
@@ -104,7 +105,7 @@ def right_gmres(
             if abs(g[j + 1]) <= tol or hn == 0.0:
                 break
             V[j + 1] = w / hn
-        y = np.linalg.solve(np.triu(H[:k, :k]), g[:k]) if k > 1 else g[:1] / H[0, 0]
+        y = solve_triangular(H[:k, :k], g[:k])
         x += y @ Z[:k]
         r = b - matvec(x)
     rn = float(np.linalg.norm(r))

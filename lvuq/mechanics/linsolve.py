@@ -175,6 +175,12 @@ class _Ordered(LinearSolver):
         self._sym = None
         self._not_spd = False
 
+    def _to_double(self) -> None:
+        """Single-precision factors too coarse for these tangents (e.g. a nearly incompressible material):
+        double precision from the next factorisation on."""
+        log.info("single-precision Cholesky factors too coarse or failed; double precision from now on")
+        self.single, self._chol, self._lu = False, None, None
+
     def _factor_of(self, A: sp.csr_matrix, exact: bool = False):
         """Factors of ``A`` (or, backend ``"pardiso-sym"`` unless ``exact``, of its symmetric part)."""
         self.stats["factorizations"] += 1
@@ -188,16 +194,15 @@ class _Ordered(LinearSolver):
                     sym = self._sym
                     if sym is None or sym.key[:2] != (A.shape, A.nnz):
                         self._sym = sym = SymmetricPart(A)
-                    if self._chol is None:
-                        self._chol = Pardiso(mtype=2, single=self.single)
-                    try:
-                        return _PardisoFactor(self._chol, sym(A), exact=False)
-                    except PardisoError:
-                        if not self.single:
-                            raise
-                        log.info("single-precision Cholesky of the symmetric part failed; double precision from now on")
-                        self.single, self._chol = False, Pardiso(mtype=2)
-                        return _PardisoFactor(self._chol, sym(A), exact=False)
+                    while True:  # a failed single-precision Cholesky is tried once more in double precision
+                        if self._chol is None:
+                            self._chol = Pardiso(mtype=2, single=self.single)
+                        try:
+                            return _PardisoFactor(self._chol, sym(A), exact=False)
+                        except PardisoError:
+                            if not self.single:
+                                raise
+                            self._to_double()
                 except (PardisoError, ValueError) as exc:  # not positive definite (or no symmetric pattern): LU from now on
                     log.info("PARDISO Cholesky of the symmetric part failed (%s); using LU", exc)
                     self._not_spd = True
@@ -322,8 +327,7 @@ class ReusedLU(_Ordered):
 
         x, info, n, relres = right_gmres(A.dot, self._lu.solve, b, rtol, restart=self.max_krylov, cycles=1)
         self.stats["krylov_iterations"] += n
-        self._rate = relres ** (1.0 / n) if n and relres > 0 else 0.0  # residual reduction per iteration
-        return x, info, n
+        return x, info, n, relres
 
     def _solve(self, A, b, rtol):
         if self._lu is None or self._lu.shape != A.shape:
@@ -331,7 +335,7 @@ class ReusedLU(_Ordered):
             if getattr(self._lu, "exact", True):
                 return self._lu.solve(b)
         t0 = time.perf_counter()
-        x, info, n = self._gmres(A, b, rtol)
+        x, info, n, relres = self._gmres(A, b, rtol)
         for retry in ("stale", "single"):
             if info == 0:
                 break
@@ -344,22 +348,18 @@ class ReusedLU(_Ordered):
             if getattr(self._lu, "exact", True):
                 return self._lu.solve(b)
             t0 = time.perf_counter()
-            x, info, n = self._gmres(A, b, rtol)
+            x, info, n, relres = self._gmres(A, b, rtol)
         if info != 0:
             log.debug("fresh factors of the symmetric part: GMRES did not converge in %d iterations; LU", n)
             self._factor(A, exact=True)
             return self._lu.solve(b)
-        if self._fresh and self.single and self._rate > self.single_rate:
+        rate = relres ** (1.0 / n) if n and relres > 0 else 0.0  # residual reduction per GMRES iteration
+        if self._fresh and self.single and rate > self.single_rate:
             self._to_double()  # from the next factorisation on
         self._fresh = False
         if n > self.refactor_after or (self.balance and time.perf_counter() - t0 > self.balance * self._factor_seconds):
             self._lu = None  # refactor at the next system
         return x
-
-    def _to_double(self) -> None:
-        """Single-precision factors too coarse for these tangents (e.g. a nearly incompressible material)."""
-        log.info("single-precision Cholesky factors too coarse; double precision from now on")
-        self.single, self._chol, self._lu = False, None, None
 
 
 class AMGKrylov(LinearSolver):
