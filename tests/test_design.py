@@ -97,3 +97,35 @@ def test_seed_changes_the_design(tmp_path):
     a = load_study(write_study(tmp_path / "a", design="orders = [1]\nseed = 1"))
     b = load_study(write_study(tmp_path / "b", design="orders = [1]\nseed = 2"))
     assert not np.allclose(design_rows(a).x, design_rows(b).x)
+
+
+def test_spread_widens_the_collocation_points_only(tmp_path):
+    design = "orders = [1]\noversampling = [2]\nvalidation = 5\nqmc = 7"
+    plain = load_study(write_study(tmp_path / "a", extra=NORMALS, design=design))
+    wide = load_study(write_study(tmp_path / "b", extra=NORMALS, design=design + "\nspread = 1.5"))
+    a, b = design_rows(plain), design_rows(wide)
+    col = a.role == 0
+    assert np.array_equal(a.role, b.role) and col.sum() == 8
+    # validation and QMC samples estimate errors and statistics under the inputs' distribution: unchanged
+    assert np.array_equal(a.x[~col], b.x[~col])
+    # normal: (x - mean) / std scaled by 1.5; log-normal: ln x about the mean of ln x; uniform unchanged
+    np.testing.assert_allclose((b.x[col, 0] - 2.0), 1.5 * (a.x[col, 0] - 2.0), rtol=1e-12)
+    mu = np.log(10.0) - 0.5 * np.log1p(0.15**2)
+    np.testing.assert_allclose(np.log(b.x[col, 1]) - mu, 1.5 * (np.log(a.x[col, 1]) - mu), rtol=1e-10)
+    assert np.array_equal(a.x[col, 2], b.x[col, 2])
+
+
+def test_spread_default_keeps_the_spec_hash(tmp_path):
+    design = "orders = [1]\nvalidation = 2\nqmc = 2"
+    base = load_study(write_study(tmp_path / "a", design=design)).spec_hash()
+    assert load_study(write_study(tmp_path / "b", design=design + "\nspread = 1.0")).spec_hash() == base
+    assert load_study(write_study(tmp_path / "c", design=design + "\nspread = 1.25")).spec_hash() != base
+
+
+@pytest.mark.parametrize("bad", ["0.8", "4", "true", '"wide"'])
+def test_bad_spread_is_refused_with_the_key(tmp_path, bad):
+    from lvuq.errors import StudyFileError
+
+    path = write_study(tmp_path, design=f"orders = [1]\nspread = {bad}")
+    with pytest.raises(StudyFileError, match=r"design\.spread"):
+        load_study(path)

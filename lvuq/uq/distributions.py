@@ -19,7 +19,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["DISTRIBUTIONS", "lognormal_parameters", "make_distribution", "make_joint", "to_inputs"]
+__all__ = ["DISTRIBUTIONS", "lognormal_parameters", "make_distribution", "make_joint", "to_inputs", "widen"]
 
 DISTRIBUTIONS = ("normal", "lognormal", "uniform")
 
@@ -75,4 +75,29 @@ def to_inputs(unit: np.ndarray, inputs: Sequence[Mapping]) -> np.ndarray:
             out[:, j] = spec["lower"] + u * (spec["upper"] - spec["lower"])
         else:
             raise ValueError(f"unknown distribution {kind!r}; allowed: {', '.join(DISTRIBUTIONS)}")
+    return out
+
+
+def widen(unit: np.ndarray, inputs: Sequence[Mapping], spread: float) -> np.ndarray:
+    """Unit-cube points whose standard-normal coordinate is scaled by ``spread``, per normal or log-normal input.
+
+    ``u -> Phi(spread * Phi^-1(u))``: mapped by :func:`to_inputs`, the points
+    follow the input's distribution with its Gaussian coordinate ``spread``
+    times as wide (a log-normal input: ``ln X`` wider about its mean), so a
+    collocation design reaches the tails sooner. Uniform inputs are unchanged.
+
+    >>> import numpy as np
+    >>> from scipy import stats
+    >>> u = widen(np.array([[0.5, 0.1], [0.9, 0.1]]), [{"distribution": "normal"}, {"distribution": "uniform"}], 2.0)
+    >>> np.round(stats.norm.ppf(u[:, 0]) / stats.norm.ppf([0.5, 0.9]), 12)[1:], u[:, 1]
+    (array([2.]), array([0.1, 0.1]))
+    """
+    from scipy import stats
+
+    out = np.array(unit, dtype=float)
+    if spread == 1.0:
+        return out
+    for j, spec in enumerate(inputs):
+        if spec["distribution"] in ("normal", "lognormal"):
+            out[:, j] = stats.norm.cdf(spread * stats.norm.ppf(out[:, j]))
     return out

@@ -4,7 +4,9 @@ The sweep layer draws the unit-cube points of each role
 (:func:`lvuq.sweep.samples.unit_points`, nested, deterministic); here they are
 counted from the design (:func:`lvuq.uq.pce.collocation_count` through
 :meth:`lvuq.workflow.study.DesignSpec.n_collocation`) and mapped to input
-values by the inverse CDFs of the inputs (:func:`lvuq.uq.distributions.to_inputs`).
+values by the inverse CDFs of the inputs (:func:`lvuq.uq.distributions.to_inputs`);
+collocation points with ``[design] spread`` > 1 are first widened
+(:func:`lvuq.uq.distributions.widen`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Mapping
 import numpy as np
 
 from lvuq.sweep.samples import ROLES, DesignRows, unit_points
-from lvuq.uq.distributions import to_inputs
+from lvuq.uq.distributions import to_inputs, widen
 
 __all__ = ["StudyDesign", "design_rows", "role_counts", "role_points"]
 
@@ -29,6 +31,8 @@ def role_points(study, role: str, start: int, stop: int) -> np.ndarray:
     """Input values of samples ``start..stop-1`` of one role, shape (n, d)."""
     des = study.design
     u = unit_points(des.rule, len(study.inputs), ROLES.index(role), start, stop, des.seed, des.scramble)
+    if role == "collocation":  # validation and QMC samples estimate errors and statistics: never widened
+        u = widen(u, study.inputs, des.spread)
     return to_inputs(u, study.inputs)
 
 

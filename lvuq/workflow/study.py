@@ -44,6 +44,9 @@ class DesignSpec:
     target_error: float | None = None
     #: adaptive design: at most this many model runs in all roles
     max_samples: int | None = None
+    #: collocation points with the Gaussian coordinate of normal / log-normal inputs scaled by this (>= 1):
+    #: a least-squares or ridge fit then sees more of the tails (validation and QMC samples are never widened)
+    spread: float = 1.0
 
     @property
     def adaptive(self) -> bool:
@@ -129,6 +132,8 @@ class Study:
         spec = json.loads(json.dumps(spec))
         for k in EXTENDING_DESIGN_KEYS:
             spec.get("design", {}).pop(k, None)
+        if spec.get("design", {}).get("spread") == 1.0:  # the default: studies made before the key keep their hash
+            spec["design"].pop("spread")
         for k in NOT_HASHED_MODEL_KEYS:
             spec.get("model", {}).pop(k, None)
         spec["inputs"] = [s for s in spec.get("inputs", []) if not s["name"].startswith("eta_")]

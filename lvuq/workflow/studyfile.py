@@ -46,6 +46,8 @@ MODELS = ("lv", "ishigami", "sobol_g")
 RULES = ("halton", "sobol", "random")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _TOP = ("study", "model", "fixed", "inputs", "random_field", "design")
+#: Largest ``[design] spread`` of the collocation points (the Gaussian coordinate scaled by it).
+MAX_SPREAD = 3.0
 #: Largest PCE order and oversampling ratio a study may ask for (SPEC: N <= 3, N_s <= 4 M).
 MAX_ORDER = 12
 MAX_OVERSAMPLING = 20
@@ -251,11 +253,14 @@ def _design(ck: Checker, t: dict) -> DesignSpec:
             orders = tuple(range(1, MAX_ORDER + 1))
         if "oversampling" not in t:
             over = [DEFAULT_MIN_RATIO]
+    spread = float(ck.number(t, "spread", "design", positive=True)) if "spread" in t else d.spread
+    if not 1.0 <= spread <= MAX_SPREAD:
+        ck.fail("design.spread", t.get("spread"), f"must be a number from 1 to {MAX_SPREAD:g}")
     return DesignSpec(orders=orders, oversampling=tuple(sorted(set(over))), rule=rule,
                       validation=ck.integer(t, "validation", "design", d.validation, 0),
                       qmc=ck.integer(t, "qmc", "design", d.qmc, 0),
                       seed=ck.integer(t, "seed", "design", d.seed, 0), scramble=scramble,
-                      batch=batch, target_error=target, max_samples=budget)
+                      batch=batch, target_error=target, max_samples=budget, spread=spread)
 
 
 #: Length units of a mesh (``[model] units``); lvuq works in cm.
