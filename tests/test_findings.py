@@ -90,3 +90,38 @@ def test_findings_document_from_the_store(setup, capsys):
 def test_findings_without_a_store_exits_2(tmp_path, capsys):
     assert main(["findings", "--store", str(tmp_path / "none.zarr"), "--out", str(tmp_path / "f.md")]) == 2
     assert "no such store" in capsys.readouterr().err
+
+
+def _rough(scale: float):
+    """Like _model, plus a term an order-2 PCE cannot fit (so the surrogate has a known, nonzero error)."""
+    def f(x):
+        z, w = (x[:, 0] - 6.6) / 0.99, (x[:, 1] - 4.0) / 0.6
+        return scale * BASE[None, :] * (1.0 - 0.05 * z + 0.01 * w + 0.0004 * np.sin(3.0 * z))[:, None]
+    return f
+
+
+def test_discretisation_error_of_the_candidates_against_the_finest(tmp_path):
+    """lv-medium P2 equal to the reference passes every statistic; lv-medium P1 2% low fails the mean and std."""
+    wf, store = tmp_path / "workflows", tmp_path / "store.zarr"
+    for f in ("p1.toml", "p2.toml", "p2-refine.toml", "refine.toml"):
+        _copy_scan(ROOT / "workflows" / "discretisation" / f, wf / "discretisation" / f)
+    p1 = dict(orders=(1, 2), oversampling=(1.5,), validation=10, qmc=20)
+    make_store(store, "disc-p2ref-mesh-lv-medium-l4", INPUTS, _rough(1.0), qois=QOIS, model_name="lv", **p1)
+    make_store(store, "disc-p2-mesh-lv-medium", INPUTS, _rough(1.0), qois=QOIS, model_name="lv", **p1)
+    make_store(store, "disc-p1-mesh-lv-medium", INPUTS, _rough(0.98), qois=QOIS, model_name="lv", **p1)
+    out = tmp_path / "findings.md"
+    assert main(["findings", "--store", str(store), "--workflows", str(wf), "--out", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    p2 = [line for line in lines if any(line.startswith(f"| lv-medium P2 | {q} |") for q in QOIS)]
+    p1 = [line for line in lines if any(line.startswith(f"| lv-medium P1 (2 layers, the paper's default) | {q} |")
+                                        for q in QOIS)]
+    assert len(p2) == len(p1) == 4  # one row per QoI
+    for line in p2:  # no discretisation difference at all
+        assert "| +0.00% |" in line and line.endswith("| yes / yes / yes |")
+    for line in p1:  # 2% low everywhere: the mean and the std move by -2%, the indices not at all
+        assert "| -2.00% |" in line and "| -2.0% |" in line and line.endswith("| no / no / yes |")
+    assert ("Verdict against lv-medium-l4 P2 (4 layers): lv-medium P1 (2 layers, the paper's default): below its "
+            "surrogate's error for mean 0 of 4, std 0 of 4, indices 4 of 4 QoIs; lv-medium P2: below its surrogate's "
+            "error for mean 4 of 4, std 4 of 4, indices 4 of 4 QoIs.") in lines
+    geometry = next(line for line in lines if line.startswith("The element order does not change the surfaces"))
+    assert "cavity_volume -0.22%" in geometry and "wall_volume -0.21%" in geometry

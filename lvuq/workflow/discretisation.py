@@ -1,11 +1,18 @@
 """The discretisation section of docs/findings.md: meshes and elements on shared Model A points.
 
 Every mesh / element is compared with lv-medium P1 (the paper's default) on the
-collocation points the studies share, beside the surrogate's error.
+collocation points the studies share. The discretisation error of a candidate
+default (lv-medium P1, lv-medium P2) is its difference to the finest
+discretisation measured, lv-medium-l4 P2 (the same surfaces, 4 cell layers,
+quadratic elements), in the mean, the std and the main Sobol indices; it is set
+beside the candidate's own surrogate error. The surfaces' own (geometric) error
+is the difference of the unloaded QoIs of lv-medium and lv-fine, which no
+element order removes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from pathlib import Path
@@ -18,89 +25,147 @@ __all__: list[str] = []  # the section is built by lvuq.workflow.findings
 
 log = logging.getLogger(__name__)
 
+#: (label, scan, mesh) of every discretisation measured; the last is the finest, the reference
+CASES = (("lv-coarse P1 (2 layers)", "disc-p1", "lv-coarse"),
+         ("lv-medium P1 (2 layers, the paper's default)", "disc-p1", "lv-medium"),
+         ("lv-coarse-l4 P1 (4 layers)", "disc-ref", "lv-coarse-l4"),
+         ("lv-medium-l4 P1 (4 layers)", "disc-ref", "lv-medium-l4"),
+         ("lv-fine P1 (20,000 vertices, 3 layers)", "disc-ref", "lv-fine"),
+         ("lv-coarse P2", "disc-p2", "lv-coarse"),
+         ("lv-medium P2", "disc-p2", "lv-medium"),
+         ("lv-medium-l4 P2 (4 layers)", "disc-p2ref", "lv-medium-l4"))
+#: the candidates for the paper's default, judged against the finest
+CANDIDATES = ("lv-medium P1 (2 layers, the paper's default)", "lv-medium P2")
+
+
+def _names(m: Measurements) -> dict[str, str | None]:
+    return {label: m.name(scan, mesh=mesh) for label, scan, mesh in CASES}
+
 
 def _discretisation(m: Measurements) -> list[str]:
-    ref_name = m.name("disc-p1", mesh="lv-medium")
-    cases = {"lv-coarse P1 (2 layers)": m.name("disc-p1", mesh="lv-coarse"),
-             "lv-coarse-l4 P1 (4 layers)": m.name("disc-ref", mesh="lv-coarse-l4"),
-             "lv-medium-l4 P1 (4 layers)": m.name("disc-ref", mesh="lv-medium-l4"),
-             "lv-fine P1 (20,000 vertices, 3 layers)": m.name("disc-ref", mesh="lv-fine"),
-             "lv-coarse P2": m.name("disc-p2", mesh="lv-coarse"),
-             "lv-medium P2": m.name("disc-p2", mesh="lv-medium")}
-    out = ["Relative differences to lv-medium P1 (the paper's mesh and element) on the Model A "
-           "collocation points both studies hold (mean over the points of (y - y_medium) / y_medium, and of the "
-           "sample std over those points):", "",
+    names = _names(m)
+    paper = names[CASES[1][0]]
+    out = _against(m, names, paper, "lv-medium P1 (the paper's mesh and element)")
+    if paper not in m.analyses:
+        return out + ["", "lv-medium P1 (workflows/discretisation/p1.toml) is not measured yet."]
+    ref_label = CASES[-1][0]
+    ref = names[ref_label]
+    if ref not in m.analyses:
+        return out + ["", f"The reference {ref_label} (workflows/discretisation/p2-refine.toml) is not measured yet."]
+    out += ["", f"Discretisation error of the candidates for the paper's default: the difference to {ref_label}, the "
+            "finest discretisation measured, on the points both hold - in the mean and the std over those points and "
+            "in the main Sobol indices (the same surrogate fitted to both on the same points: order 2 on 83 points) - "
+            "beside the candidate's own surrogate error (its order-2 PCE on 83 points: RMS error e = sqrt(validation "
+            "error) x std, relative to the mean and to the std; for the indices sqrt(validation error), the order of "
+            "its index error):", "",
+            "| candidate | QoI | mean: discretisation | surrogate | std: discretisation | surrogate "
+            "| largest main index change | surrogate | below the surrogate's error (mean / std / indices) |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    verdicts = {}
+    for label in CANDIDATES:
+        name = names[label]
+        if name not in m.analyses:
+            out.append(f"| {label} | not measured |" + " |" * 7)
+            continue
+        verdicts[label] = _judge(m, name, ref, label, out)
+    out += ["", _geometry(m, names)]
+    out += ["", _verdict(verdicts, ref_label)]
+    return out
+
+
+def _against(m: Measurements, names: dict, base: str | None, base_label: str) -> list[str]:
+    """Table of mean and std differences of every discretisation to ``base`` on shared points."""
+    out = [f"Relative differences to {base_label} on the Model A collocation points both studies hold (mean over "
+           "the points of (y - y_medium) / y_medium, and of the sample std over those points):", "",
            "| discretisation | points | " + " | ".join(f"{q}: mean | std" for q in QOIS) + " |",
            "|---|---|" + "---|---|" * len(QOIS)]
-    ref_an = m.analyses.get(ref_name) if ref_name else None
-    worst = {q: [0.0, 0.0] for q in QOIS}
-    for label, name in cases.items():
-        if ref_an is None or name is None or name not in m.analyses:
+    for label, name in names.items():
+        if name == base:
+            continue
+        if base not in m.analyses or name is None or name not in m.analyses:
             out.append(f"| {label} | not measured |" + " |" * (2 * len(QOIS)))
             continue
-        ya, yr = shared_points(m.store, name, ref_name)
-        cells = []
-        for k, q in enumerate(QOIS):
-            dm = float(np.mean((ya[:, k] - yr[:, k]) / yr[:, k]))
-            ds = float(np.std(ya[:, k], ddof=1) / np.std(yr[:, k], ddof=1) - 1) if len(ya) > 2 else float("nan")
-            if "coarse P1" not in label:  # the refined ones estimate the error of lv-medium P1
-                worst[q] = [max(worst[q][0], abs(dm)), max(worst[q][1], abs(ds) if math.isfinite(ds) else 0.0)]
-            cells.append(f"{dm:+.2%} | {ds:+.2%}")
+        ya, yr = shared_points(m.store, name, base)
+        cells = [f"{dm:+.2%} | {ds:+.2%}" for dm, ds in (_differences(ya[:, k], yr[:, k]) for k in range(len(QOIS)))]
         out.append(f"| {label} | {len(ya)} | " + " | ".join(cells) + " |")
-    if ref_an is None:
-        return out + ["", "lv-medium P1 (workflows/discretisation/p1.toml) is not measured yet."]
-    out += ["", "The surrogate's own error on lv-medium P1 (order "
-            f"{ref_an['cavity_volume']['order']}, {ref_an['cavity_volume']['n_samples']} samples): RMS error "
-            "e = sqrt(validation error) x std bounds its error in the mean and in the std; relative to the mean and to "
-            "the std below, beside the largest difference to a refined discretisation (4 layers, lv-fine, P2):", "",
-            "| QoI | surrogate RMS error / mean | discretisation, mean | surrogate RMS error / std | discretisation, std "
-            "| mean: discretisation below surrogate? | std: below? |", "|---|---|---|---|---|---|---|"]
-    below = {"mean": [], "std": []}
-    for q in QOIS:
-        e = ref_an[q]
-        rms = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0)) * e["std"]
-        em, es = rms / abs(e["mean"]), rms / e["std"]
-        below["mean"].append(worst[q][0] <= em)
-        below["std"].append(worst[q][1] <= es)
-        out.append(f"| {q} | {em:.2%} | {worst[q][0]:.2%} | {es:.1%} | {worst[q][1]:.1%} | "
-                   f"{'yes' if worst[q][0] <= em else 'no'} | {'yes' if worst[q][1] <= es else 'no'} |")
-    refined = [lab for lab, name in cases.items() if "coarse P1" not in lab and name in m.analyses]
-    out += ["", f"Verdict on the paper's default, lv-medium P1 (refined references measured: {', '.join(refined) or 'none'}): "
-            f"its discretisation error is below the surrogate's error in the mean for "
-            f"{sum(below['mean'])} of 4 QoIs and in the std for {sum(below['std'])} of 4 "
-            f"({', '.join(q for q, ok in zip(QOIS, below['std']) if ok) or 'none'}). "
-            + ("So the default is justified for the means and stds." if all(below["mean"] + below["std"]) else
-               "So the default is not justified by this criterion for every statistic: the means carry a "
-               f"discretisation error of up to {max(w[0] for w in worst.values()):.1%} (largest in the "
-               f"{max(worst, key=lambda q: worst[q][0])}), well below the differences to the original study "
-               "discussed above, but above the surrogate's error; a paper-grade number needs a refined mesh.")]
-    idx = []
-    coarse = m.analyses.get(cases["lv-coarse P1 (2 layers)"] or "")
-    if coarse is not None:  # the same order-2 design on both meshes
-        idx += [(abs(v - ref_an[q]["sobol_main"][i]), "lv-coarse P1 (2 layers), order 2", q, i)
-                for q in QOIS for i, v in coarse[q]["sobol_main"].items()]
-    ref1: dict | None = None
-    for label, name in cases.items():
-        an = m.analyses.get(name) if name else None
-        if an is None or "coarse P1" in label:
-            continue
-        n = an[QOIS[0]]["n_samples"]
-        ref1 = ref1 or _order1_main(m.store, ref_name, n)  # lv-medium P1 with the same order-1 fit on the same points
-        idx += [(abs(v - ref1[q][i]), f"{label}, order 1 on {n} points", q, i)
-                for q in QOIS for i, v in an[q]["sobol_main"].items()]
-    if idx:
-        d, label, q, i = max(idx)
-        sur = max(math.sqrt(max(ref_an[q].get("validation_error") or 0.0, 0.0)) for q in QOIS)
-        out += ["", f"Largest change of a main Sobol index against lv-medium P1 (same surrogate on the same points): "
-                f"{d:.3f} ({i}, {q}, {label}); the surrogate's own index error is of the order of sqrt(validation "
-                f"error), up to {sur:.3f} on lv-medium P1: {'below' if d <= sur else 'above'} it."]
     return out
+
+
+def _differences(ya: np.ndarray, yr: np.ndarray) -> tuple[float, float]:
+    """Mean pointwise relative difference and relative difference of the sample stds."""
+    dm = float(np.mean((ya - yr) / yr))
+    ds = float(np.std(ya, ddof=1) / np.std(yr, ddof=1) - 1) if len(ya) > 2 else float("nan")
+    return dm, ds
+
+
+def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> dict[str, list[bool]]:
+    """Rows of the candidate-vs-reference table; which statistics pass, per QoI."""
+    ya, yr = shared_points(m.store, name, ref)
+    an, an_ref = m.analyses[name], m.analyses[ref]
+    n, n_ref = an[QOIS[0]]["n_samples"], an_ref[QOIS[0]]["n_samples"]
+    if n == n_ref:  # the same design: the same order-2 surrogates on the same points
+        main, main_ref = ({q: a[q]["sobol_main"] for q in QOIS} for a in (an, an_ref))
+        how = f"order 2, {n}"
+    else:
+        k = min(n, n_ref, len(ya))
+        main, main_ref, how = _order1_main(m.store, name, k), _order1_main(m.store, ref, k), f"order 1, {k}"
+    passed = {"mean": [], "std": [], "indices": []}
+    for k, q in enumerate(QOIS):
+        dm, ds = _differences(ya[:, k], yr[:, k])
+        e = an[q]
+        err = max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0)
+        em, es, ei = math.sqrt(err) * e["std"] / abs(e["mean"]), math.sqrt(err), math.sqrt(err)
+        di, inp = max((abs(v - main_ref[q][i]), i) for i, v in main[q].items())
+        ok = (abs(dm) <= em, abs(ds) <= es, di <= ei)
+        for key, v in zip(passed, ok):
+            passed[key].append(v)
+        out.append(f"| {label} | {q} | {dm:+.2%} | {em:.2%} | {ds:+.1%} | {es:.1%} | {di:.3f} ({inp}; {how} points) "
+                   f"| {ei:.3f} | {' / '.join('yes' if v else 'no' for v in ok)} |")
+    return passed
+
+
+def _geometry(m: Measurements, names: dict) -> str:
+    """The surfaces' own error: unloaded QoIs of lv-medium against lv-fine."""
+    q = {}
+    for mesh in ("lv-medium", "lv-fine"):
+        path = _mesh_path(m, mesh)
+        if path is None:
+            return "The geometric error of the lv-medium surfaces (against lv-fine) is not measured."
+        q[mesh] = _reference_qois(path)
+    diffs = ", ".join(f"{k} {(q['lv-medium'][k] - q['lv-fine'][k]) / q['lv-fine'][k]:+.2%}" for k in QOIS
+                      if k in ("cavity_volume", "wall_volume"))
+    return ("The element order does not change the surfaces: the unloaded lv-medium differs from the finer lv-fine "
+            f"surfaces by {diffs} (wall thickness and apex position are exact on both), a geometric error that "
+            "lv-medium P1 and lv-medium P2 share and that only finer surfaces remove.")
+
+
+def _verdict(verdicts: dict[str, dict[str, list[bool]]], ref_label: str) -> str:
+    parts = []
+    for label, passed in verdicts.items():
+        counts = ", ".join(f"{key} {sum(v)} of {len(v)}" for key, v in passed.items())
+        parts.append(f"{label}: below its surrogate's error for {counts} QoIs")
+    return (f"Verdict against {ref_label}: " + "; ".join(parts) + ".")
+
+
+def _mesh_path(m: Measurements, mesh: str) -> Path | None:
+    for scan in m.scans.values():
+        for p in scan.points:
+            path = Path(p.study.options.get("mesh", ""))
+            if path.stem == mesh and path.is_file():
+                return path
+    return None
+
+
+def _reference_qois(path: Path) -> dict[str, float]:
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.lv.qoi import LVGeometry, lv_qois
+
+    mesh = read_mesh(path)
+    return lv_qois(LVGeometry.from_mesh(mesh), mesh.points)
 
 
 def _order1_main(store: Path, name: str, n: int) -> dict[str, dict]:
     """Main indices of an order-1 least-squares PCE on the first ``n`` collocation points of a study."""
-    import dataclasses
-
     from lvuq.uq.analysis import analyze_data
     from lvuq.workflow.analysis import load_study_data
 
