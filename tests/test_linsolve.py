@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -82,20 +84,30 @@ def test_pardiso_analysis_once_per_pattern():
 
 
 @needs_mkl
-def test_cholesky_of_symmetric_part_falls_back_to_lu_when_indefinite():
-    A = (sp.diags([4.0, -2.0, 3.0, 5.0]) + sp.csr_matrix(([0.5, -0.5], ([0, 1], [1, 0])), shape=(4, 4))).tocsr()
-    A.sort_indices()
+def test_indefinite_symmetric_part_is_factored_without_lu():
+    """The symmetric part's LDL^T (symmetric indefinite) factors precondition GMRES also when it is
+    indefinite (the first tangents of a cold solve under pressure), without falling back to LU."""
     b = np.arange(1.0, 5.0)
-    solver = make_linear_solver("pardiso-sym")
-    x = solver.solve(A, b, 1e-12)
-    np.testing.assert_allclose(A @ x, b, atol=1e-12)
-    assert solver._not_spd and solver._lu.exact
-    spd = (sp.diags([4.0, 2.0, 3.0, 5.0]) + sp.csr_matrix(([0.5, -0.5], ([0, 1], [1, 0])), shape=(4, 4))).tocsr()
-    solver = make_linear_solver("pardiso-sym")
-    x = solver.solve(spd, b, 1e-12)  # non-symmetric: GMRES on the Cholesky factors of the symmetric part
-    np.testing.assert_allclose(spd @ x, b, atol=1e-10)
-    assert not solver._not_spd and solver._handle is None and solver._chol.factorizations == 1
-    assert solver.stats["krylov_iterations"] >= 1
+    for d1 in (-2.0, 2.0):  # indefinite, positive definite
+        A = (sp.diags([4.0, d1, 3.0, 5.0]) + sp.csr_matrix(([0.5, -0.5], ([0, 1], [1, 0])), shape=(4, 4))).tocsr()
+        A.sort_indices()
+        solver = make_linear_solver("pardiso-sym")
+        x = solver.solve(A, b, 1e-12)  # non-symmetric: GMRES on the LDL^T factors of the symmetric part
+        np.testing.assert_allclose(A @ x, b, atol=1e-10)
+        assert not solver._sym_failed and solver._handle is None and solver._ldl.factorizations == 1
+        assert solver.stats["krylov_iterations"] >= 1
+
+
+@needs_mkl
+def test_lv_cold_solve_keeps_symmetric_factors():
+    """A cold LV solve (u = 0 under pressure: indefinite symmetric part) never needs the LU handle."""
+    from lvuq.lv.model import LVForwardMap, model_a_means
+
+    fm = LVForwardMap(Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh", element="P1",
+                      linear_solver="pardiso-sym")
+    res = fm.solve(model_a_means())
+    assert res.converged
+    assert fm.linear_solver._handle is None and not fm.linear_solver._sym_failed
 
 
 @needs_mkl
@@ -111,7 +123,7 @@ def test_pardiso_reuse_keeps_analysis_and_factors_across_samples(name):
                             [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)], space=pb.space)
     second = solve(near, u0=first.u, linear_solver=solver)
     assert second.converged and second.warm_start == "used"
-    handle = solver._chol if name.startswith("pardiso-sym") else solver._handle
+    handle = solver._ldl if name.startswith("pardiso-sym") else solver._handle
     assert handle.analyses == 1  # one analysis for the mesh, over all Newton iterations and both samples
     ref = solve(near, load_steps=5, linear_solver="lu")
     assert np.abs(second.u - ref.u).max() < 1e-6 * np.abs(ref.u).max()
@@ -136,7 +148,7 @@ def test_choose_and_names():
 
 @needs_mkl
 def test_single_precision_factors_solve_to_double_accuracy(loaded):
-    """Single-precision Cholesky factors precondition GMRES to the same accuracy as double ones."""
+    """Single-precision LDL^T factors precondition GMRES to the same accuracy as double ones."""
     _, A, b, _ = loaded
     A = A.tocsr()
     A.sort_indices()
@@ -146,7 +158,7 @@ def test_single_precision_factors_solve_to_double_accuracy(loaded):
         x = solver.solve(A, b, 1e-8)
         assert np.linalg.norm(A @ x - b) <= 1e-8 * np.linalg.norm(b), name
         assert np.abs(x - x_ref).max() <= 1e-8 * np.abs(x_ref).max(), name
-    assert solver.single and solver._chol.dtype == np.float32 and solver.stats["krylov_iterations"] >= 2
+    assert solver.single and solver._ldl.dtype == np.float32 and solver.stats["krylov_iterations"] >= 2
 
 
 @needs_mkl
@@ -168,6 +180,6 @@ def test_single_precision_falls_back_to_double_when_too_coarse():
     assert not solver.single  # double precision from now on
     before = solver.stats["krylov_iterations"]
     x = solver.solve(A, b, 1e-6)
-    assert solver._chol.dtype == np.float64 and solver.stats["krylov_iterations"] - before <= 3
+    assert solver._ldl.dtype == np.float64 and solver.stats["krylov_iterations"] - before <= 3
     assert np.linalg.norm(A @ x - b) <= 1e-6 * np.linalg.norm(b)
     assert np.abs(x - x_ref).max() <= 1e-4 * np.abs(x_ref).max()

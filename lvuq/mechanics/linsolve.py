@@ -9,7 +9,7 @@ are the same), ``reset()``, ``solve(A, b, rtol) -> x`` and a ``stats`` dict
   factorisation of every system.
 - :class:`ReusedLU` ("lu-reuse", "pardiso-reuse", "pardiso-sym",
   "pardiso-sym-single"): the factors of an earlier tangent ("pardiso-sym":
-  PARDISO's Cholesky factors of its symmetric part, in single precision for
+  PARDISO's LDL^T factors of its symmetric part, in single precision for
   "-single") precondition right-preconditioned GMRES
   (:mod:`lvuq.mechanics.krylov`) on the current one; the matrix is
   refactored when GMRES needed many iterations or took longer than a
@@ -164,22 +164,22 @@ class _Ordered(LinearSolver):
 
     ordering = "metis"
     backend = "superlu"
-    _handle = _chol = _sym = None  # PARDISO handles (LU, Cholesky), symmetric-part map
-    _not_spd = False
-    single = False  # "pardiso-sym": the Cholesky factors in single precision
+    _handle = _ldl = _sym = None  # PARDISO handles (LU, LDL^T of the symmetric part), symmetric-part map
+    _sym_failed = False
+    single = False  # "pardiso-sym": the LDL^T factors in single precision
     single_rate = 0.1  # residual reduction per GMRES iteration on fresh single-precision factors above which double is used
 
     def reset(self) -> None:
         self._perm_key = None
         self._perm = None
         self._sym = None
-        self._not_spd = False
+        self._sym_failed = False
 
     def _to_double(self) -> None:
         """Single-precision factors too coarse for these tangents (e.g. a nearly incompressible material):
         double precision from the next factorisation on."""
-        log.info("single-precision Cholesky factors too coarse or failed; double precision from now on")
-        self.single, self._chol, self._lu = False, None, None
+        log.info("single-precision LDL^T factors too coarse or failed; double precision from now on")
+        self.single, self._ldl, self._lu = False, None, None
 
     def _factor_of(self, A: sp.csr_matrix, exact: bool = False):
         """Factors of ``A`` (or, backend ``"pardiso-sym"`` unless ``exact``, of its symmetric part)."""
@@ -189,23 +189,26 @@ class _Ordered(LinearSolver):
 
             if not A.has_sorted_indices:
                 A = A.sorted_indices()
-            if self.backend == "pardiso-sym" and not exact and not self._not_spd:
+            if self.backend == "pardiso-sym" and not exact and not self._sym_failed:
                 try:
                     sym = self._sym
                     if sym is None or sym.key[:2] != (A.shape, A.nnz):
                         self._sym = sym = SymmetricPart(A)
-                    while True:  # a failed single-precision Cholesky is tried once more in double precision
-                        if self._chol is None:
-                            self._chol = Pardiso(mtype=2, single=self.single)
+                    while True:  # a failed single-precision factorisation is tried once more in double precision
+                        if self._ldl is None:
+                            # symmetric indefinite (mtype -2, Bunch-Kaufman pivoting): the symmetric part of a
+                            # tangent under pressure is indefinite away from the loaded state (u = 0 at a load
+                            # factor > 0, the first Newton iterations of a cold solve), where Cholesky fails
+                            self._ldl = Pardiso(mtype=-2, single=self.single)
                         try:
-                            return _PardisoFactor(self._chol, sym(A), exact=False)
+                            return _PardisoFactor(self._ldl, sym(A), exact=False)
                         except PardisoError:
                             if not self.single:
                                 raise
                             self._to_double()
-                except (PardisoError, ValueError) as exc:  # not positive definite (or no symmetric pattern): LU from now on
-                    log.info("PARDISO Cholesky of the symmetric part failed (%s); using LU", exc)
-                    self._not_spd = True
+                except (PardisoError, ValueError) as exc:  # singular (or no symmetric pattern): LU from now on
+                    log.info("PARDISO LDL^T of the symmetric part failed (%s); using LU", exc)
+                    self._sym_failed = True
             if self._handle is None:
                 self._handle = Pardiso()
             return _PardisoFactor(self._handle, A)
@@ -272,10 +275,12 @@ class ReusedLU(_Ordered):
         ``"metis"`` (nested dissection, needs pymetis) or ``"mmd"`` (SuperLU's own); SuperLU only.
     backend
         ``"superlu"``, ``"pardiso"`` (MKL, :mod:`lvuq.mechanics.pardiso`) or
-        ``"pardiso-sym"``: Cholesky factors of the symmetric part
-        ``(A + A^T) / 2`` as the preconditioner (half the flops of LU; the
-        tangent's non-symmetric part, from the follower pressure, is small),
-        LU when the symmetric part is not positive definite. GMRES is
+        ``"pardiso-sym"``: symmetric-indefinite LDL^T factors (Bunch-Kaufman
+        pivoting) of the symmetric part ``(A + A^T) / 2`` as the
+        preconditioner (half the flops of LU; the tangent's non-symmetric
+        part, from the follower pressure, is small; the symmetric part is
+        indefinite in the first Newton iterations of a cold solve, where a
+        Cholesky factorisation fails), LU when that fails too. GMRES is
         preconditioned from the right (:func:`~lvuq.mechanics.krylov.right_gmres`),
         so it stops on the true residual; a GMRES failure on stale factors is
         answered by fresh factors, on fresh ones by an exact LU of the
@@ -284,7 +289,7 @@ class ReusedLU(_Ordered):
         Also refactor when GMRES took longer than ``balance`` times the last
         numerical factorisation (0: never).
     single
-        ``"pardiso-sym"`` only: single-precision Cholesky factors (half the
+        ``"pardiso-sym"`` only: single-precision LDL^T factors (half the
         memory and about half the time of factorisation and substitution),
         double precision from the first fresh factorisation on which GMRES
         reduced the residual by less than ``1 / single_rate`` (10) per
@@ -292,6 +297,7 @@ class ReusedLU(_Ordered):
     """
 
     name = "lu-reuse"
+    fresh_iterations = 2  # GMRES iterations fresh factors need (measured: 1-3 on the LV and beam tangents)
 
     def __init__(self, rtol: float = 1e-12, refactor_after: int = 30, max_krylov: int = 40, ordering: str = "metis",
                  backend: str = "superlu", balance: float = 1.0, single: bool = False):
@@ -309,6 +315,7 @@ class ReusedLU(_Ordered):
         self._lu = None
         self._fresh = False
         self._factor_seconds = np.inf
+        self._excess = 0.0
 
     def reset(self) -> None:
         super().reset()
@@ -321,6 +328,7 @@ class ReusedLU(_Ordered):
         handle = getattr(self._lu, "handle", None)
         self._factor_seconds = handle.factor_seconds if handle is not None else time.perf_counter() - t0
         self._fresh = True  # the factors are those of this very matrix (or its symmetric part)
+        self._excess = 0.0  # GMRES seconds on these factors beyond what fresh ones would need
 
     def _gmres(self, A, b, rtol):
         from lvuq.mechanics.krylov import right_gmres
@@ -357,7 +365,8 @@ class ReusedLU(_Ordered):
         if self._fresh and self.single and rate > self.single_rate:
             self._to_double()  # from the next factorisation on
         self._fresh = False
-        if n > self.refactor_after or (self.balance and time.perf_counter() - t0 > self.balance * self._factor_seconds):
+        self._excess += (time.perf_counter() - t0) * max(n - self.fresh_iterations, 0) / max(n, 1)
+        if n > self.refactor_after or (self.balance and self._excess > self.balance * self._factor_seconds):
             self._lu = None  # refactor at the next system
         return x
 
@@ -426,12 +435,14 @@ def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
 
     With MKL: ``"pardiso-sym"`` for P1 and ``"pardiso-sym-single"`` for P2:
     right-preconditioned GMRES (:mod:`lvuq.mechanics.krylov`) with PARDISO's
-    Cholesky factors of the symmetric part of a recent tangent, kept across
-    Newton iterations, load steps and samples while that is cheaper than
-    refactoring (analysis once per mesh; LU instead if the symmetric part is
-    not positive definite). The follower pressure's non-symmetric part is so
+    symmetric-indefinite LDL^T factors of the symmetric part of a recent
+    tangent, kept across Newton iterations, load steps and samples while
+    that is cheaper than refactoring (analysis once per mesh; LU instead if
+    that factorisation fails). The follower pressure's non-symmetric part is so
     small that GMRES needs one or two iterations with fresh factors; the
-    Cholesky factorisation costs 0.45-0.55 of PARDISO's LU, which itself is
+    LDL^T factorisation costs 0.5-0.6 of PARDISO's LU (Cholesky, which fails
+    on the indefinite symmetric part of the first tangents of a cold solve
+    and then left it to LU, 5-15% less), which itself is
     2.2-5x faster than SuperLU. For P2 the factors are single precision
     (factorisation 1.9x, substitution 1.8x faster on lv-medium P2, the same
     GMRES iterations there; double precision from the first fresh
