@@ -85,8 +85,8 @@ def test_pardiso_analysis_once_per_pattern():
 
 @needs_mkl
 def test_indefinite_symmetric_part_is_factored_without_lu():
-    """The symmetric part's LDL^T (symmetric indefinite) factors precondition GMRES also when it is
-    indefinite (the first tangents of a cold solve under pressure), without falling back to LU."""
+    """The symmetric part's Cholesky factors precondition GMRES, its LDL^T (symmetric indefinite) ones when
+    it is indefinite (the first tangents of a cold solve under pressure): no fallback to LU."""
     b = np.arange(1.0, 5.0)
     for d1 in (-2.0, 2.0):  # indefinite, positive definite
         A = (sp.diags([4.0, d1, 3.0, 5.0]) + sp.csr_matrix(([0.5, -0.5], ([0, 1], [1, 0])), shape=(4, 4))).tocsr()
@@ -94,8 +94,11 @@ def test_indefinite_symmetric_part_is_factored_without_lu():
         solver = make_linear_solver("pardiso-sym")
         x = solver.solve(A, b, 1e-12)  # non-symmetric: GMRES on the LDL^T factors of the symmetric part
         np.testing.assert_allclose(A @ x, b, atol=1e-10)
-        assert not solver._sym_failed and solver._handle is None and solver._ldl.factorizations == 1
-        assert solver.stats["krylov_iterations"] >= 1
+        assert not solver._sym_failed and solver._handle is None and solver.stats["krylov_iterations"] >= 1
+        if d1 < 0:  # Cholesky failed: the LDL^T factors
+            assert solver._chol_failed and solver._ldl.factorizations == 1
+        else:
+            assert solver._chol.factorizations == 1 and solver._ldl is None
 
 
 @needs_mkl
@@ -123,7 +126,7 @@ def test_pardiso_reuse_keeps_analysis_and_factors_across_samples(name):
                             [Dirichlet("LEFT"), Pressure("BOTTOM", 0.004)], space=pb.space)
     second = solve(near, u0=first.u, linear_solver=solver)
     assert second.converged and second.warm_start == "used"
-    handle = solver._ldl if name.startswith("pardiso-sym") else solver._handle
+    handle = solver._chol if name.startswith("pardiso-sym") else solver._handle
     assert handle.analyses == 1  # one analysis for the mesh, over all Newton iterations and both samples
     ref = solve(near, load_steps=5, linear_solver="lu")
     assert np.abs(second.u - ref.u).max() < 1e-6 * np.abs(ref.u).max()
@@ -148,7 +151,7 @@ def test_choose_and_names():
 
 @needs_mkl
 def test_single_precision_factors_solve_to_double_accuracy(loaded):
-    """Single-precision LDL^T factors precondition GMRES to the same accuracy as double ones."""
+    """Single-precision Cholesky factors precondition GMRES to the same accuracy as double ones."""
     _, A, b, _ = loaded
     A = A.tocsr()
     A.sort_indices()
@@ -158,7 +161,7 @@ def test_single_precision_factors_solve_to_double_accuracy(loaded):
         x = solver.solve(A, b, 1e-8)
         assert np.linalg.norm(A @ x - b) <= 1e-8 * np.linalg.norm(b), name
         assert np.abs(x - x_ref).max() <= 1e-8 * np.abs(x_ref).max(), name
-    assert solver.single and solver._ldl.dtype == np.float32 and solver.stats["krylov_iterations"] >= 2
+    assert solver.single and solver._chol.dtype == np.float32 and solver.stats["krylov_iterations"] >= 2
 
 
 @needs_mkl
@@ -180,6 +183,6 @@ def test_single_precision_falls_back_to_double_when_too_coarse():
     assert not solver.single  # double precision from now on
     before = solver.stats["krylov_iterations"]
     x = solver.solve(A, b, 1e-6)
-    assert solver._ldl.dtype == np.float64 and solver.stats["krylov_iterations"] - before <= 3
+    assert solver._chol.dtype == np.float64 and solver.stats["krylov_iterations"] - before <= 3
     assert np.linalg.norm(A @ x - b) <= 1e-6 * np.linalg.norm(b)
     assert np.abs(x - x_ref).max() <= 1e-4 * np.abs(x_ref).max()

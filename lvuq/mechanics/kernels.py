@@ -342,3 +342,42 @@ def facet_tangent(u, dofs, values, grads, normal_da, scale, positions, inverse, 
                 if pos >= 0:
                     data[pos] += Ke[row, col]
             base += d
+
+
+# ------------------------------------------------------------ cache loading
+if nb is not None:
+    try:
+        from numba.core.caching import FunctionCache as _FunctionCache
+    except ImportError:  # pragma: no cover - numba moved it
+        _FunctionCache = None
+
+    if _FunctionCache is not None and hasattr(_FunctionCache, "_load_overload"):
+
+        class _LoadWithoutRefresh(_FunctionCache):
+            """numba's on-disk cache, loading without first refreshing the CPU target context.
+
+            numba's ``load_overload`` refreshes the target context before it
+            reads the cache: that imports and installs the lowering registries of
+            all of numba's supported Python and numpy features (arraymath,
+            linalg, random, typed containers, jitclass, ...), ~0.15 s of the
+            first solve of a process, although rebuilding a cached kernel only
+            links its object code (and the NRT allocator symbols, initialised
+            here). A compilation refreshes the context itself
+            (``numba.core.compiler.CompilerBase``); on a cache miss or any error
+            this falls back to numba's own path.
+            """
+
+            def load_overload(self, sig, target_context):
+                try:
+                    from numba.core.runtime import nrt
+
+                    nrt.rtsys.initialize(target_context)
+                    with self._guard_against_spurious_io_errors():
+                        data = self._load_overload(sig, target_context)
+                except Exception:  # noqa: BLE001 - anything unexpected: numba's own path
+                    data = None
+                return data if data is not None else super().load_overload(sig, target_context)
+
+        for _kernel in (volume_residual, volume_tangent, facet_residual, facet_tangent):
+            if type(getattr(_kernel, "_cache", None)) is _FunctionCache:
+                _kernel._cache = _LoadWithoutRefresh(_kernel.py_func)

@@ -9,7 +9,7 @@ are the same), ``reset()``, ``solve(A, b, rtol) -> x`` and a ``stats`` dict
   factorisation of every system.
 - :class:`ReusedLU` ("lu-reuse", "pardiso-reuse", "pardiso-sym",
   "pardiso-sym-single"): the factors of an earlier tangent ("pardiso-sym":
-  PARDISO's LDL^T factors of its symmetric part, in single precision for
+  PARDISO's Cholesky (or, where it is indefinite, LDL^T) factors of its symmetric part, in single precision for
   "-single") precondition right-preconditioned GMRES
   (:mod:`lvuq.mechanics.krylov`) on the current one; the matrix is
   refactored when GMRES needed many iterations or took longer than a
@@ -164,9 +164,10 @@ class _Ordered(LinearSolver):
 
     ordering = "metis"
     backend = "superlu"
-    _handle = _ldl = _sym = None  # PARDISO handles (LU, LDL^T of the symmetric part), symmetric-part map
+    _handle = _chol = _ldl = _sym = None  # PARDISO handles (LU; Cholesky, LDL^T of the symmetric part), its map
     _sym_failed = False
-    single = False  # "pardiso-sym": the LDL^T factors in single precision
+    _chol_failed = False  # a Cholesky factorisation failed in this solve: LDL^T until the next bind
+    single = False  # "pardiso-sym": the Cholesky / LDL^T factors in single precision
     single_rate = 0.1  # residual reduction per GMRES iteration on fresh single-precision factors above which double is used
 
     def reset(self) -> None:
@@ -175,11 +176,16 @@ class _Ordered(LinearSolver):
         self._sym = None
         self._sym_failed = False
 
+    def bind(self, problem) -> None:
+        super().bind(problem)
+        self._chol_failed = False  # every solve tries Cholesky first
+
     def _to_double(self) -> None:
         """Single-precision factors too coarse for these tangents (e.g. a nearly incompressible material):
         double precision from the next factorisation on."""
-        log.info("single-precision LDL^T factors too coarse or failed; double precision from now on")
-        self.single, self._ldl, self._lu = False, None, None
+        log.info("single-precision factors too coarse or failed; double precision from now on")
+        self.single, self._chol, self._ldl, self._lu = False, None, None, None
+        self._chol_failed = False  # a single-precision Cholesky may have failed for want of precision
 
     def _factor_of(self, A: sp.csr_matrix, exact: bool = False):
         """Factors of ``A`` (or, backend ``"pardiso-sym"`` unless ``exact``, of its symmetric part)."""
@@ -195,13 +201,8 @@ class _Ordered(LinearSolver):
                     if sym is None or sym.key[:2] != (A.shape, A.nnz):
                         self._sym = sym = SymmetricPart(A)
                     while True:  # a failed single-precision factorisation is tried once more in double precision
-                        if self._ldl is None:
-                            # symmetric indefinite (mtype -2, Bunch-Kaufman pivoting): the symmetric part of a
-                            # tangent under pressure is indefinite away from the loaded state (u = 0 at a load
-                            # factor > 0, the first Newton iterations of a cold solve), where Cholesky fails
-                            self._ldl = Pardiso(mtype=-2, single=self.single)
                         try:
-                            return _PardisoFactor(self._ldl, sym(A), exact=False)
+                            return self._symmetric_factor(sym(A))
                         except PardisoError:
                             if not self.single:
                                 raise
@@ -217,6 +218,33 @@ class _Ordered(LinearSolver):
             self._perm = nested_dissection(A) if self.ordering == "metis" else None
             self._perm_key = key
         return _Factor(A, self._perm)
+
+    def _symmetric_factor(self, S: sp.csr_matrix) -> _PardisoFactor:
+        """PARDISO's Cholesky factors of the symmetric part ``S`` (upper triangle), or its LDL^T factors.
+
+        The symmetric part of a tangent under pressure is indefinite away from
+        the loaded state (u = 0 at a load factor > 0 and the first Newton
+        iterations of a cold solve: lv-medium P1 has eigenvalues down to -4e-3
+        there), where Cholesky fails; the symmetric-indefinite factorisation
+        (mtype -2, Bunch-Kaufman pivoting) then serves as the preconditioner
+        for the rest of the solve, and the next solve tries Cholesky again
+        (cheaper and, on the Land beam in single precision, a better
+        preconditioner: 209 vs 240 GMRES iterations). Before, the first failure
+        switched the solver to LU for good.
+        """
+        from lvuq.mechanics.pardiso import Pardiso, PardisoError
+
+        if not self._chol_failed:
+            if self._chol is None:
+                self._chol = Pardiso(mtype=2, single=self.single)
+            try:
+                return _PardisoFactor(self._chol, S, exact=False)
+            except PardisoError as exc:
+                log.debug("PARDISO Cholesky of the symmetric part failed (%s); LDL^T for this solve", exc)
+                self._chol_failed = True
+        if self._ldl is None:
+            self._ldl = Pardiso(mtype=-2, single=self.single)
+        return _PardisoFactor(self._ldl, S, exact=False)
 
 
 def _check_backend(backend: str) -> str:
@@ -258,9 +286,12 @@ class ReusedLU(_Ordered):
 
     The factors are kept while they pay: the matrix is refactored before the
     next system when the last GMRES needed more than ``refactor_after``
-    iterations or, with ``balance``, took longer than the last factorisation
-    (so a cheap factorisation, PARDISO's on a small mesh, is redone sooner
-    than an expensive one).
+    iterations or, with ``balance``, when the GMRES time spent on these
+    factors beyond what fresh ones would need (``fresh_iterations`` per
+    solve), summed since they were made, exceeds the factorisation time
+    (CPU times of the calling thread; so a cheap factorisation, PARDISO's on
+    a small mesh, is redone sooner than an expensive one, and slowly
+    degrading factors are replaced once they have cost a factorisation).
 
     Parameters
     ----------
@@ -275,21 +306,26 @@ class ReusedLU(_Ordered):
         ``"metis"`` (nested dissection, needs pymetis) or ``"mmd"`` (SuperLU's own); SuperLU only.
     backend
         ``"superlu"``, ``"pardiso"`` (MKL, :mod:`lvuq.mechanics.pardiso`) or
-        ``"pardiso-sym"``: symmetric-indefinite LDL^T factors (Bunch-Kaufman
-        pivoting) of the symmetric part ``(A + A^T) / 2`` as the
-        preconditioner (half the flops of LU; the tangent's non-symmetric
-        part, from the follower pressure, is small; the symmetric part is
-        indefinite in the first Newton iterations of a cold solve, where a
-        Cholesky factorisation fails), LU when that fails too. GMRES is
+        ``"pardiso-sym"``: Cholesky factors of the symmetric part
+        ``(A + A^T) / 2`` as the preconditioner (half the flops of LU; the
+        tangent's non-symmetric part, from the follower pressure, is small),
+        its symmetric-indefinite LDL^T factors for the rest of a solve in
+        which it was not positive definite (:meth:`_symmetric_factor`), LU
+        when that fails too. GMRES is
         preconditioned from the right (:func:`~lvuq.mechanics.krylov.right_gmres`),
         so it stops on the true residual; a GMRES failure on stale factors is
         answered by fresh factors, on fresh ones by an exact LU of the
         current matrix.
     balance
-        Also refactor when GMRES took longer than ``balance`` times the last
-        numerical factorisation (0: never).
+        Also refactor when the summed excess GMRES time exceeds ``balance``
+        times the last numerical factorisation (0: never). Measured
+        (``benchmarks/bench_solve.py``): 2 takes the lv-medium P1 cold solve
+        from 123 to 78-80 GMRES iterations (1: 55, with a third
+        factorisation) and leaves the Land beam as it was (7-8
+        factorisations, ~200 iterations); 1 made the beam refactor 12 times,
+        need ~300 iterations and cut 2 load steps, 3 ~380 iterations.
     single
-        ``"pardiso-sym"`` only: single-precision LDL^T factors (half the
+        ``"pardiso-sym"`` only: single-precision factors (half the
         memory and about half the time of factorisation and substitution),
         double precision from the first fresh factorisation on which GMRES
         reduced the residual by less than ``1 / single_rate`` (10) per
@@ -300,7 +336,7 @@ class ReusedLU(_Ordered):
     fresh_iterations = 2  # GMRES iterations fresh factors need (measured: 1-3 on the LV and beam tangents)
 
     def __init__(self, rtol: float = 1e-12, refactor_after: int = 30, max_krylov: int = 40, ordering: str = "metis",
-                 backend: str = "superlu", balance: float = 1.0, single: bool = False):
+                 backend: str = "superlu", balance: float = 2.0, single: bool = False):
         super().__init__()
         self.single = bool(single)
         self.rtol, self.refactor_after, self.max_krylov = rtol, refactor_after, max_krylov
@@ -322,11 +358,14 @@ class ReusedLU(_Ordered):
         self._lu = None
 
     def _factor(self, A, exact: bool = False):
-        t0 = time.perf_counter()
+        # The refactoring decisions compare CPU times of this thread (time.thread_time): wall times on a
+        # loaded machine include the time the process waited, which made one cold solve keep its first
+        # factors for 179 GMRES iterations when a factorisation happened to wait.
+        t0 = time.thread_time()
         self._lu = self._factor_of(A, exact)
         # the numerical factorisation alone (PARDISO's analysis runs once per pattern and is not redone)
         handle = getattr(self._lu, "handle", None)
-        self._factor_seconds = handle.factor_seconds if handle is not None else time.perf_counter() - t0
+        self._factor_seconds = handle.factor_seconds if handle is not None else time.thread_time() - t0
         self._fresh = True  # the factors are those of this very matrix (or its symmetric part)
         self._excess = 0.0  # GMRES seconds on these factors beyond what fresh ones would need
 
@@ -342,7 +381,7 @@ class ReusedLU(_Ordered):
             self._factor(A)
             if getattr(self._lu, "exact", True):
                 return self._lu.solve(b)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         x, info, n, relres = self._gmres(A, b, rtol)
         for retry in ("stale", "single"):
             if info == 0:
@@ -355,7 +394,7 @@ class ReusedLU(_Ordered):
             self._factor(A)
             if getattr(self._lu, "exact", True):
                 return self._lu.solve(b)
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             x, info, n, relres = self._gmres(A, b, rtol)
         if info != 0:
             log.debug("fresh factors of the symmetric part: GMRES did not converge in %d iterations; LU", n)
@@ -365,7 +404,7 @@ class ReusedLU(_Ordered):
         if self._fresh and self.single and rate > self.single_rate:
             self._to_double()  # from the next factorisation on
         self._fresh = False
-        self._excess += (time.perf_counter() - t0) * max(n - self.fresh_iterations, 0) / max(n, 1)
+        self._excess += (time.thread_time() - t0) * max(n - self.fresh_iterations, 0) / max(n, 1)
         if n > self.refactor_after or (self.balance and self._excess > self.balance * self._factor_seconds):
             self._lu = None  # refactor at the next system
         return x
@@ -435,14 +474,13 @@ def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
 
     With MKL: ``"pardiso-sym"`` for P1 and ``"pardiso-sym-single"`` for P2:
     right-preconditioned GMRES (:mod:`lvuq.mechanics.krylov`) with PARDISO's
-    symmetric-indefinite LDL^T factors of the symmetric part of a recent
-    tangent, kept across Newton iterations, load steps and samples while
-    that is cheaper than refactoring (analysis once per mesh; LU instead if
-    that factorisation fails). The follower pressure's non-symmetric part is so
+    Cholesky factors of the symmetric part of a recent tangent (LDL^T in a
+    solve where it is indefinite, as at the start of a cold solve), kept across
+    Newton iterations, load steps and samples while that is cheaper than
+    refactoring (analysis once per mesh and factorisation type; LU instead if
+    both fail). The follower pressure's non-symmetric part is so
     small that GMRES needs one or two iterations with fresh factors; the
-    LDL^T factorisation costs 0.5-0.6 of PARDISO's LU (Cholesky, which fails
-    on the indefinite symmetric part of the first tangents of a cold solve
-    and then left it to LU, 5-15% less), which itself is
+    Cholesky factorisation costs 0.45-0.55 of PARDISO's LU (LDL^T 5-15% more), which itself is
     2.2-5x faster than SuperLU. For P2 the factors are single precision
     (factorisation 1.9x, substitution 1.8x faster on lv-medium P2, the same
     GMRES iterations there; double precision from the first fresh

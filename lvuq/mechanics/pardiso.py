@@ -140,7 +140,7 @@ class Pardiso:
         self.analyses = 0
         self.factorizations = 0
         self.perturbed_pivots = 0
-        self.factor_seconds = 0.0  # of the last numerical factorisation (phase 22 alone)
+        self.factor_seconds = 0.0  # CPU time (calling thread) of the last numerical factorisation (phase 22 alone)
 
     def _call(self, phase: int, data, b=None, x=None, nrhs: int = 1) -> None:
         err = ctypes.c_int32(0)
@@ -185,9 +185,9 @@ class Pardiso:
             A = A.sorted_indices()
         self._set_pattern(A)
         self._data = np.ascontiguousarray(A.data, dtype=self.dtype)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         self._call(22, self._data)
-        self.factor_seconds = time.perf_counter() - t0
+        self.factor_seconds = time.thread_time() - t0
         self.factorizations += 1
         self.perturbed_pivots = int(self.iparm[13])
 
