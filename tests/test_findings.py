@@ -120,8 +120,10 @@ def test_discretisation_error_of_the_candidates_against_the_finest(tmp_path):
         assert "| +0.00% |" in line and line.endswith("| yes / yes / yes |")
     for line in p1:  # 2% low everywhere: the mean and the std move by -2%, the indices not at all
         assert "| -2.00% |" in line and "| -2.0% |" in line and line.endswith("| no / no / yes |")
-    assert ("Verdict against lv-medium-l4 P2 (4 layers): lv-medium P1 (2 layers, the paper's default): below its "
-            "surrogate's error for mean 0 of 4, std 0 of 4, indices 4 of 4 QoIs; lv-medium P2: below its surrogate's "
-            "error for mean 4 of 4, std 4 of 4, indices 4 of 4 QoIs.") in lines
+    verdict = next(line for line in lines if line.startswith("Verdict against lv-medium-l4 P2 (4 layers): "))
+    assert ("lv-medium P1 (2 layers, the paper's default): below its surrogate's error for mean 0 of 4, std 0 of 4, "
+            "indices 4 of 4 QoIs; lv-medium P2: below its surrogate's error for mean 4 of 4, std 4 of 4, indices 4 of "
+            "4 QoIs. The paper's default, lv-medium P1, is not justified by this criterion (its largest miss: ") in verdict
+    assert " mean -2.0% against a surrogate error of 0.1%). lv-medium P2 is: its discretisation error is below" in verdict
     geometry = next(line for line in lines if line.startswith("The element order does not change the surfaces"))
     assert "cavity_volume -0.22%" in geometry and "wall_volume -0.21%" in geometry

@@ -36,6 +36,8 @@ CASES = (("lv-coarse P1 (2 layers)", "disc-p1", "lv-coarse"),
          ("lv-medium-l4 P2 (4 layers)", "disc-p2ref", "lv-medium-l4"))
 #: the candidates for the paper's default, judged against the finest
 CANDIDATES = ("lv-medium P1 (2 layers, the paper's default)", "lv-medium P2")
+#: the statistics judged
+STATISTICS = ("mean", "std", "indices")
 
 
 def _names(m: Measurements) -> dict[str, str | None]:
@@ -98,8 +100,8 @@ def _differences(ya: np.ndarray, yr: np.ndarray) -> tuple[float, float]:
     return dm, ds
 
 
-def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> dict[str, list[bool]]:
-    """Rows of the candidate-vs-reference table; which statistics pass, per QoI."""
+def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> list[dict]:
+    """Rows of the candidate-vs-reference table; per QoI the discretisation and surrogate errors."""
     ya, yr = shared_points(m.store, name, ref)
     an, an_ref = m.analyses[name], m.analyses[ref]
     n, n_ref = an[QOIS[0]]["n_samples"], an_ref[QOIS[0]]["n_samples"]
@@ -109,19 +111,19 @@ def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> 
     else:
         k = min(n, n_ref, len(ya))
         main, main_ref, how = _order1_main(m.store, name, k), _order1_main(m.store, ref, k), f"order 1, {k}"
-    passed = {"mean": [], "std": [], "indices": []}
+    rows = []
     for k, q in enumerate(QOIS):
         dm, ds = _differences(ya[:, k], yr[:, k])
         e = an[q]
-        err = max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0)
-        em, es, ei = math.sqrt(err) * e["std"] / abs(e["mean"]), math.sqrt(err), math.sqrt(err)
+        err = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0))
         di, inp = max((abs(v - main_ref[q][i]), i) for i, v in main[q].items())
-        ok = (abs(dm) <= em, abs(ds) <= es, di <= ei)
-        for key, v in zip(passed, ok):
-            passed[key].append(v)
-        out.append(f"| {label} | {q} | {dm:+.2%} | {em:.2%} | {ds:+.1%} | {es:.1%} | {di:.3f} ({inp}; {how} points) "
-                   f"| {ei:.3f} | {' / '.join('yes' if v else 'no' for v in ok)} |")
-    return passed
+        r = {"qoi": q, "mean": (dm, err * e["std"] / abs(e["mean"])), "std": (ds, err), "indices": (di, err)}
+        ok = [abs(r[s][0]) <= r[s][1] for s in STATISTICS]
+        r["ok"] = dict(zip(STATISTICS, ok))
+        rows.append(r)
+        out.append(f"| {label} | {q} | {dm:+.2%} | {r['mean'][1]:.2%} | {ds:+.1%} | {err:.1%} | {di:.3f} ({inp}; "
+                   f"{how} points) | {err:.3f} | {' / '.join('yes' if v else 'no' for v in ok)} |")
+    return rows
 
 
 def _geometry(m: Measurements, names: dict) -> str:
@@ -139,12 +141,47 @@ def _geometry(m: Measurements, names: dict) -> str:
             "lv-medium P1 and lv-medium P2 share and that only finer surfaces remove.")
 
 
-def _verdict(verdicts: dict[str, dict[str, list[bool]]], ref_label: str) -> str:
+def _verdict(verdicts: dict[str, list[dict]], ref_label: str) -> str:
     parts = []
-    for label, passed in verdicts.items():
-        counts = ", ".join(f"{key} {sum(v)} of {len(v)}" for key, v in passed.items())
+    for label, rows in verdicts.items():
+        counts = ", ".join(f"{s} {sum(r['ok'][s] for r in rows)} of {len(rows)}" for s in STATISTICS)
         parts.append(f"{label}: below its surrogate's error for {counts} QoIs")
-    return (f"Verdict against {ref_label}: " + "; ".join(parts) + ".")
+    text = f"Verdict against {ref_label}: " + "; ".join(parts) + "."
+    paper, p2 = (verdicts.get(c) for c in CANDIDATES)
+    if paper is None or p2 is None:
+        return text
+
+    def passes(rows):
+        return all(all(r["ok"].values()) for r in rows)
+
+    def worst(rows):
+        s, r = max(((s, r) for r in rows for s in STATISTICS if not r["ok"][s]),
+                   key=lambda sr: abs(sr[1][sr[0]][0]) / max(sr[1][sr[0]][1], 1e-300))
+        d, e = r[s]
+        value = f"{d:.3f}" if s == "indices" else f"{d:+.1%}"
+        return f"{r['qoi']} {s} {value} against a surrogate error of {e:.3f}" if s == "indices" else \
+            f"{r['qoi']} {s} {value} against a surrogate error of {e:.1%}"
+
+    def missed(s):
+        return ", ".join(r["qoi"] for r in paper if not r["ok"][s]) or "none"
+
+    if passes(paper):
+        return text + " The paper's default, lv-medium P1, is justified: its discretisation error is below its " \
+                      "surrogate's error in every statistic."
+    text += (f" The paper's default, lv-medium P1, is not justified by this criterion (its largest miss: "
+             f"{worst(paper)}).")
+    if passes(p2):
+        text += (" lv-medium P2 is: its discretisation error is below its surrogate's error in the mean, the std and "
+                 "the main indices of every QoI, so the lv-medium P2 rows of the tables above are the "
+                 "discretisation-independent Model A numbers of this design (up to the geometric error of the "
+                 "surfaces, which both share). The paper workflow keeps lv-medium P1 all the same: it is SPEC 1.3's "
+                 "reference model, the one the reproduction compares with the original study, and a P2 solve costs "
+                 "about 10x a P1 solve on lv-medium (warm 1.57 s against 0.165 s, benchmarks/bench_solve.py), which "
+                 "would take the 12-minute reproduction (4,150 solves) to an estimated 1-2 hours; its numbers carry the P1 errors of the table "
+                 f"above (main indices beyond the surrogate's error: {missed('indices')}; stds: {missed('std')}).")
+    else:
+        text += f" Nor is lv-medium P2 (its largest miss: {worst(p2)}); a finer reference is needed."
+    return text
 
 
 def _mesh_path(m: Measurements, mesh: str) -> Path | None:
