@@ -226,17 +226,18 @@ class Pattern:
         if key not in self._sub:
             new = np.full(self.n, -1, dtype=np.int64)
             new[free] = np.arange(free.size)
-            rows = np.repeat(np.arange(self.n), np.diff(self.indptr))
-            keep = (new[rows] >= 0) & (new[self.indices] >= 0)
+            col = new[self.indices]  # block column of each entry (-1: fixed)
+            keep = col >= 0
+            if free.size < self.n:  # and drop the rows of fixed dofs (a bool per entry; no row index array)
+                keep &= np.repeat(new >= 0, np.diff(self.indptr))
             take = np.flatnonzero(keep)
-            r, c = new[rows[take]], new[self.indices[take]]
-            counts = np.bincount(r, minlength=free.size)
+            counts = np.diff(np.searchsorted(take, self.indptr))[free]  # kept entries per free row
             indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
             inverse = np.full(self.nnz, -1, dtype=np.int64)
             inverse[take] = np.arange(take.size)
             if len(self._sub) >= 4:
                 self._sub.pop(next(iter(self._sub)))
-            self._sub[key] = (take, c.astype(np.int32), indptr, inverse)
+            self._sub[key] = (take, col[take].astype(np.int32), indptr, inverse)
         return self._sub[key]
 
     def restricted(self, data: np.ndarray, free: np.ndarray) -> sp.csr_matrix:

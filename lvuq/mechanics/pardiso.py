@@ -224,14 +224,15 @@ class SymmetricPart:
 
     def __init__(self, A: sp.csr_matrix):
         n, nnz = A.shape[0], A.nnz
-        rows = np.repeat(np.arange(n), np.diff(A.indptr))
-        P = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), A.indices, A.indptr), shape=A.shape)
+        # int32 entry numbers and rows (half the memory of float64 / int64: P2 lv-medium has 6.4 million entries)
+        rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(A.indptr))
+        P = sp.csr_matrix((np.arange(nnz, dtype=np.int32), A.indices, A.indptr), shape=A.shape)
         PT = P.T.tocsr()
         PT.sort_indices()
         if not (np.array_equal(PT.indptr, A.indptr) and np.array_equal(PT.indices, A.indices)):
             raise ValueError("pattern not structurally symmetric")
         self.up = np.flatnonzero(A.indices >= rows)
-        self.up_t = PT.data[self.up].astype(np.intp) - 1
+        self.up_t = PT.data[self.up].astype(np.intp)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[self.up], minlength=n))])
         self.indices = A.indices[self.up]
         self.key = (A.shape, nnz, A.indptr.tobytes().__hash__(), A.indices.tobytes().__hash__())
