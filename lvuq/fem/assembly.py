@@ -140,14 +140,30 @@ class Pattern:
         self.nnz = int(self.indices.size)
         self._sub: dict = {}
 
+    _keys = None
+    _node = None  # blocked build: (node keys, number of nodes, base, step) of each node entry
+
+    @property
+    def keys(self) -> np.ndarray:
+        """Sorted ``row * n + col`` of the entries (nnz,) int64 (built on first use for a blocked pattern)."""
+        if self._keys is None:
+            rows = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(self.indptr))
+            self._keys = rows * self.n + self.indices
+        return self._keys
+
+    def rows_cols(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column of entries at ``positions`` in the CSR data."""
+        positions = np.asarray(positions)
+        return np.searchsorted(self.indptr, positions, side="right") - 1, self.indices[positions].astype(np.int64)
+
     def _build_general(self, cell_dofs: np.ndarray, n: int) -> None:
         d = cell_dofs.shape[1]
         rows = np.repeat(cell_dofs, d, axis=1).ravel()
         cols = np.tile(cell_dofs, (1, d)).ravel()
-        self.keys, inverse = np.unique(rows * n + cols, return_inverse=True)
+        self._keys, inverse = np.unique(rows * n + cols, return_inverse=True)
         self.map = inverse.astype(np.intp)
-        self.indices = (self.keys % n).astype(np.int32)
-        counts = np.bincount(self.keys // n, minlength=n)
+        self.indices = (self._keys % n).astype(np.int32)
+        counts = np.bincount(self._keys // n, minlength=n)
         self.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
 
     def _build_blocked(self, cell_dofs: np.ndarray, n: int) -> bool:
@@ -179,8 +195,7 @@ class Pattern:
                 indices[base + i * step + k] = 3 * col_node + k
         self.indices = indices
         self.indptr = np.concatenate([[0], np.cumsum(np.repeat(3 * deg, 3))]).astype(np.int32)
-        rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr))
-        self.keys = rows * n + self.indices
+        self._node = (nkeys, N, base, step)  # locate() searches the node pairs, not the 9x more dof keys
         e = nmap.reshape(m, nb, nb)
         be, se = base[e].astype(np.intp), step[e].astype(np.intp)
         three = np.arange(3, dtype=np.intp)
@@ -194,6 +209,14 @@ class Pattern:
         d = local_dofs.shape[1]
         rows = np.repeat(local_dofs, d, axis=1).ravel().astype(np.int64)
         cols = np.tile(local_dofs, (1, d)).ravel().astype(np.int64)
+        if self._node is not None:  # blocked: the node pair, then the component offsets (see _build_blocked)
+            nkeys, N, base, step = self._node
+            (a, i), (b, k) = np.divmod(rows, 3), np.divmod(cols, 3)
+            key = a * N + b
+            at = np.searchsorted(nkeys, key)
+            if np.any(nkeys[np.minimum(at, nkeys.size - 1)] != key):
+                raise ValueError("local dofs couple entries outside the pattern")
+            return (base[at] + i * step[at] + k).astype(np.intp)
         pos = np.searchsorted(self.keys, rows * self.n + cols)
         if np.any(self.keys[np.minimum(pos, self.nnz - 1)] != rows * self.n + cols):
             raise ValueError("local dofs couple entries outside the pattern")

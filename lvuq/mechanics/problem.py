@@ -240,7 +240,7 @@ class MechanicsProblem:
             pos = np.concatenate([p for p, _ in robin])
             keys, inv = np.unique(pos, return_inverse=True)
             vals = np.bincount(inv, weights=np.concatenate([v for _, v in robin]))
-            rows, cols = np.divmod(space.pattern.keys[keys], n)
+            rows, cols = space.pattern.rows_cols(keys)
             R = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
             self._robin = (keys, vals, R, abs(R))
         self._robin_matrix = None if self._robin is None else self._robin[2]
