@@ -155,19 +155,20 @@ def _verdict(verdicts: dict[str, list[dict]], ref_label: str) -> str:
         return all(all(r["ok"].values()) for r in rows)
 
     def worst(rows):
+        """The statistic that misses its surrogate's error by the largest factor."""
         s, r = max(((s, r) for r in rows for s in STATISTICS if not r["ok"][s]),
                    key=lambda sr: abs(sr[1][sr[0]][0]) / max(sr[1][sr[0]][1], 1e-300))
         d, e = r[s]
-        value = f"{d:.3f}" if s == "indices" else f"{d:+.1%}"
-        return f"{r['qoi']} {s} {value} against a surrogate error of {e:.3f}" if s == "indices" else \
-            f"{r['qoi']} {s} {value} against a surrogate error of {e:.1%}"
+        if s == "indices":
+            return f"{r['qoi']} {s} {d:.3f} against a surrogate error of {e:.3f}"
+        return f"{r['qoi']} {s} {d:+.1%} against a surrogate error of {e:.1%}"
 
     def missed(s):
         return ", ".join(r["qoi"] for r in paper if not r["ok"][s]) or "none"
 
     if passes(paper):
-        return text + " The paper's default, lv-medium P1, is justified: its discretisation error is below its " \
-                      "surrogate's error in every statistic."
+        return text + (" The paper's default, lv-medium P1, is justified: its discretisation error is below its "
+                       "surrogate's error in every statistic.")
     text += (f" The paper's default, lv-medium P1, is not justified by this criterion (its largest miss: "
              f"{worst(paper)}).")
     if passes(p2):
@@ -177,8 +178,9 @@ def _verdict(verdicts: dict[str, list[dict]], ref_label: str) -> str:
                  "surfaces, which both share). The paper workflow keeps lv-medium P1 all the same: it is SPEC 1.3's "
                  "reference model, the one the reproduction compares with the original study, and a P2 solve costs "
                  "about 10x a P1 solve on lv-medium (warm 1.57 s against 0.165 s, benchmarks/bench_solve.py), which "
-                 "would take the 12-minute reproduction (4,150 solves) to an estimated 1-2 hours; its numbers carry the P1 errors of the table "
-                 f"above (main indices beyond the surrogate's error: {missed('indices')}; stds: {missed('std')}).")
+                 "would take the 12-minute reproduction (4,150 solves) to an estimated 1-2 hours; its numbers carry "
+                 f"the P1 errors of the table above (main indices beyond the surrogate's error: {missed('indices')}; "
+                 f"stds: {missed('std')}).")
     else:
         text += f" Nor is lv-medium P2 (its largest miss: {worst(p2)}); a finer reference is needed."
     return text
