@@ -88,9 +88,9 @@ def widen(unit: np.ndarray, inputs: Sequence[Mapping], spread: float) -> np.ndar
 
     >>> import numpy as np
     >>> from scipy import stats
-    >>> u = widen(np.array([[0.5, 0.1], [0.9, 0.1]]), [{"distribution": "normal"}, {"distribution": "uniform"}], 2.0)
-    >>> np.round(stats.norm.ppf(u[:, 0]) / stats.norm.ppf([0.5, 0.9]), 12)[1:], u[:, 1]
-    (array([2.]), array([0.1, 0.1]))
+    >>> u = widen(np.array([[0.2, 0.1], [0.9, 0.1]]), [{"distribution": "normal"}, {"distribution": "uniform"}], 2.0)
+    >>> np.round(stats.norm.ppf(u[:, 0]) / stats.norm.ppf([0.2, 0.9]), 12), u[:, 1]
+    (array([2., 2.]), array([0.1, 0.1]))
     """
     from scipy import stats
 
