@@ -23,10 +23,12 @@ QOIS = ("cavity_volume", "apex_lengthening", "wall_thickness", "wall_volume")
 BASE = np.array([420.0, 0.98, 0.479, 137.0])
 
 
-def _model(scale: float):
+def _model(scale: float, rough: float = 0.0):
+    """Linear in the standardised bff, bxx (exact for the PCE); ``rough`` adds a term an order-2 PCE cannot fit
+    (so the surrogate has a known, nonzero error)."""
     def f(x):
-        z, w = (x[:, 0] - 6.6) / 0.99, (x[:, 1] - 4.0) / 0.6  # bff, bxx (normal): linear, exact for the PCE
-        return scale * BASE[None, :] * (1.0 - 0.05 * z + 0.01 * w)[:, None]
+        z, w = (x[:, 0] - 6.6) / 0.99, (x[:, 1] - 4.0) / 0.6  # bff, bxx (normal)
+        return scale * BASE[None, :] * (1.0 - 0.05 * z + 0.01 * w + rough * np.sin(3.0 * z))[:, None]
     return f
 
 
@@ -92,23 +94,15 @@ def test_findings_without_a_store_exits_2(tmp_path, capsys):
     assert "no such store" in capsys.readouterr().err
 
 
-def _rough(scale: float):
-    """Like _model, plus a term an order-2 PCE cannot fit (so the surrogate has a known, nonzero error)."""
-    def f(x):
-        z, w = (x[:, 0] - 6.6) / 0.99, (x[:, 1] - 4.0) / 0.6
-        return scale * BASE[None, :] * (1.0 - 0.05 * z + 0.01 * w + 0.0004 * np.sin(3.0 * z))[:, None]
-    return f
-
-
 def test_discretisation_error_of_the_candidates_against_the_finest(tmp_path):
     """lv-medium P2 equal to the reference passes every statistic; lv-medium P1 2% low fails the mean and std."""
     wf, store = tmp_path / "workflows", tmp_path / "store.zarr"
     for f in ("p1.toml", "p2.toml", "p2-refine.toml", "refine.toml"):
         _copy_scan(ROOT / "workflows" / "discretisation" / f, wf / "discretisation" / f)
-    p1 = dict(orders=(1, 2), oversampling=(1.5,), validation=10, qmc=20)
-    make_store(store, "disc-p2ref-mesh-lv-medium-l4", INPUTS, _rough(1.0), qois=QOIS, model_name="lv", **p1)
-    make_store(store, "disc-p2-mesh-lv-medium", INPUTS, _rough(1.0), qois=QOIS, model_name="lv", **p1)
-    make_store(store, "disc-p1-mesh-lv-medium", INPUTS, _rough(0.98), qois=QOIS, model_name="lv", **p1)
+    p1 = dict(orders=(1, 2), oversampling=(1.5,), validation=10, qmc=20, qois=QOIS, model_name="lv")
+    make_store(store, "disc-p2ref-mesh-lv-medium-l4", INPUTS, _model(1.0, rough=4e-4), **p1)
+    make_store(store, "disc-p2-mesh-lv-medium", INPUTS, _model(1.0, rough=4e-4), **p1)
+    make_store(store, "disc-p1-mesh-lv-medium", INPUTS, _model(0.98, rough=4e-4), **p1)
     out = tmp_path / "findings.md"
     assert main(["findings", "--store", str(store), "--workflows", str(wf), "--out", str(out)]) == 0
     lines = out.read_text().splitlines()
@@ -123,7 +117,9 @@ def test_discretisation_error_of_the_candidates_against_the_finest(tmp_path):
     verdict = next(line for line in lines if line.startswith("Verdict against lv-medium-l4 P2 (4 layers): "))
     assert ("lv-medium P1 (2 layers, the paper's default): below its surrogate's error for mean 0 of 4, std 0 of 4, "
             "indices 4 of 4 QoIs; lv-medium P2: below its surrogate's error for mean 4 of 4, std 4 of 4, indices 4 of "
-            "4 QoIs. The paper's default, lv-medium P1, is not justified by this criterion (its largest miss: ") in verdict
-    assert " mean -2.0% against a surrogate error of 0.1%). lv-medium P2 is: its discretisation error is below" in verdict
+            "4 QoIs. The paper's default, lv-medium P1, is not justified by this criterion (its largest miss: "
+            ) in verdict
+    assert (" mean -2.0% against a surrogate error of 0.1%). lv-medium P2 is: its discretisation error is below"
+            ) in verdict
     geometry = next(line for line in lines if line.startswith("The element order does not change the surfaces"))
     assert "cavity_volume -0.22%" in geometry and "wall_volume -0.21%" in geometry

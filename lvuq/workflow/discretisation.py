@@ -70,7 +70,7 @@ def _discretisation(m: Measurements) -> list[str]:
             out.append(f"| {label} | not measured |" + " |" * 7)
             continue
         verdicts[label] = _judge(m, name, ref, label, out)
-    out += ["", _geometry(m, names)]
+    out += ["", _geometry(m)]
     out += ["", _verdict(verdicts, ref_label)]
     return out
 
@@ -126,16 +126,18 @@ def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> 
     return rows
 
 
-def _geometry(m: Measurements, names: dict) -> str:
-    """The surfaces' own error: unloaded QoIs of lv-medium against lv-fine."""
+def _geometry(m: Measurements) -> str:
+    """The surfaces' own error: unloaded QoIs of lv-medium against lv-fine (as ``lvuq mesh info`` reports them)."""
+    from lvuq.lv.geometry import mesh_info
+
     q = {}
     for mesh in ("lv-medium", "lv-fine"):
         path = _mesh_path(m, mesh)
-        if path is None:
+        q[mesh] = None if path is None else mesh_info(path).get("qoi")
+        if q[mesh] is None:
             return "The geometric error of the lv-medium surfaces (against lv-fine) is not measured."
-        q[mesh] = _reference_qois(path)
-    diffs = ", ".join(f"{k} {(q['lv-medium'][k] - q['lv-fine'][k]) / q['lv-fine'][k]:+.2%}" for k in QOIS
-                      if k in ("cavity_volume", "wall_volume"))
+    diffs = ", ".join(f"{k} {(q['lv-medium'][k] - q['lv-fine'][k]) / q['lv-fine'][k]:+.2%}"
+                      for k in ("cavity_volume", "wall_volume"))
     return ("The element order does not change the surfaces: the unloaded lv-medium differs from the finer lv-fine "
             f"surfaces by {diffs} (wall thickness and apex position are exact on both), a geometric error that "
             "lv-medium P1 and lv-medium P2 share and that only finer surfaces remove.")
@@ -193,14 +195,6 @@ def _mesh_path(m: Measurements, mesh: str) -> Path | None:
             if path.stem == mesh and path.is_file():
                 return path
     return None
-
-
-def _reference_qois(path: Path) -> dict[str, float]:
-    from lvuq.fem.mesh import read_mesh
-    from lvuq.lv.qoi import LVGeometry, lv_qois
-
-    mesh = read_mesh(path)
-    return lv_qois(LVGeometry.from_mesh(mesh), mesh.points)
 
 
 def _order1_main(store: Path, name: str, n: int) -> dict[str, dict]:
