@@ -54,6 +54,11 @@ def _timed(solve, *args, **kwargs):
     return res
 
 
+def _linear_stats(sol) -> dict:
+    """The linear solver's counters of a solution, times rounded to 0.1 ms."""
+    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in sol.linear_stats.items()}
+
+
 def _record(res) -> dict:
     sol = res.solution
     return {
@@ -65,7 +70,7 @@ def _record(res) -> dict:
         "total_newton_iterations": sol.total_iterations,
         "assembly_share": round(sol.assembly_time / sol.wall_time, 3),
         "linear_share": round(sol.linear_time / sol.wall_time, 3),
-        "linear_stats": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in sol.linear_stats.items()},
+        "linear_stats": _linear_stats(sol),
         "qoi": res.qoi,
     }
 
@@ -116,7 +121,7 @@ def run_beam() -> dict:
         "setup_time": round(setup, 4), "converged": sol.converged, "reason": sol.reason,
         "wall_time": round(sol.wall_time, 3), "cpu_time": round(cpu, 3), "assembly_time": round(sol.assembly_time, 3),
         "linear_time": round(sol.linear_time, 3),
-        "linear_stats": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in sol.linear_stats.items()},
+        "linear_stats": _linear_stats(sol),
         "load_factors": [round(x, 4) for x in sol.load_factors],
         "newton_iterations_per_step": sol.newton_iterations, "failed_steps": sol.failed_steps,
         "tip_z": round(float(tip[2]), 4),
