@@ -84,6 +84,45 @@ def test_pardiso_analysis_once_per_pattern():
 
 
 @needs_mkl
+def test_pardiso_ordering_cached_per_pattern_in_process_and_on_disk(tmp_path, monkeypatch):
+    """The fill-reducing permutation of a pattern is computed once: a second handle (this process, or a new
+    one through the disk cache) reuses it and gets the same solution; a damaged file is recomputed."""
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(pardiso, "_PERMS", {})
+    A = sp.random(300, 300, density=0.02, random_state=np.random.default_rng(5))
+    A = (A + A.T + sp.eye(300) * 10.0).tocsr()
+    A.sort_indices()
+    b = np.arange(300.0)
+    x = {}
+    for k in range(3):
+        handle = pardiso.Pardiso(mtype=2 if k < 2 else -2)  # Cholesky twice, then LDL^T: one ordering
+        handle.factor(sp.triu(A, format="csr"))
+        x[k] = handle.solve(b)
+        assert handle.ordering_reused == (k > 0)
+        if k == 0:
+            files = list((tmp_path / "pardiso").glob("*.npy"))
+            assert len(files) == 1
+            perm = np.load(files[0])
+            assert np.array_equal(np.sort(perm), np.arange(300))
+            pardiso._PERMS.clear()  # as a new process: from the disk
+    np.testing.assert_allclose(x[1], x[0], rtol=0, atol=0)
+    np.testing.assert_allclose(x[2], spla.spsolve(A.tocsc(), b), rtol=1e-10)
+    files[0].write_bytes(b"not a permutation")
+    pardiso._PERMS.clear()
+    handle = pardiso.Pardiso(mtype=2)
+    handle.factor(sp.triu(A, format="csr"))
+    assert not handle.ordering_reused
+    np.testing.assert_allclose(handle.solve(b), x[0], rtol=0, atol=0)
+    assert np.array_equal(np.load(files[0]), perm)  # rewritten
+    monkeypatch.setenv("LVUQ_CACHE_DIR", "off")
+    pardiso._PERMS.clear()
+    assert pardiso._perm_dir() is None
+    handle = pardiso.Pardiso(mtype=2)
+    handle.factor(sp.triu(A, format="csr"))
+    assert not handle.ordering_reused
+
+
+@needs_mkl
 def test_indefinite_symmetric_part_is_factored_without_lu():
     """The symmetric part's Cholesky factors precondition GMRES, its LDL^T (symmetric indefinite) ones when
     it is indefinite (the first tangents of a cold solve under pressure): no fallback to LU."""

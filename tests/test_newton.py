@@ -143,3 +143,30 @@ def test_floor_is_recorded_and_same_rule_at_every_step():
     sol = solve(pb, load_steps=4, rtol=1e-16, atol=0.0, step_rtol=1e-16)
     assert sol.converged, sol.reason
     assert sol.failed_steps == 0
+
+
+def test_chord_step_saves_a_tangent_and_gives_the_same_solution():
+    """The last update reuses the previous tangent when one step is predicted to converge; the converged
+    state is the one full Newton reaches (the test of convergence is the same)."""
+    from scipy.sparse.linalg import splu
+
+    base = Guccione.model_a_mean()
+    start = solve(sphere_problem(base)).u
+    near = Guccione(C=base.C * 1.05, K=base.K * 0.95, bff=base.bff * 1.05, bxx=base.bxx, bfx=base.bfx * 0.95)
+    pb = sphere_problem(near)
+    out = {}
+    for chord in (0.3, 0.0):
+        calls = []
+
+        def jacobian(u):
+            calls.append(1)
+            return pb.jacobian(u, 1.0, pb.free)
+
+        u, hist = newton(lambda u: pb.residual(u, 1.0), jacobian, start, pb.free,
+                         lambda A, b, rtol: splu(A.tocsc()).solve(b), chord=chord)
+        out[chord] = (u, hist, len(calls))
+    (u1, h1, n1), (u0, h0, n0) = out[0.3], out[0.0]
+    assert h0.chord_steps == 0 and n0 == h0.iterations
+    assert h1.chord_steps >= 1 and n1 == h1.iterations - h1.chord_steps < n0
+    assert h1.iterations <= h0.iterations + 1
+    assert np.abs(u1 - u0).max() < 1e-8 * np.abs(u0).max()

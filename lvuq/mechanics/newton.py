@@ -70,6 +70,16 @@ class NewtonOptions:
         stalls at 7-10% of the floor with factor 1 (Land beam P2, K = 1000
         kPa; lv-coarse P1 and P2), so 1 leaves a margin of 10 and accepts
         nothing that more iterations could improve by more than that.
+    chord
+        Reuse the previous tangent (a chord step, no assembly) when that one
+        step is predicted to reach ``chord`` times the tolerance (the prediction
+        was within a factor 3 on the LV and beam solves measured): in the
+        quadratic regime ``r_{k+1} ~ c r_k^2`` with ``c = r_k / r_{k-1}^2``, and
+        a step on the tangent of the previous iterate leaves ``~ r_k^2 / r_{k-1}``.
+        That is the last update of most converged solves (it saves one tangent
+        assembly, 15% of a warm lv-medium P2 solve); the test of convergence is
+        unchanged (the true residual), and a chord step that falls short is
+        followed by a Newton step. 0 disables.
     """
 
     rtol: float = 1e-9
@@ -79,15 +89,18 @@ class NewtonOptions:
     divergence: float = 1e4
     forcing: float = 1e-3
     floor_factor: float = 1.0
+    chord: float = 0.3
 
 
 @dataclass
 class NewtonHistory:
-    """Per-iteration record: residual norms (free dofs), round-off floors and increment norms."""
+    """Per-iteration record: residual norms (free dofs), round-off floors and increment norms;
+    ``chord_steps``: updates that reused the previous tangent (:attr:`NewtonOptions.chord`)."""
 
     residuals: list[float] = field(default_factory=list)
     increments: list[float] = field(default_factory=list)
     floors: list[float] = field(default_factory=list)
+    chord_steps: int = 0
 
     @property
     def iterations(self) -> int:
@@ -192,14 +205,19 @@ def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, ref
             raise ConvergenceError(f"Newton: diverging, residual {rn:.3e} after {it} iterations (start {hist.residuals[0]:.3e})", hist)
         # Forcing term (Eisenstat-Walker type): loose far away, tight near the solution.
         eta = opts.forcing if it == 0 else min(opts.forcing, max(0.5 * (rn / hist.residuals[-2]) ** 2, 0.1 * tol / rn))
+        chord = A_abs is not None and opts.chord > 0.0 and rn * rn <= opts.chord * tol * hist.residuals[-2]
         try:
-            A = jacobian(u)
+            if chord:
+                hist.chord_steps += 1
+            else:
+                A = jacobian(u)
             du = linear_solve(A, -r, eta)
         except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. an exactly singular factor
             raise ConvergenceError(f"Newton: linear solve failed at iteration {it}: {exc}", hist) from None
         if not np.all(np.isfinite(du)):
             raise ConvergenceError(f"Newton: linear solve gave non-finite values at iteration {it}", hist)
-        A_abs = _abs_matrix(A)
+        if not chord:
+            A_abs = _abs_matrix(A)
         u[free] += du
         hist.increments.append(float(np.linalg.norm(du)))
     raise ConvergenceError(

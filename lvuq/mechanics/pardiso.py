@@ -11,6 +11,19 @@ The library is ``libmkl_rt`` from the ``mkl`` wheel (PyPI); :func:`available`
 says whether it can be loaded. Threads follow MKL's usual controls
 (``MKL_NUM_THREADS``, else ``OMP_NUM_THREADS``).
 
+The fill-reducing ordering (METIS nested dissection, about half of an
+analysis: 0.35 of 0.70 s for the symmetric part of an lv-medium P2 tangent)
+depends on the pattern only: :class:`Pardiso` keeps the permutation PARDISO
+computed (``iparm[4] = 2``) per pattern and type class (symmetric or not),
+in the process and on disk, and hands it back (``iparm[4] = 1``) to the
+next analysis of that pattern - a second handle of the process (Cholesky
+and LDL^T of one tangent) or a new worker process. The disk cache is
+``$LVUQ_CACHE_DIR/pardiso`` (default ``$XDG_CACHE_HOME/lvuq/pardiso``, else
+``~/.cache/lvuq/pardiso``, else a folder in the temporary directory;
+``LVUQ_CACHE_DIR=off`` disables it); a file that is not a permutation of
+the right length is ignored and replaced. PARDISO's ordering is
+deterministic, so the factors are the same either way.
+
 ``Pardiso(single=True)`` keeps single-precision factors (``iparm[27]``:
 matrix, right-hand side and solution in float32; half the memory, about
 half the time of factorisation and substitution), for use as a
@@ -30,8 +43,10 @@ import glob
 import hashlib
 import os
 import sys
+import tempfile
 import time
 from ctypes.util import find_library
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -100,6 +115,57 @@ def available() -> bool:
 
 _int_p = ctypes.POINTER(ctypes.c_int32)
 
+_PERMS: dict[str, np.ndarray] = {}  # pattern key -> fill-reducing permutation (this process)
+
+
+def _perm_dir() -> Path | None:
+    """The folder of the on-disk ordering cache (None: disabled or nowhere writable)."""
+    env = os.environ.get("LVUQ_CACHE_DIR", "")
+    if env.lower() in ("off", "0", "none"):
+        return None
+    bases = [Path(env)] if env else []
+    bases += [Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lvuq",
+              Path(tempfile.gettempdir()) / f"lvuq-cache-{os.getuid() if hasattr(os, 'getuid') else 'user'}"]
+    for base in bases:
+        folder = base / "pardiso"
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(folder, os.W_OK):
+            return folder
+    return None
+
+
+def _load_perm(key: str, n: int) -> np.ndarray | None:
+    perm = _PERMS.get(key)
+    if perm is not None:
+        return perm
+    folder = _perm_dir()
+    if folder is None:
+        return None
+    try:
+        perm = np.load(folder / f"{key}.npy", allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+    if perm.dtype != np.int32 or perm.shape != (n,) or not np.array_equal(np.sort(perm), np.arange(n)):
+        return None  # not this pattern's permutation: recomputed and overwritten
+    _PERMS[key] = perm
+    return perm
+
+
+def _save_perm(key: str, perm: np.ndarray) -> None:
+    _PERMS[key] = perm
+    folder = _perm_dir()
+    if folder is None:
+        return
+    tmp = folder / f".{key}.{os.getpid()}.npy"
+    try:
+        np.save(tmp, perm)
+        os.replace(tmp, folder / f"{key}.npy")  # atomic: concurrent workers write the same content
+    except OSError:
+        tmp.unlink(missing_ok=True)
+
 
 class Pardiso:
     """MKL PARDISO for real matrices with a fixed, structurally symmetric sparsity pattern.
@@ -134,6 +200,7 @@ class Pardiso:
         self.iparm[12] = 1 if mtype == 11 else 0  # weighted matching (non-symmetric type only)
         self.iparm[27] = 1 if single else 0  # single-precision factors and substitutions (matrix, b, x in float32)
         self.iparm[34] = 1  # zero-based indices
+        self._perm = np.zeros(0, dtype=np.int32)  # the fill-reducing permutation of the pattern (phase 11)
         self._pattern = None
         self._n = 0
         self._data = None
@@ -156,7 +223,7 @@ class Pardiso:
             data.ctypes.data_as(ctypes.c_void_p) if data is not None else null,
             indptr.ctypes.data_as(_int_p),
             indices.ctypes.data_as(_int_p),
-            null,  # perm
+            self._perm.ctypes.data_as(_int_p) if self._perm.size else null,
             ctypes.byref(ctypes.c_int32(nrhs)),
             self.iparm.ctypes.data_as(_int_p),
             ctypes.byref(ctypes.c_int32(0)),  # msglvl
@@ -174,7 +241,17 @@ class Pardiso:
         self.release()
         self._n = int(A.shape[0])
         self._pattern = (A.indptr.astype(np.int32), A.indices.astype(np.int32), key)
+        h = hashlib.blake2b(digest_size=16)
+        for part in (b"sym" if self.mtype in (2, -2) else b"gen", self._pattern[0], self._pattern[1]):
+            h.update(part)
+        perm_key = h.hexdigest()
+        cached = _load_perm(perm_key, self._n)
+        self.iparm[4] = 1 if cached is not None else 2  # use the given ordering / return the computed one
+        self._perm = cached.copy() if cached is not None else np.zeros(self._n, dtype=np.int32)
         self._call(11, np.ascontiguousarray(A.data, dtype=self.dtype))
+        if cached is None:
+            _save_perm(perm_key, self._perm.copy())
+        self.ordering_reused = cached is not None
         self.analyses += 1
 
     def factor(self, A: sp.csr_matrix) -> None:
