@@ -139,6 +139,7 @@ class Pattern:
         self.n = n
         self.nnz = int(self.indices.size)
         self._sub: dict = {}
+        self._positions: dict = {}  # cell_positions, per inverse array
 
     _keys = None
     _node = None  # blocked build: (node keys, number of nodes, base, step) of each node entry
@@ -262,6 +263,23 @@ class Pattern:
                 self._sub.pop(next(iter(self._sub)))
             self._sub[key] = (take, col[take].astype(np.int32), indptr, inverse)
         return self._sub[key]
+
+    def cell_positions(self, inverse: np.ndarray | None = None) -> np.ndarray:
+        """Where each cell-matrix entry (the layout of ``map``) goes in a data array, int32, cached.
+
+        ``inverse=None``: in the full pattern's data (``map`` itself); else
+        ``inverse[map]``, the position in a free block's data (-1: dropped;
+        ``inverse`` from :meth:`free_structure`). One gather per entry less
+        for the compiled tangent, and half the bytes of ``map``.
+        """
+        key = None if inverse is None else id(inverse)
+        cached = self._positions.get(key)
+        if cached is None or cached[0] is not inverse:
+            pos = (self.map if inverse is None else inverse[self.map]).astype(np.int32)
+            if len(self._positions) >= 4:
+                self._positions.pop(next(iter(self._positions)))
+            cached = self._positions[key] = (inverse, pos)
+        return cached[1]
 
     def restricted(self, data: np.ndarray, free: np.ndarray) -> sp.csr_matrix:
         """The block on the ``free`` dofs (sorted int array) of the full ``data``."""

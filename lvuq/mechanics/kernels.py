@@ -173,11 +173,11 @@ def volume_residual(u, cell_dofs, R, detR, Gl, dx, C, K, Bm, r, r_abs):
 
 
 @jit
-def volume_tangent(u, cell_dofs, R, detR, Gl, dx, C, K, Bm, cell_map, inverse, data):
+def volume_tangent(u, cell_dofs, R, detR, Gl, dx, C, K, Bm, positions, data):
     """Add the material tangent to CSR ``data``.
 
-    ``cell_map`` (m, d*d): position of each local entry in the full pattern;
-    ``inverse`` (nnz_full,): its position in ``data`` (-1: not kept, a fixed dof).
+    ``positions`` (m, d*d) int32: position of each local entry in ``data``
+    (-1: not kept, a fixed dof; :meth:`~lvuq.fem.assembly.Pattern.cell_positions`).
     """
     m, q, nb_ = Gl.shape[0], Gl.shape[1], Gl.shape[2]
     d = 3 * nb_
@@ -249,7 +249,7 @@ def volume_tangent(u, cell_dofs, R, detR, Gl, dx, C, K, Bm, cell_map, inverse, d
         base = 0
         for row in range(d):
             for col in range(d):
-                pos = inverse[cell_map[c, base + col]]
+                pos = positions[c, base + col]
                 if pos >= 0:
                     data[pos] += Ke[row, col]
             base += d

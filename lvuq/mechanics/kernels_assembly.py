@@ -98,12 +98,12 @@ def tangent_terms(pb, u: np.ndarray, load_factor: float, inverse: np.ndarray | N
     if pb.kernels == "numba":
         from lvuq.mechanics import kernels as nbk
 
+        positions = pattern.cell_positions(inverse).reshape(space.cell_dofs.shape[0], -1)
         if inverse is None:
             inverse, size = np.arange(pattern.nnz), pattern.nnz
         data = np.zeros(size)
-        cell_map = pattern.map.reshape(space.cell_dofs.shape[0], -1)
         nbk.volume_tangent(u, space.cell_dofs, pb.frame, pb.frame_det, pb.local_grads, space.dx,
-                           mat.C, mat.K, mat.b_matrix, cell_map, inverse, data)
+                           mat.C, mat.K, mat.b_matrix, positions, data)
         for (fs, p, follower), pos in zip(pb.pressures, pb._pressure_pos):
             if follower:
                 nbk.facet_tangent(u, fs.dofs, fs.values, fs.grads, fs.normal_da, p * load_factor, pos, inverse, data)
