@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from lvuq.jsonsafe import to_json
+from lvuq.uq.correction import add_surrogates, combined_errors, discrepancy
 from lvuq.uq.pce import Surrogate
 from lvuq.uq.qmc import qmc_check
 from lvuq.uq.selection import StudyData, select_surrogates
@@ -45,8 +46,7 @@ def inert_inputs(entries: dict, threshold: float = INERT_THRESHOLD) -> list[str]
             if all((entries[q]["sobol_total"].get(i) or 0.0) < threshold for q in qois)]
 
 
-def _entry(sel: dict, stats: dict, qmc: dict, main: dict, total: dict) -> dict:
-    s: Surrogate = sel["surrogate"]
+def _entry(sel: dict, s: Surrogate, stats: dict, qmc: dict, main: dict, total: dict) -> dict:
     chosen = next(c for c in sel["candidates"] if c["chosen"])
     entry = {
         "order": s.order,
@@ -70,7 +70,7 @@ def _entry(sel: dict, stats: dict, qmc: dict, main: dict, total: dict) -> dict:
 
 
 def analyze_data(data: StudyData, sparse: str = "none", rng=0,
-                 n_surrogate_samples: int = 100_000) -> tuple[dict, dict[str, Surrogate]]:
+                 n_surrogate_samples: int = 100_000, low: tuple | None = None) -> tuple[dict, dict[str, Surrogate]]:
     """The analysis entries (one per QoI, plus ``_inputs``) and the chosen surrogates.
 
     Parameters
@@ -82,8 +82,16 @@ def analyze_data(data: StudyData, sparse: str = "none", rng=0,
     rng
         Seed or numpy Generator of the surrogate samples (PI95, density, and
         skewness/kurtosis when not by quadrature); one child stream per QoI.
+    low
+        ``(surrogates, y_lo, info)`` of a cheaper model on the same inputs
+        (:mod:`lvuq.uq.correction`): QoI -> its surrogate, its values (n, q)
+        at the samples' inputs, and a dict reported under ``correction``. The
+        surrogates are then ``S_lo + S_delta`` with ``S_delta`` chosen among
+        the design's candidates for the discrepancy ``y - y_lo``; their
+        validation error is against ``y`` itself.
     """
-    selected = select_surrogates(data, sparse)
+    fit_data = data if low is None else discrepancy(data, low[1])
+    selected = select_surrogates(fit_data, sparse)
     if isinstance(rng, np.random.Generator):
         gens = rng.spawn(len(data.qois))
     else:
@@ -94,10 +102,19 @@ def analyze_data(data: StudyData, sparse: str = "none", rng=0,
     for k, name in enumerate(data.qois):
         sel = selected[name]
         s: Surrogate = sel["surrogate"]
+        if low is not None:  # the cheap model's surrogate plus the discrepancy's
+            delta, s = s, add_surrogates(low[0][name], s)
+            s.errors = combined_errors(data, fit_data, k, s, delta)
         stats = surrogate_statistics(s, n_surrogate_samples, rng=gens[k])
         main, total = sobol_mapping(data.input_names, s.multi_indices, s.coefficients)
-        out[name] = _entry(sel, stats, qmc_check(data.y[qmc_rows, k], stats["mean"], stats["std"]),
+        out[name] = _entry(sel, s, stats, qmc_check(data.y[qmc_rows, k], stats["mean"], stats["std"]),
                            main, total)
+        if low is not None:
+            out[name]["correction"] = dict(low[2], low_fidelity_order=low[0][name].order,
+                                           low_fidelity_samples=low[0][name].n_samples,
+                                           discrepancy_order=delta.order, discrepancy_terms=int(delta.coefficients.size),
+                                           discrepancy_validation_error=delta.errors.get("validation_error"),
+                                           discrepancy_std=float(np.sqrt(delta.variance)))
         surrogates[name] = s
     out["_inputs"] = {"inert_threshold": INERT_THRESHOLD, "inert_inputs": inert_inputs(out)}
     return to_json(out), surrogates

@@ -26,8 +26,8 @@ from lvuq.uq.analysis import analyze_data
 from lvuq.uq.pce import Surrogate
 from lvuq.uq.selection import StudyData
 
-__all__ = ["analyze_study", "fit_study", "load_study_data", "load_surrogate", "sample_summary", "store_surrogates",
-           "write_surrogates"]
+__all__ = ["analyze_study", "fit_study", "load_study_data", "load_surrogate", "low_fidelity", "sample_summary",
+           "store_surrogates", "write_surrogates"]
 
 log = logging.getLogger(__name__)
 
@@ -82,12 +82,41 @@ def fit_study(store_path: str | Path, study: str, sparse: str = "none", rng=0) -
         log.warning("study %s: %d failed samples are masked", study, summary["failed"])
     if summary["not_done"]:
         log.warning("study %s: %d samples are not done yet; analysing the rest", study, summary["not_done"])
-    out, surrogates = analyze_data(data, sparse=sparse, rng=rng)
+    correction = (attrs.get("spec") or {}).get("correction")
+    low = low_fidelity(store_path, study, data, correction["low_fidelity"], sparse) if correction else None
+    out, surrogates = analyze_data(data, sparse=sparse, rng=rng, low=low)
     out["_study"] = to_json({"name": study, "model": attrs.get("model"), "inputs": data.input_names,
                              "qois": list(data.qois), "sparse": sparse, **summary})
     if attrs.get("adaptive"):  # the error history of an adaptive design (lvuq.workflow.adaptive)
         out["_adaptive"] = to_json(attrs["adaptive"])
     return out, surrogates
+
+
+def low_fidelity(store_path: str | Path, study: str, data: StudyData, low: str, sparse: str = "none") -> tuple:
+    """The cheaper study's surrogates and values at ``data``'s inputs, for :func:`analyze_data` (``low``).
+
+    Its stored surrogates when it was analysed, else fitted now (the same
+    deterministic choice); its values are its own samples where it has one at
+    the same inputs (nested sequences of one design), else its surrogate.
+    """
+    from lvuq.errors import StoreError
+    from lvuq.uq.correction import low_at, same_inputs
+
+    where = f"{store_path}/{study}: [correction] low_fidelity = {low!r}"
+    if low not in st.list_studies(store_path):
+        raise StoreError(f"{where}: no such study in this store; run the cheaper study first")
+    lo_data, _, _ = load_study_data(store_path, low)
+    if not same_inputs(lo_data.inputs, data.inputs) or list(lo_data.qois) != list(data.qois):
+        raise StoreError(f"{where}: its inputs or QoIs differ from this study's ({', '.join(lo_data.input_names)}"
+                         f" vs {', '.join(data.input_names)}); a correction needs the same inputs and QoIs")
+    try:
+        lo = {q: load_surrogate(store_path, low, q) for q in data.qois}
+    except (KeyError, FileNotFoundError, StoreError):
+        lo = fit_study(store_path, low, sparse=sparse)[1]
+    y_lo, found = low_at(data.x, lo_data.x, lo_data.y, lo_data.usable, [lo[q] for q in data.qois])
+    used = data.usable & (data.collocation | data.validation)
+    return lo, y_lo, {"low_fidelity": low, "from_samples": int(np.sum(found & used)),
+                      "from_surrogate": int(np.sum(~found & used))}
 
 
 def write_surrogates(store_path: str | Path, study: str, surrogates: dict[str, Surrogate],

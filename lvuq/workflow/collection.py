@@ -32,7 +32,7 @@ from lvuq.workflow.scan import Scan, expand_scan
 from lvuq.workflow.study import Study
 from lvuq.workflow.studyfile import load_study
 
-__all__ = ["check_studies", "collection_studies", "run_collection", "study_files"]
+__all__ = ["check_studies", "collection_studies", "corrections_last", "run_collection", "study_files"]
 
 log = logging.getLogger(__name__)
 
@@ -57,9 +57,25 @@ def collection_studies(source: str | Path) -> tuple[list[Study], Scan | None]:
     """The validated studies of a collection folder or of a scan file (and the scan, or None)."""
     source = Path(source)
     if source.is_dir():
-        return [load_study(f) for f in study_files(source)], None
+        return corrections_last([load_study(f) for f in study_files(source)]), None
     scan = expand_scan(source)
     return scan.studies, scan
+
+
+def corrections_last(studies: list[Study]) -> list[Study]:
+    """The studies in their order, except that a correction study ([correction] low_fidelity) runs after
+    the cheaper study it corrects when that one is in the collection too (its surrogates are needed)."""
+    names = {s.name for s in studies}
+    done: list[Study] = []
+    waiting = list(studies)
+    while waiting:
+        ready = [s for s in waiting if not s.correction or s.correction["low_fidelity"] not in names
+                 or any(d.name == s.correction["low_fidelity"] for d in done)]
+        if not ready:  # a cycle (a corrects b corrects a): in file order, the analysis then says what is missing
+            return done + waiting
+        done.append(ready[0])
+        waiting.remove(ready[0])
+    return done
 
 
 def check_studies(studies: list[Study | Path]) -> None:

@@ -162,6 +162,8 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
     if not checked:
         preflight(task_spec(study, store, 0))  # an unrunnable model: one line, nothing written
     _refuse_changed(study, store)
+    if analysis and study.correction:
+        _check_low_fidelity(study, store)
     if study.design.adaptive:  # issue 12: nested batches until target_error or max_samples
         with cluster_client(client=client, **connect_opts) as cl:
             warming = _warm_up(cl, study, store)
@@ -191,6 +193,14 @@ def _refuse_changed(study: Study, store: Path) -> None:
     if (store / "zarr.json").is_file() and study.name in st.list_studies(store):
         if st.read_attrs(store, study.name)["spec_hash"] != study.spec_hash():
             prepare(store, study)  # raises the StoreError naming the changed keys; writes nothing
+
+
+def _check_low_fidelity(study: Study, store: Path) -> None:
+    """A correction study's analysis needs the cheaper study in the store: refused before anything runs."""
+    low = study.correction["low_fidelity"]
+    if not ((store / "zarr.json").is_file() and low in st.list_studies(store)):
+        raise StoreError(f"{study.path}: correction.low_fidelity = {low!r}: no such study in {store}; run {low!r} "
+                         "first, or both as one collection (or this one with --no-analysis)")
 
 
 def _finished(study: Study, store: Path, retry_failed: bool) -> bool:

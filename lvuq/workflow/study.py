@@ -73,6 +73,9 @@ class Study:
     fixed : name -> value of inputs held fixed. random_field : ``{"sigma",
     "length", "tol"}`` (rad, cm) or None; once the KL basis is known also
     ``"n_kl"`` (and the ``eta_k`` are in ``inputs``). design : the design table.
+    correction : ``{"low_fidelity": name}`` of a multi-fidelity study
+    (:mod:`lvuq.uq.correction`: analysed as that study's surrogates plus a PCE
+    of the discrepancy), or None.
     """
 
     path: Path
@@ -83,6 +86,7 @@ class Study:
     fixed: Mapping[str, float]
     random_field: Mapping[str, Any] | None
     design: DesignSpec
+    correction: Mapping[str, Any] | None = None
 
     @property
     def input_names(self) -> list[str]:
@@ -112,7 +116,7 @@ class Study:
 
     def spec(self) -> dict:
         """The whole study as a JSON-able dict (paths resolved)."""
-        return {
+        spec = {
             "study": {"name": self.name, "model": self.model},
             "model": to_json(dict(self.options)),
             "fixed": dict(self.fixed),
@@ -120,6 +124,9 @@ class Study:
             "random_field": None if self.random_field is None else dict(self.random_field),
             "design": to_json(dataclasses.asdict(self.design)),
         }
+        if self.correction is not None:  # only then: the studies without it keep their hash
+            spec["correction"] = dict(self.correction)
+        return spec
 
     @staticmethod
     def unhashed(spec: Mapping) -> dict:

@@ -45,7 +45,7 @@ __all__ = ["MODELS", "RULES", "UNITS", "load_study", "study_from_doc"]
 MODELS = ("lv", "ishigami", "sobol_g")
 RULES = ("halton", "sobol", "random")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-_TOP = ("study", "model", "fixed", "inputs", "random_field", "design")
+_TOP = ("study", "model", "fixed", "inputs", "random_field", "design", "correction")
 #: Largest ``[design] spread`` of the collocation points (the Gaussian coordinate scaled by it).
 MAX_SPREAD = 3.0
 #: Largest PCE order and oversampling ratio a study may ask for (SPEC: N <= 3, N_s <= 4 M).
@@ -136,8 +136,26 @@ def study_from_doc(doc: dict, path: Path) -> Study:
                 ck.fail("random_field.tol", tol, "must be in (0, 1)")
             random_field["tol"] = tol
     design = _design(ck, ck.table(doc, "design"))
+    correction = _correction(ck, doc, name, design)
     return Study(path=path, name=name, model=model, options=options, inputs=tuple(inputs),
-                 fixed=fixed, random_field=random_field, design=design)
+                 fixed=fixed, random_field=random_field, design=design, correction=correction)
+
+
+def _correction(ck: Checker, doc: dict, name: str, design: DesignSpec) -> dict | None:
+    """``[correction] low_fidelity = "study"``: a multi-fidelity study (:mod:`lvuq.uq.correction`)."""
+    if "correction" not in doc:
+        return None
+    t = ck.table(doc, "correction")
+    ck.keys(t, "correction", ("low_fidelity",))
+    low = ck.string(t, "low_fidelity", "correction",
+                    what="the name of the cheaper study (same store, same inputs) whose surrogates this study corrects")
+    if not _NAME_RE.match(low):
+        ck.fail("correction.low_fidelity", low, "a study name (letters, digits, '_', '.', '-') is required")
+    if low == name:
+        ck.fail("correction.low_fidelity", low, "a study cannot correct itself; name the cheaper study")
+    if design.adaptive:
+        ck.fail("correction.low_fidelity", low, "a correction needs a fixed design (no [design] target_error)")
+    return {"low_fidelity": low}
 
 
 def _input(ck: Checker, k: str, spec: dict) -> dict:
