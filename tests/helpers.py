@@ -88,11 +88,13 @@ def design_samples(inputs: Sequence[dict], orders: Sequence[int], oversampling: 
 def make_store(path: Path, study: str, inputs: Sequence[dict], model: Callable[[np.ndarray], np.ndarray],
                qois: Sequence[str] = ("y",), orders: Sequence[int] = (1, 2, 3),
                oversampling: Sequence[float] = (1, 2), validation: int = 50, qmc: int = 200,
-               failed: Sequence[int] = (), pending: Sequence[int] = (), model_name: str = "ishigami") -> Path:
+               failed: Sequence[int] = (), pending: Sequence[int] = (), model_name: str = "ishigami",
+               correction: dict | None = None) -> Path:
     """Write a complete study group to a Zarr v3 store at ``path``.
 
     ``model(x (n, d)) -> (n,) or (n, q)``; sample numbers in ``failed`` are
     recorded as failed (y NaN, a reason), those in ``pending`` as not done.
+    ``correction``: the study's ``[correction]`` table (a multi-fidelity study).
     """
     import zarr
     from zarr.storage import LocalStore
@@ -114,6 +116,8 @@ def make_store(path: Path, study: str, inputs: Sequence[dict], model: Callable[[
     spec = {"study": {"name": study, "model": model_name}, "inputs": list(inputs),
             "design": {"orders": list(orders), "oversampling": list(oversampling), "rule": "halton",
                        "validation": validation, "qmc": qmc}}
+    if correction is not None:
+        spec["correction"] = dict(correction)
     n_coll = int(np.sum(role == 0))
 
     def arr(name, data, dims, dtype, fill, attrs=None):

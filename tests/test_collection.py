@@ -21,11 +21,15 @@ def test_paper_workflow_dry_run_lists_every_study_without_solving(tmp_path, caps
     assert code == 0, err
     doc = json.loads(out)
     studies = {s["study"]: s for s in doc["studies"]}
-    names = {"model-a"} | {f"model-b-s{s}-l{l}" for s in ("0.1", "0.5") for l in (3, 5, 10)}
+    names = {"model-a", "model-a-p2"} | {f"model-b-s{s}-l{l}" for s in ("0.1", "0.5") for l in (3, 5, 10)}
     assert set(studies) == names
     a = studies["model-a"]
     assert a["n_samples"] == 4 * n_terms(3, 9) + 50 + 200
     assert a["to_run_by_role"] == {"collocation": 880, "validation": 50, "qmc": 200}
+    # the P2 correction of model-a runs after it (its file sorts first): 2 x 10 collocation + 10 validation
+    order = [s["study"] for s in doc["studies"]]
+    assert order.index("model-a") < order.index("model-a-p2")
+    assert studies["model-a-p2"]["to_run_by_role"] == {"collocation": 20, "validation": 10, "qmc": 0}
     for name, s in studies.items():
         if name.startswith("model-b"):
             d = s["n_kl"]

@@ -34,14 +34,20 @@ CASES = (("lv-coarse P1 (2 layers)", "disc-p1", "lv-coarse"),
          ("lv-coarse P2", "disc-p2", "lv-coarse"),
          ("lv-medium P2", "disc-p2", "lv-medium"),
          ("lv-medium-l4 P2 (4 layers)", "disc-p2ref", "lv-medium-l4"))
+#: the multi-fidelity candidate: (label, scan, mesh) of lv-medium P1 corrected to P2 ([correction], 30 P2 solves)
+CORRECTED = ("lv-medium P1 + P2 correction (order 1, 20 + 10 P2 solves)", "disc-p2corr", "lv-medium")
 #: the candidates for the paper's default, judged against the finest
-CANDIDATES = ("lv-medium P1 (2 layers, the paper's default)", "lv-medium P2")
+CANDIDATES = ("lv-medium P1 (2 layers, the paper's default)", "lv-medium P2", CORRECTED[0])
 #: the statistics judged
 STATISTICS = ("mean", "std", "indices")
 
 
 def _names(m: Measurements) -> dict[str, str | None]:
     return {label: m.name(scan, mesh=mesh) for label, scan, mesh in CASES}
+
+
+def _candidate_names(m: Measurements) -> dict[str, str | None]:
+    return dict(_names(m), **{CORRECTED[0]: m.name(CORRECTED[1], mesh=CORRECTED[2])})
 
 
 def _discretisation(m: Measurements) -> list[str]:
@@ -64,12 +70,13 @@ def _discretisation(m: Measurements) -> list[str]:
             "| largest main index change | surrogate | below the surrogate's error (mean / std / indices) |",
             "|---|---|---|---|---|---|---|---|---|"]
     verdicts = {}
+    names = _candidate_names(m)
     for label in CANDIDATES:
         name = names[label]
         if name not in m.analyses:
             out.append(f"| {label} | not measured |" + " |" * 7)
             continue
-        verdicts[label] = _judge(m, name, ref, label, out)
+        verdicts[label] = _judge(m, name, ref, label, out, m.analyses.get(names[CANDIDATES[1]]))
     out += ["", _geometry(m)]
     out += ["", _verdict(verdicts, ref_label)]
     return out
@@ -100,10 +107,12 @@ def _differences(ya: np.ndarray, yr: np.ndarray) -> tuple[float, float]:
     return dm, ds
 
 
-def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> list[dict]:
+def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str], an_p2: dict | None = None) -> list[dict]:
     """Rows of the candidate-vs-reference table; per QoI the discretisation and surrogate errors."""
-    ya, yr = shared_points(m.store, name, ref)
     an, an_ref = m.analyses[name], m.analyses[ref]
+    if "correction" in an[QOIS[0]]:
+        return _judge_corrected(an, an_ref, label, out, an_p2)
+    ya, yr = shared_points(m.store, name, ref)
     n, n_ref = an[QOIS[0]]["n_samples"], an_ref[QOIS[0]]["n_samples"]
     if n == n_ref:  # the same design: the same order-2 surrogates on the same points
         main, main_ref = ({q: a[q]["sobol_main"] for q in QOIS} for a in (an, an_ref))
@@ -123,6 +132,36 @@ def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> 
         rows.append(r)
         out.append(f"| {label} | {q} | {dm:+.2%} | {r['mean'][1]:.2%} | {ds:+.1%} | {err:.1%} | {di:.3f} ({inp}; "
                    f"{how} points) | {err:.3f} | {' / '.join('yes' if v else 'no' for v in ok)} |")
+    return rows
+
+
+def _surrogate_differences(e: dict, r_: dict, err: float) -> dict:
+    """Mean, std and largest main-index differences of surrogate ``e`` to ``r_``, each with its tolerance."""
+    di, inp = max((abs(v - r_["sobol_main"][i]), i) for i, v in e["sobol_main"].items())
+    out = {"mean": (e["mean"] / r_["mean"] - 1.0, err * e["std"] / abs(e["mean"])),
+           "std": (e["std"] / r_["std"] - 1.0, err), "indices": (di, err), "input": inp}
+    out["ok"] = {s: abs(out[s][0]) <= out[s][1] for s in STATISTICS}
+    return out
+
+
+def _judge_corrected(an: dict, an_ref: dict, label: str, out: list[str], an_p2: dict | None) -> list[dict]:
+    """The multi-fidelity candidate: its surrogate's mean, std and main indices against the reference's
+    (its own samples are too few to compare point by point); its surrogate error from its validation
+    error against its own (P2) validation samples. ``ok_p2``: the same against lv-medium P2's own study
+    (``an_p2``, 83 points), whose discretisation it shares."""
+    rows = []
+    for q in QOIS:
+        e = an[q]
+        err = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0))
+        r = dict(_surrogate_differences(e, an_ref[q], err), qoi=q)
+        if an_p2 is not None:
+            r["ok_p2"] = _surrogate_differences(e, an_p2[q], err)["ok"]
+        dm, ds, (di, inp), c = r["mean"][0], r["std"][0], (r["indices"][0], r["input"]), e["correction"]
+        ok = [r["ok"][s] for s in STATISTICS]
+        rows.append(r)
+        out.append(f"| {label} | {q} | {dm:+.2%} | {r['mean'][1]:.2%} | {ds:+.1%} | {err:.1%} | {di:.3f} ({inp}; "
+                   f"P1 order {c['low_fidelity_order']} + order {c['discrepancy_order']} on {e['n_samples']} P2 "
+                   f"points) | {err:.3f} | {' / '.join('yes' if v else 'no' for v in ok)} |")
     return rows
 
 
@@ -149,21 +188,16 @@ def _verdict(verdicts: dict[str, list[dict]], ref_label: str) -> str:
         counts = ", ".join(f"{s} {sum(r['ok'][s] for r in rows)} of {len(rows)}" for s in STATISTICS)
         parts.append(f"{label}: below its surrogate's error for {counts} QoIs")
     text = f"Verdict against {ref_label}: " + "; ".join(parts) + "."
-    paper, p2 = (verdicts.get(c) for c in CANDIDATES)
+    paper, p2, corrected = (verdicts.get(c) for c in CANDIDATES)
     if paper is None or p2 is None:
         return text
 
     def passes(rows):
-        return all(all(r["ok"].values()) for r in rows)
+        return rows is not None and all(all(r["ok"].values()) for r in rows)
 
     def worst(rows):
         """The statistic that misses its surrogate's error by the largest factor."""
-        s, r = max(((s, r) for r in rows for s in STATISTICS if not r["ok"][s]),
-                   key=lambda sr: abs(sr[1][sr[0]][0]) / max(sr[1][sr[0]][1], 1e-300))
-        d, e = r[s]
-        if s == "indices":
-            return f"{r['qoi']} {s} {d:.3f} against a surrogate error of {e:.3f}"
-        return f"{r['qoi']} {s} {d:+.1%} against a surrogate error of {e:.1%}"
+        return _stat_of(rows, worst_of(rows), "against a surrogate error of")
 
     def missed(s):
         return ", ".join(r["qoi"] for r in paper if not r["ok"][s]) or "none"
@@ -171,21 +205,55 @@ def _verdict(verdicts: dict[str, list[dict]], ref_label: str) -> str:
     if passes(paper):
         return text + (" The paper's default, lv-medium P1, is justified: its discretisation error is below its "
                        "surrogate's error in every statistic.")
-    text += (f" The paper's default, lv-medium P1, is not justified by this criterion (its largest miss: "
-             f"{worst(paper)}).")
-    if passes(p2):
-        text += (" lv-medium P2 is: its discretisation error is below its surrogate's error in the mean, the std and "
-                 "the main indices of every QoI, so the lv-medium P2 rows of the tables above are the "
-                 "discretisation-independent Model A numbers of this design (up to the geometric error of the "
-                 "surfaces, which both share). The paper workflow keeps lv-medium P1 all the same: it is SPEC 1.3's "
-                 "reference model, the one the reproduction compares with the original study, and a P2 solve costs "
-                 "about 10x a P1 solve on lv-medium (warm 1.57 s against 0.165 s, benchmarks/bench_solve.py), which "
-                 "would take the 12-minute reproduction (4,150 solves) to an estimated 1-2 hours; its numbers carry "
-                 f"the P1 errors of the table above (main indices beyond the surrogate's error: {missed('indices')}; "
-                 f"stds: {missed('std')}).")
-    else:
-        text += f" Nor is lv-medium P2 (its largest miss: {worst(p2)}); a finer reference is needed."
+    text += (f" lv-medium P1 alone, the paper's P1 default, is not justified by this criterion (its largest miss: "
+             f"{worst(paper)}; main indices beyond the surrogate's error: {missed('indices')}; stds: "
+             f"{missed('std')}).")
+    if not passes(p2):
+        return text + f" Nor is lv-medium P2 (its largest miss: {worst(p2)}); a finer reference is needed."
+    text += (" lv-medium P2 is: its discretisation error is below its surrogate's error in the mean, the std and the "
+             "main indices of every QoI (up to the geometric error of the surfaces, which all lv-medium candidates "
+             "share), but at about 10x the cost of a P1 solve it would take the 12-minute reproduction to 1-2 hours.")
+    if passes(corrected):
+        text += (f" So is {CORRECTED[0]}: P1's surrogate plus an order-1 PCE of the P2 - P1 difference fitted on 20 P2 "
+                 "solves (validated on 10 more) is within its surrogate's error of the reference in every statistic. "
+                 "This is the paper workflow's default for Model A: workflows/paper/model-a-p2.toml corrects "
+                 "model-a (P1, 1,130 solves) with 30 P2 solves in the same way, and its statistics and Sobol "
+                 "indices are the Model A numbers independent of the discretisation; model-a's own P1 numbers stay "
+                 "beside them in the report and carry the P1 errors above.")
+    elif corrected is not None and all(all(r.get("ok_p2", {}).values()) and r.get("ok_p2") for r in corrected):
+        text += (f" {CORRECTED[0]} misses by this criterion only where lv-medium P2 itself is at its surrogate's "
+                 f"error ({worst(corrected)}; lv-medium P2 on 83 points: {_stat_of(p2, worst_of(corrected))}); "
+                 "against lv-medium P2 it is within its surrogate's error in every statistic of every QoI, so it "
+                 "carries lv-medium P2's discretisation error and gives lv-medium P2's numbers with 30 instead of "
+                 "113 P2 solves. This is the paper workflow's default for Model A: workflows/paper/model-a-p2.toml "
+                 "corrects model-a (P1, 1,130 solves) with 30 P2 solves in the same way; model-a's own P1 numbers "
+                 "stay beside them in the report and carry the P1 errors above.")
+    elif corrected is not None:
+        text += (f" {CORRECTED[0]} is not (its largest miss: {worst(corrected)}); the paper workflow's Model A then "
+                 "carries the P1 errors above.")
     return text
+
+
+def worst_of(rows: list[dict]) -> tuple[str, str]:
+    """(QoI, statistic) of the largest miss (ratio of difference to tolerance) among ``rows``."""
+    s, r = max(((s, r) for r in rows for s in STATISTICS if not r["ok"][s]),
+               key=lambda sr: abs(sr[1][sr[0]][0]) / max(sr[1][sr[0]][1], 1e-300))
+    return r["qoi"], s
+
+
+def _stat_of(rows: list[dict], which: tuple[str, str], against: str = "against") -> str:
+    """That statistic's difference and tolerance in ``rows``, as the verdict prints it (percentages with two
+    significant digits at least: a 0.045% difference is not printed as 0.0%)."""
+    q, s = which
+    d, e = next(r for r in rows if r["qoi"] == q)[s]
+    if s == "indices":
+        return f"{q} {s} {d:.3f} {against} {e:.3f}"
+
+    def pct(v, sign=""):
+        digits = 1 if abs(v) >= 0.01 or v == 0 else 2 if abs(v) >= 0.001 else 3
+        return format(v, f"{sign}.{digits}%")
+
+    return f"{q} {s} {pct(d, '+')} {against} {pct(e)}"
 
 
 def _mesh_path(m: Measurements, mesh: str) -> Path | None:

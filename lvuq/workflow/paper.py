@@ -115,7 +115,14 @@ def write_paper_report(store_path: str | Path, analyses: Mapping[str, dict], out
         an = analyses[name]
         info = an.get("_study", {})
         parts += [f"## {name}", "", f"Inputs: {', '.join(info.get('inputs', []))}; "
-                  f"failed samples masked: {info.get('failed', 0)}.", "", format_tables(an), ""]
+                  f"failed samples masked: {info.get('failed', 0)}.", ""]
+        corr = next((an[q]["correction"] for q in an if not q.startswith("_") and "correction" in an[q]), None)
+        if corr:  # a multi-fidelity study (lvuq.uq.correction)
+            parts += [f"Multi-fidelity: the surrogates of {corr['low_fidelity']} (order {corr['low_fidelity_order']}, "
+                      f"{corr['low_fidelity_samples']} samples) plus an order-{corr['discrepancy_order']} PCE of the "
+                      f"difference to this study's model, fitted on its {info.get('counts', {}).get('collocation', {}).get('ok', '?')} "
+                      "collocation samples; validation errors against this study's own validation samples.", ""]
+        parts += [format_tables(an), ""]
         for q in [k for k in an if not k.startswith("_")]:
             png = plot_qoi(q, an[q], out / f"{name}-{q}.png")
             parts += [f"![{name} {q}]({png.name})", ""]
