@@ -116,11 +116,13 @@ def test_correction_errors_are_one_line(tmp_path, capsys, cluster_address):
     bad.write_text(ISHIGAMI.format(name="hi", a=7.5, order=2, ratio=2, val=5, extra='[correction]\nlow_fidelty = "lo"'))
     with pytest.raises(StudyFileError, match="correction.low_fidelty"):
         load_study(bad)
-    bad.write_text(ISHIGAMI.format(name="hi", a=7.5, order=2, ratio=2, val=5, extra='[correction]\nlow_fidelity = "hi"'))
+    bad.write_text(ISHIGAMI.format(name="hi", a=7.5, order=2, ratio=2, val=5,
+                                   extra='[correction]\nlow_fidelity = "hi"'))
     with pytest.raises(StudyFileError, match="cannot correct itself"):
         load_study(bad)
     good = tmp_path / "hi.toml"
-    good.write_text(ISHIGAMI.format(name="hi", a=7.5, order=2, ratio=2, val=5, extra='[correction]\nlow_fidelity = "lo"'))
+    good.write_text(ISHIGAMI.format(name="hi", a=7.5, order=2, ratio=2, val=5,
+                                    extra='[correction]\nlow_fidelity = "lo"'))
     store = tmp_path / "s.zarr"
     assert main(["run", str(good), "--store", str(store), "--scheduler", cluster_address]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -110,3 +110,41 @@ def test_random_field_of_a_mm_mesh_is_the_cm_field(tmp_path, capsys):
     assert main(["mesh", "info", str(src)]) == 0
     q_cm = json.loads(capsys.readouterr().out)["qoi"]
     assert q_mm == pytest.approx(q_cm, rel=1e-9)
+
+
+def test_passed_model_check_is_remembered_by_content_not_a_failure(tmp_path, monkeypatch, not_a_mesh):
+    """A mesh that built once is not rebuilt for the next study (disk cache keyed by the mesh's bytes and the
+    options); a changed mesh is checked again, and a failure is never remembered."""
+    import shutil
+
+    from lvuq.errors import InputError
+    from lvuq.lv import model
+    from lvuq.sweep.models import preflight
+
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path / "cache"))
+    mesh = tmp_path / "lv.msh"
+    shutil.copy(ROOT / "meshes" / "lv-coarse.msh", mesh)
+    opts = {"mesh": str(mesh), "element": "P1", "pressure": 2.0, "base_spring": 1.0}
+    preflight({"model": "lv", "options": opts})
+    assert len(list((tmp_path / "cache" / "preflight").iterdir())) == 1
+    builds = []
+
+    def counting(*a, **k):
+        builds.append(a)
+        raise RuntimeError("not built")
+
+    monkeypatch.setattr(model, "LVForwardMap", counting)
+    preflight({"model": "lv", "options": opts})  # remembered: not built
+    assert builds == []
+    with pytest.raises(InputError):  # other options: built (and here refused)
+        preflight({"model": "lv", "options": dict(opts, element="P2")})
+    with open(mesh, "a") as f:
+        f.write("\n")  # other bytes: built again
+    with pytest.raises(InputError, match="cannot build the LV model"):
+        preflight({"model": "lv", "options": opts})
+    assert len(builds) == 2
+    monkeypatch.undo()
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path / "cache"))
+    with pytest.raises(InputError):
+        preflight({"model": "lv", "options": dict(opts, mesh=str(not_a_mesh))})
+    assert len(list((tmp_path / "cache" / "preflight").iterdir())) == 1  # only the first build passed

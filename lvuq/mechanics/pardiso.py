@@ -18,9 +18,8 @@ computed (``iparm[4] = 2``) per pattern and type class (symmetric or not),
 in the process and on disk, and hands it back (``iparm[4] = 1``) to the
 next analysis of that pattern - a second handle of the process (Cholesky
 and LDL^T of one tangent) or a new worker process. The disk cache is
-``$LVUQ_CACHE_DIR/pardiso`` (default ``$XDG_CACHE_HOME/lvuq/pardiso``, else
-``~/.cache/lvuq/pardiso``, else a folder in the temporary directory;
-``LVUQ_CACHE_DIR=off`` disables it); a file that is not a permutation of
+``pardiso`` of :func:`lvuq.cachedir.cache_dir` (``~/.cache/lvuq/pardiso``
+by default; ``LVUQ_CACHE_DIR=off`` disables it); a file that is not a permutation of
 the right length is ignored and replaced. PARDISO's ordering is
 deterministic, so the factors are the same either way.
 
@@ -43,7 +42,6 @@ import glob
 import hashlib
 import os
 import sys
-import tempfile
 import time
 from ctypes.util import find_library
 from pathlib import Path
@@ -120,21 +118,9 @@ _PERMS: dict[str, np.ndarray] = {}  # pattern key -> fill-reducing permutation (
 
 def _perm_dir() -> Path | None:
     """The folder of the on-disk ordering cache (None: disabled or nowhere writable)."""
-    env = os.environ.get("LVUQ_CACHE_DIR", "")
-    if env.lower() in ("off", "0", "none"):
-        return None
-    bases = [Path(env)] if env else []
-    bases += [Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lvuq",
-              Path(tempfile.gettempdir()) / f"lvuq-cache-{os.getuid() if hasattr(os, 'getuid') else 'user'}"]
-    for base in bases:
-        folder = base / "pardiso"
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(folder, os.W_OK):
-            return folder
-    return None
+    from lvuq.cachedir import cache_dir
+
+    return cache_dir("pardiso")
 
 
 def _load_perm(key: str, n: int) -> np.ndarray | None:

@@ -110,9 +110,10 @@ def analyze_data(data: StudyData, sparse: str = "none", rng=0,
         out[name] = _entry(sel, s, stats, qmc_check(data.y[qmc_rows, k], stats["mean"], stats["std"]),
                            main, total)
         if low is not None:
-            out[name]["correction"] = dict(low[2], low_fidelity_order=low[0][name].order,
-                                           low_fidelity_samples=low[0][name].n_samples,
-                                           discrepancy_order=delta.order, discrepancy_terms=int(delta.coefficients.size),
+            lo = low[0][name]
+            out[name]["correction"] = dict(low[2], low_fidelity_order=lo.order, low_fidelity_samples=lo.n_samples,
+                                           discrepancy_order=delta.order,
+                                           discrepancy_terms=int(delta.coefficients.size),
                                            discrepancy_validation_error=delta.errors.get("validation_error"),
                                            discrepancy_std=float(np.sqrt(delta.variance)))
         surrogates[name] = s

@@ -118,10 +118,11 @@ def write_paper_report(store_path: str | Path, analyses: Mapping[str, dict], out
                   f"failed samples masked: {info.get('failed', 0)}.", ""]
         corr = next((an[q]["correction"] for q in an if not q.startswith("_") and "correction" in an[q]), None)
         if corr:  # a multi-fidelity study (lvuq.uq.correction)
+            n_ok = info.get("counts", {}).get("collocation", {}).get("ok", "?")
             parts += [f"Multi-fidelity: the surrogates of {corr['low_fidelity']} (order {corr['low_fidelity_order']}, "
                       f"{corr['low_fidelity_samples']} samples) plus an order-{corr['discrepancy_order']} PCE of the "
-                      f"difference to this study's model, fitted on its {info.get('counts', {}).get('collocation', {}).get('ok', '?')} "
-                      "collocation samples; validation errors against this study's own validation samples.", ""]
+                      f"difference to this study's model, fitted on its {n_ok} collocation samples; validation errors "
+                      "against this study's own validation samples.", ""]
         parts += [format_tables(an), ""]
         for q in [k for k in an if not k.startswith("_")]:
             png = plot_qoi(q, an[q], out / f"{name}-{q}.png")

@@ -179,6 +179,13 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
               "Chosen per QoI by the smallest validation error (LOO without validation "
               "samples); errors are mean squared errors relative to the sample variance.", "",
               format_selection(analysis), ""]
+    corr = next((analysis[q]["correction"] for q in _qois(analysis) if "correction" in analysis[q]), None)
+    if corr:  # a multi-fidelity study: the candidates above are fits of the discrepancy
+        parts[-1:-1] = ["", f"Multi-fidelity study: the candidates are PCEs of the discrepancy to the surrogates of "
+                        f"{corr['low_fidelity']!r} (its samples at {corr['from_samples']} of these points, its "
+                        f"surrogate at {corr['from_surrogate']}), their errors relative to the discrepancy's "
+                        "variance; the surrogate used is the sum, whose validation error against this study's "
+                        "own samples is in the tables above."]
     if analysis.get("_adaptive"):
         png = plot_error_history(analysis["_adaptive"], out / "error_history.png")
         parts += ["## Adaptive design", "",

@@ -1,0 +1,37 @@
+"""lvuq's on-disk caches of per-machine, content-keyed results (PARDISO orderings, passed model checks).
+
+:func:`cache_dir` is ``$LVUQ_CACHE_DIR/<name>`` when that is set (``off``,
+``0`` or ``none`` disable every cache), else ``$XDG_CACHE_HOME/lvuq/<name>``
+(default ``~/.cache/lvuq/<name>``), else a folder in the temporary directory
+- the first that can be created and written. Entries are keyed by content
+(hashes), written atomically, and a damaged one is ignored and replaced, so
+workers of one machine can share a cache and deleting it is always safe.
+(The numba kernels keep their own cache, :mod:`lvuq.mechanics.kernels`.)
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["cache_dir"]
+
+
+def cache_dir(name: str) -> Path | None:
+    """The writable folder of cache ``name`` (created), or None when caches are off or nothing is writable."""
+    env = os.environ.get("LVUQ_CACHE_DIR", "")
+    if env.lower() in ("off", "0", "none"):
+        return None
+    bases = [Path(env)] if env else []
+    bases += [Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lvuq",
+              Path(tempfile.gettempdir()) / f"lvuq-cache-{os.getuid() if hasattr(os, 'getuid') else 'user'}"]
+    for base in bases:
+        folder = base / name
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(folder, os.W_OK):
+            return folder
+    return None
