@@ -31,11 +31,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def study_file(folder: Path, mesh: Path, n: int, name: str = "scale", shift: float = 0.0) -> Path:
+def study_file(folder: Path, mesh: Path, n: int, name: str = "scale", shift: float = 0.0,
+               element: str = "P1") -> Path:
     """Model A with ``n`` collocation samples; ``shift``: every mean moved by that many stds (other samples)."""
     from lvuq.lv.model import MODEL_A
 
-    text = (f'[study]\nname = "{name}"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n'
+    text = (f'[study]\nname = "{name}"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\nelement = "{element}"\n'
             + "".join(f'[inputs.{k}]\ndistribution = "{d}"\nmean = {m + shift * s:.6g}\nstd = {s}\n'
                       for k, (d, m, s, _) in MODEL_A.items())
             + f"[design]\norders = [1]\noversampling = [{n / 10:.6g}]\nvalidation = 0\nqmc = 0\n")
@@ -78,18 +79,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "lv-medium.msh"))
     ap.add_argument("--samples", type=int, default=20)
+    ap.add_argument("--element", default="P1", help="P1 (default) or P2: ~8x the work per sample")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--running-cluster", action="store_true", help="also time it on a running, warmed cluster")
     args = ap.parse_args()
     os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
     with tempfile.TemporaryDirectory() as tmp:
-        p = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples)
+        p = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples, element=args.element)
         runs = [one_run(p, w) for _ in range(args.repeat) for w in (1, 2)]
-        other = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples, name="before", shift=0.3)
+        other = study_file(Path(tmp), Path(args.mesh).resolve(), args.samples, name="before", shift=0.3,
+                           element=args.element)
         running = ([on_running_cluster(p, w, other) for _ in range(args.repeat) for w in (1, 2)]
                    if args.running_cluster else [])
     best = {w: min(r["wall_s"] for r in runs if r["workers"] == w) for w in (1, 2)}
-    out = {"mesh": args.mesh, "samples": runs[0]["n"], "load_average": os.getloadavg(), "runs": runs,
+    out = {"mesh": args.mesh, "element": args.element, "samples": runs[0]["n"], "load_average": os.getloadavg(), "runs": runs,
            "wall_1_worker_s": best[1], "wall_2_workers_s": best[2], "speedup": best[1] / best[2]}
     if running:
         warm = {w: min(r["wall_s"] for r in running if r["workers"] == w) for w in (1, 2)}

@@ -26,10 +26,10 @@ def test_paper_workflow_dry_run_lists_every_study_without_solving(tmp_path, caps
     a = studies["model-a"]
     assert a["n_samples"] == 4 * n_terms(3, 9) + 50 + 200
     assert a["to_run_by_role"] == {"collocation": 880, "validation": 50, "qmc": 200}
-    # the P2 correction of model-a runs after it (its file sorts first): 2 x 10 collocation + 10 validation
+    # the P2 correction of model-a runs last (its file sorts first): 1.5 x 10 collocation + 10 validation
     order = [s["study"] for s in doc["studies"]]
-    assert order.index("model-a") < order.index("model-a-p2")
-    assert studies["model-a-p2"]["to_run_by_role"] == {"collocation": 20, "validation": 10, "qmc": 0}
+    assert order[-1] == "model-a-p2" and order[0] == "model-a"
+    assert studies["model-a-p2"]["to_run_by_role"] == {"collocation": 15, "validation": 10, "qmc": 0}
     for name, s in studies.items():
         if name.startswith("model-b"):
             d = s["n_kl"]

@@ -103,8 +103,8 @@ def test_discretisation_error_of_the_candidates_against_the_finest(tmp_path):
     make_store(store, "disc-p2ref-mesh-lv-medium-l4", INPUTS, _model(1.0, rough=4e-4), **p1)
     make_store(store, "disc-p2-mesh-lv-medium", INPUTS, _model(1.0, rough=4e-4), **p1)
     make_store(store, "disc-p1-mesh-lv-medium", INPUTS, _model(0.98, rough=4e-4), **p1)
-    # P1 corrected to P2 by 20 + 10 samples of the reference model (its 2% difference is linear: order 1 fits it)
-    make_store(store, "disc-p2corr-mesh-lv-medium", INPUTS, _model(1.0, rough=4e-4), orders=(1,), oversampling=(2,),
+    # P1 corrected to the reference by 20 + 10 samples of it (its 2% difference is linear: order 1 fits it)
+    make_store(store, "disc-p2corr-mesh-lv-medium-l4", INPUTS, _model(1.0, rough=4e-4), orders=(1,), oversampling=(2,),
                validation=10, qmc=0, qois=QOIS, model_name="lv", correction={"low_fidelity": "disc-p1-mesh-lv-medium"})
     out = tmp_path / "findings.md"
     assert main(["findings", "--store", str(store), "--workflows", str(wf), "--out", str(out)]) == 0
@@ -120,16 +120,18 @@ def test_discretisation_error_of_the_candidates_against_the_finest(tmp_path):
     verdict = next(line for line in lines if line.startswith("Verdict against lv-medium-l4 P2 (4 layers): "))
     assert ("lv-medium P1 (2 layers, the paper's default): below its surrogate's error for mean 0 of 4, std 0 of 4, "
             "indices 4 of 4 QoIs; lv-medium P2: below its surrogate's error for mean 4 of 4, std 4 of 4, indices 4 of "
-            "4 QoIs; lv-medium P1 + P2 correction (order 1, 20 + 10 P2 solves): below its surrogate's error for mean 4 of 4, "
-            "std 4 of 4, indices 4 of 4 QoIs. lv-medium P1 alone, the paper's P1 default, is not justified by this "
+            "4 QoIs; lv-medium P1 + correction to lv-medium-l4 P2 (order 1, 15 + 10 P2 solves): below its "
+            "surrogate's error for mean 4 of 4, std 4 of 4, indices 4 of 4 QoIs. lv-medium P1 alone, the paper's P1 "
+            "default, is not justified by this "
             "criterion (its largest miss: "
             ) in verdict
     assert (" mean -2.0% against a surrogate error of 0.055%; main indices beyond the surrogate's error: none; stds: "
             "cavity_volume, apex_lengthening, wall_thickness, wall_volume). lv-medium P2 is: its discretisation error "
             "is below") in verdict
-    corrected = [line for line in lines if line.startswith("| lv-medium P1 + P2 correction")]
+    corrected = [line for line in lines if line.startswith("| lv-medium P1 + correction to lv-medium-l4 P2")]
     assert len(corrected) == 4 and all(line.endswith("| yes / yes / yes |") for line in corrected), corrected
-    assert "So is lv-medium P1 + P2 correction (order 1, 20 + 10 P2 solves): P1's surrogate plus" in verdict
+    assert ("lv-medium P1 + correction to lv-medium-l4 P2 (order 1, 15 + 10 P2 solves) is on the reference's own "
+            "discretisation, so this row measures the correction alone") in verdict
     assert "This is the paper workflow's default for Model A: workflows/paper/model-a-p2.toml" in verdict
     geometry = next(line for line in lines if line.startswith("The element order does not change the surfaces"))
     assert "cavity_volume -0.22%" in geometry and "wall_volume -0.21%" in geometry

@@ -63,13 +63,18 @@ def collection_studies(source: str | Path) -> tuple[list[Study], Scan | None]:
 
 
 def corrections_last(studies: list[Study]) -> list[Study]:
-    """The studies in their order, except that a correction study ([correction] low_fidelity) runs after
-    the cheaper study it corrects when that one is in the collection too (its surrogates are needed)."""
-    names = {s.name for s in studies}
-    done: list[Study] = []
-    waiting = list(studies)
+    """The studies in their order, the correction studies ([correction] low_fidelity) after all others.
+
+    A correction needs the surrogates of the cheaper study it corrects, so it
+    runs after it when that one is in the collection too; running every
+    correction last also keeps its (usually heavier: P2) forward maps out of
+    the workers' memory while the other studies run.
+    """
+    done = [s for s in studies if not s.correction]
+    waiting = [s for s in studies if s.correction]
+    names = {s.name for s in waiting}
     while waiting:
-        ready = [s for s in waiting if not s.correction or s.correction["low_fidelity"] not in names
+        ready = [s for s in waiting if s.correction["low_fidelity"] not in names
                  or any(d.name == s.correction["low_fidelity"] for d in done)]
         if not ready:  # a cycle (a corrects b corrects a): in file order, the analysis then says what is missing
             return done + waiting

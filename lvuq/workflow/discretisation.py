@@ -34,8 +34,9 @@ CASES = (("lv-coarse P1 (2 layers)", "disc-p1", "lv-coarse"),
          ("lv-coarse P2", "disc-p2", "lv-coarse"),
          ("lv-medium P2", "disc-p2", "lv-medium"),
          ("lv-medium-l4 P2 (4 layers)", "disc-p2ref", "lv-medium-l4"))
-#: the multi-fidelity candidate: (label, scan, mesh) of lv-medium P1 corrected to P2 ([correction], 30 P2 solves)
-CORRECTED = ("lv-medium P1 + P2 correction (order 1, 20 + 10 P2 solves)", "disc-p2corr", "lv-medium")
+#: the multi-fidelity candidate: (label, scan, mesh) of lv-medium P1 corrected to the reference's discretisation
+#: ([correction]: 30 P2 solves on lv-medium-l4), as workflows/paper/model-a-p2.toml does
+CORRECTED = ("lv-medium P1 + correction to lv-medium-l4 P2 (order 1, 15 + 10 P2 solves)", "disc-p2corr", "lv-medium-l4")
 #: the candidates for the paper's default, judged against the finest
 CANDIDATES = ("lv-medium P1 (2 layers, the paper's default)", "lv-medium P2", CORRECTED[0])
 #: the statistics judged
@@ -76,7 +77,7 @@ def _discretisation(m: Measurements) -> list[str]:
         if name not in m.analyses:
             out.append(f"| {label} | not measured |" + " |" * 7)
             continue
-        verdicts[label] = _judge(m, name, ref, label, out, m.analyses.get(names[CANDIDATES[1]]))
+        verdicts[label] = _judge(m, name, ref, label, out)
     out += ["", _geometry(m)]
     out += ["", _verdict(verdicts, ref_label)]
     return out
@@ -107,11 +108,11 @@ def _differences(ya: np.ndarray, yr: np.ndarray) -> tuple[float, float]:
     return dm, ds
 
 
-def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str], an_p2: dict | None = None) -> list[dict]:
+def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> list[dict]:
     """Rows of the candidate-vs-reference table; per QoI the discretisation and surrogate errors."""
     an, an_ref = m.analyses[name], m.analyses[ref]
     if "correction" in an[QOIS[0]]:
-        return _judge_corrected(an, an_ref, label, out, an_p2)
+        return _judge_corrected(an, an_ref, label, out)
     ya, yr = shared_points(m.store, name, ref)
     n, n_ref = an[QOIS[0]]["n_samples"], an_ref[QOIS[0]]["n_samples"]
     if n == n_ref:  # the same design: the same order-2 surrogates on the same points
@@ -144,18 +145,15 @@ def _surrogate_differences(e: dict, r_: dict, err: float) -> dict:
     return out
 
 
-def _judge_corrected(an: dict, an_ref: dict, label: str, out: list[str], an_p2: dict | None) -> list[dict]:
+def _judge_corrected(an: dict, an_ref: dict, label: str, out: list[str]) -> list[dict]:
     """The multi-fidelity candidate: its surrogate's mean, std and main indices against the reference's
     (its own samples are too few to compare point by point); its surrogate error from its validation
-    error against its own (P2) validation samples. ``ok_p2``: the same against lv-medium P2's own study
-    (``an_p2``, 83 points), whose discretisation it shares."""
+    error against its own (P2) validation samples."""
     rows = []
     for q in QOIS:
         e = an[q]
         err = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0))
         r = dict(_surrogate_differences(e, an_ref[q], err), qoi=q)
-        if an_p2 is not None:
-            r["ok_p2"] = _surrogate_differences(e, an_p2[q], err)["ok"]
         dm, ds, (di, inp), c = r["mean"][0], r["std"][0], (r["indices"][0], r["input"]), e["correction"]
         ok = [r["ok"][s] for s in STATISTICS]
         rows.append(r)
@@ -211,26 +209,22 @@ def _verdict(verdicts: dict[str, list[dict]], ref_label: str) -> str:
     if not passes(p2):
         return text + f" Nor is lv-medium P2 (its largest miss: {worst(p2)}); a finer reference is needed."
     text += (" lv-medium P2 is: its discretisation error is below its surrogate's error in the mean, the std and the "
-             "main indices of every QoI (up to the geometric error of the surfaces, which all lv-medium candidates "
-             "share), but at about 10x the cost of a P1 solve it would take the 12-minute reproduction to 1-2 hours.")
+             "main indices of every QoI - the step from 2 to 4 cell layers changes P2's Model A statistics by less "
+             "than the surrogate's error (up to the geometric error of the surfaces, which all lv-medium candidates "
+             "share) - but at about 10x the cost of a P1 solve it would take the 12-minute reproduction to 1-2 "
+             "hours.")
     if passes(corrected):
-        text += (f" So is {CORRECTED[0]}: P1's surrogate plus an order-1 PCE of the P2 - P1 difference fitted on 20 P2 "
-                 "solves (validated on 10 more) is within its surrogate's error of the reference in every statistic. "
-                 "This is the paper workflow's default for Model A: workflows/paper/model-a-p2.toml corrects "
-                 "model-a (P1, 1,130 solves) with 30 P2 solves in the same way, and its statistics and Sobol "
-                 "indices are the Model A numbers independent of the discretisation; model-a's own P1 numbers stay "
-                 "beside them in the report and carry the P1 errors above.")
-    elif corrected is not None and all(all(r.get("ok_p2", {}).values()) and r.get("ok_p2") for r in corrected):
-        text += (f" {CORRECTED[0]} misses by this criterion only where lv-medium P2 itself is at its surrogate's "
-                 f"error ({worst(corrected)}; lv-medium P2 on 83 points: {_stat_of(p2, worst_of(corrected))}); "
-                 "against lv-medium P2 it is within its surrogate's error in every statistic of every QoI, so it "
-                 "carries lv-medium P2's discretisation error and gives lv-medium P2's numbers with 30 instead of "
-                 "113 P2 solves. This is the paper workflow's default for Model A: workflows/paper/model-a-p2.toml "
-                 "corrects model-a (P1, 1,130 solves) with 30 P2 solves in the same way; model-a's own P1 numbers "
-                 "stay beside them in the report and carry the P1 errors above.")
+        text += (f" {CORRECTED[0]} is on the reference's own discretisation, so this row measures the correction "
+                 "alone: P1's surrogate plus an order-1 PCE of the difference fitted on 15 P2 solves (validated on "
+                 "10 more) is within its surrogate's error of that discretisation's 83-point study in every "
+                 "statistic; its discretisation error is that of lv-medium-l4 P2, the finer side of the step "
+                 "above. This is the paper workflow's default for Model A: workflows/paper/model-a-p2.toml corrects "
+                 "model-a (P1, 1,130 solves) with 25 lv-medium-l4 P2 solves in the same way, and its statistics "
+                 "and Sobol indices are the Model A numbers to quote; model-a's own P1 numbers stay beside them in "
+                 "the report and carry the P1 errors above.")
     elif corrected is not None:
-        text += (f" {CORRECTED[0]} is not (its largest miss: {worst(corrected)}); the paper workflow's Model A then "
-                 "carries the P1 errors above.")
+        text += (f" {CORRECTED[0]} is not within its surrogate's error of that discretisation's own study (its "
+                 f"largest miss: {worst(corrected)}); the paper workflow's Model A then carries the P1 errors above.")
     return text
 
 
