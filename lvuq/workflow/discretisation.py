@@ -35,8 +35,9 @@ CASES = (("lv-coarse P1 (2 layers)", "disc-p1", "lv-coarse"),
          ("lv-medium P2", "disc-p2", "lv-medium"),
          ("lv-medium-l4 P2 (4 layers)", "disc-p2ref", "lv-medium-l4"))
 #: the multi-fidelity candidate: (label, scan, mesh) of lv-medium P1 corrected to the reference's discretisation
-#: ([correction]: 30 P2 solves on lv-medium-l4), as workflows/paper/model-a-p2.toml does
-CORRECTED = ("lv-medium P1 + correction to lv-medium-l4 P2 (order 1, 15 + 10 P2 solves)", "disc-p2corr", "lv-medium-l4")
+#: ([correction]: 25 P2 solves on lv-medium-l4), as workflows/paper/model-a-p2.toml does
+CORRECTED = ("lv-medium P1 + correction to lv-medium-l4 P2 (order 1, 15 + 10 P2 solves)", "disc-p2corr",
+             "lv-medium-l4")
 #: the candidates for the paper's default, judged against the finest
 CANDIDATES = ("lv-medium P1 (2 layers, the paper's default)", "lv-medium P2", CORRECTED[0])
 #: the statistics judged
@@ -154,12 +155,12 @@ def _judge_corrected(an: dict, an_ref: dict, label: str, out: list[str]) -> list
         e = an[q]
         err = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0))
         r = dict(_surrogate_differences(e, an_ref[q], err), qoi=q)
-        dm, ds, (di, inp), c = r["mean"][0], r["std"][0], (r["indices"][0], r["input"]), e["correction"]
-        ok = [r["ok"][s] for s in STATISTICS]
         rows.append(r)
-        out.append(f"| {label} | {q} | {dm:+.2%} | {r['mean'][1]:.2%} | {ds:+.1%} | {err:.1%} | {di:.3f} ({inp}; "
-                   f"P1 order {c['low_fidelity_order']} + order {c['discrepancy_order']} on {e['n_samples']} P2 "
-                   f"points) | {err:.3f} | {' / '.join('yes' if v else 'no' for v in ok)} |")
+        c = e["correction"]
+        out.append(f"| {label} | {q} | {r['mean'][0]:+.2%} | {r['mean'][1]:.2%} | {r['std'][0]:+.1%} | {err:.1%} | "
+                   f"{r['indices'][0]:.3f} ({r['input']}; P1 order {c['low_fidelity_order']} + order "
+                   f"{c['discrepancy_order']} on {e['n_samples']} P2 points) | {err:.3f} | "
+                   f"{' / '.join('yes' if r['ok'][s] else 'no' for s in STATISTICS)} |")
     return rows
 
 
