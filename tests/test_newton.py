@@ -170,3 +170,31 @@ def test_chord_step_saves_a_tangent_and_gives_the_same_solution():
     assert h1.chord_steps >= 1 and n1 == h1.iterations - h1.chord_steps < n0
     assert h1.iterations <= h0.iterations + 1
     assert np.abs(u1 - u0).max() < 1e-8 * np.abs(u0).max()
+
+
+def test_chord_step_that_raises_the_residual_is_undone():
+    """A chord step whose residual is not smaller is taken back and followed by a Newton step from the state
+    before it (here the chord solve is made 50x too long on purpose); the record stays that of the kept updates."""
+    from scipy.sparse.linalg import splu
+
+    base = Guccione.model_a_mean()
+    start = solve(sphere_problem(base)).u
+    near = Guccione(C=base.C * 1.05, K=base.K * 0.95, bff=base.bff * 1.05, bxx=base.bxx, bfx=base.bfx * 0.95)
+    pb = sphere_problem(near)
+    seen = []
+
+    def bad_chord(A, b, rtol):
+        x = splu(A.tocsc()).solve(b)
+        if seen and seen[-1] is A:  # the same matrix again: a chord step
+            x = 50.0 * x
+        seen.append(A)
+        return x
+
+    u, hist = newton(lambda u: pb.residual(u, 1.0), lambda u: pb.jacobian(u, 1.0, pb.free), start, pb.free,
+                     bad_chord)
+    ref, _ = newton(lambda u: pb.residual(u, 1.0), lambda u: pb.jacobian(u, 1.0, pb.free), start, pb.free,
+                    lambda A, b, rtol: splu(A.tocsc()).solve(b), chord=0.0)
+    assert hist.chord_reverted == 1 and hist.chord_steps == 0
+    assert len(hist.residuals) == hist.iterations + 1 == len(hist.floors)
+    assert np.all(np.diff(np.log(hist.residuals)) < 0)  # the undone step left no trace
+    assert np.abs(u - ref).max() < 1e-8 * np.abs(ref).max()

@@ -78,8 +78,12 @@ class NewtonOptions:
         a step on the tangent of the previous iterate leaves ``~ r_k^2 / r_{k-1}``.
         That is the last update of most converged solves (it saves one tangent
         assembly, 15% of a warm lv-medium P2 solve); the test of convergence is
-        unchanged (the true residual), and a chord step that falls short is
-        followed by a Newton step. 0 disables.
+        unchanged (the true residual), a chord step that falls short is
+        followed by a Newton step, and one that does not decrease the residual
+        is undone (a Newton step from the state before it, no more chord steps
+        in that solve). Load stepping uses it at full load only: on the Land
+        beam (K / C = 500) chord steps at intermediate loads raised the residual
+        and took it from 31 to 47 Newton updates. 0 disables.
     """
 
     rtol: float = 1e-9
@@ -95,12 +99,14 @@ class NewtonOptions:
 @dataclass
 class NewtonHistory:
     """Per-iteration record: residual norms (free dofs), round-off floors and increment norms;
-    ``chord_steps``: updates that reused the previous tangent (:attr:`NewtonOptions.chord`)."""
+    ``chord_steps``: updates that reused the previous tangent (:attr:`NewtonOptions.chord`), and
+    ``chord_reverted``: chord steps undone because the residual did not decrease (not in the record)."""
 
     residuals: list[float] = field(default_factory=list)
     increments: list[float] = field(default_factory=list)
     floors: list[float] = field(default_factory=list)
     chord_steps: int = 0
+    chord_reverted: int = 0
 
     @property
     def iterations(self) -> int:
@@ -182,18 +188,29 @@ def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, ref
     hist = NewtonHistory()
     tangent_scale = 0.0  # | |A_prev| |u| | of the last tangent
     A_abs = None
+    chord_ok, undo = opts.chord > 0.0, None  # undo: (du, r, r_abs, |r|) before the last chord step
     for it in range(opts.max_iterations + 1):
         r, r_abs = _split(residual(u))
         r = r[free]
         rn = float(np.linalg.norm(r))
-        hist.residuals.append(rn)
-        if not np.isfinite(rn):
-            raise ConvergenceError(f"Newton: residual not finite at iteration {it} (inverted element?)", hist)
-        if A_abs is not None:
-            tangent_scale = float(np.linalg.norm(A_abs @ np.abs(u[free])))
-        term_scale = float(np.linalg.norm(r_abs[free])) if r_abs is not None else 0.0
-        floor = opts.floor_factor * EPS * (tangent_scale + term_scale)
-        hist.floors.append(floor)
+        if undo is not None and not rn < undo[3]:  # the chord step did not help: back, then a Newton step
+            u[free] -= undo[0]
+            r, r_abs, rn = undo[1], undo[2], undo[3]
+            hist.increments.pop()
+            hist.chord_steps -= 1
+            hist.chord_reverted += 1
+            chord_ok, undo = False, None
+            floor = hist.floors[-1]
+        else:
+            undo = None
+            hist.residuals.append(rn)
+            if not np.isfinite(rn):
+                raise ConvergenceError(f"Newton: residual not finite at iteration {it} (inverted element?)", hist)
+            if A_abs is not None:
+                tangent_scale = float(np.linalg.norm(A_abs @ np.abs(u[free])))
+            term_scale = float(np.linalg.norm(r_abs[free])) if r_abs is not None else 0.0
+            floor = opts.floor_factor * EPS * (tangent_scale + term_scale)
+            hist.floors.append(floor)
         if reference is None:
             reference = rn
         tol = max(opts.atol, opts.rtol * reference, floor)
@@ -205,7 +222,7 @@ def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, ref
             raise ConvergenceError(f"Newton: diverging, residual {rn:.3e} after {it} iterations (start {hist.residuals[0]:.3e})", hist)
         # Forcing term (Eisenstat-Walker type): loose far away, tight near the solution.
         eta = opts.forcing if it == 0 else min(opts.forcing, max(0.5 * (rn / hist.residuals[-2]) ** 2, 0.1 * tol / rn))
-        chord = A_abs is not None and opts.chord > 0.0 and rn * rn <= opts.chord * tol * hist.residuals[-2]
+        chord = chord_ok and A_abs is not None and rn * rn <= opts.chord * tol * hist.residuals[-2]
         try:
             if chord:
                 hist.chord_steps += 1
@@ -216,7 +233,9 @@ def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, ref
             raise ConvergenceError(f"Newton: linear solve failed at iteration {it}: {exc}", hist) from None
         if not np.all(np.isfinite(du)):
             raise ConvergenceError(f"Newton: linear solve gave non-finite values at iteration {it}", hist)
-        if not chord:
+        if chord:
+            undo = (du, r, r_abs, rn)
+        else:
             A_abs = _abs_matrix(A)
         u[free] += du
         hist.increments.append(float(np.linalg.norm(du)))

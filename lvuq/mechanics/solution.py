@@ -69,7 +69,7 @@ class _Attempts:
         self.t_start, self.assembly0, self.linear0 = t_start, assembly0, linear0
         self.problem, self.linear_solver = problem, linear_solver
         self.final = final
-        self.intermediate = dataclasses.replace(final, rtol=step_rtol, inc_tol=np.inf)
+        self.intermediate = dataclasses.replace(final, rtol=step_rtol, inc_tol=np.inf, chord=0.0)
         self.reference = reference
         self.total = 0
         self.failed = 0
