@@ -98,9 +98,10 @@ def combined_errors(data: StudyData, delta_data: StudyData, k: int, combined: Su
     if val.sum() >= 2:
         out["validation_error"] = float(relative_error(data.y[val, k][:, None],
                                                        combined.evaluate(data.x[val])[:, None])[0])
-    col = data.collocation & usable
+    rows = np.flatnonzero(data.collocation & usable)
+    col = rows[np.argsort(data.collocation_index[rows], kind="stable")][:delta.n_samples]  # the rows of the fit
     loo = delta.errors.get("loo_error")
-    if loo is not None and np.isfinite(loo) and col.sum() >= 2:
+    if loo is not None and np.isfinite(loo) and col.size >= 2:
         var_hi = float(np.var(data.y[col, k], ddof=1))
         if var_hi > 0:
             out["loo_error"] = float(loo) * float(np.var(delta_data.y[col, k], ddof=1)) / var_hi
