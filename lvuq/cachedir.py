@@ -11,11 +11,21 @@ workers of one machine can share a cache and deleting it is always safe.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir"]
+__all__ = ["cache_dir", "file_sha256"]
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 (hex) of a file's bytes, read in 1 MiB blocks: the content key of a mesh (spec hash, cache keys)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def cache_dir(name: str) -> Path | None:

@@ -212,12 +212,10 @@ def _preflight_key(opts: Mapping) -> str | None:
     import json
 
     import lvuq
+    from lvuq.cachedir import file_sha256
 
-    h = hashlib.sha256()
     try:
-        with open(opts["mesh"], "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
+        h = hashlib.sha256(file_sha256(opts["mesh"]).encode())
     except (OSError, KeyError, TypeError):
         return None
     h.update(json.dumps(lv_map_kwargs(opts), sort_keys=True, default=str).encode())

@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 from typing import Any, Mapping
 
+from lvuq.cachedir import file_sha256
 from lvuq.jsonsafe import to_json
 from lvuq.lv.qoi import QOI_NAMES
 from lvuq.uq.adaptive import initial_count
@@ -153,14 +154,7 @@ class Study:
         so a moved project keeps its studies."""
         spec = self.unhashed(self.spec())
         if "mesh" in spec["model"]:
-            spec["model"]["mesh"] = _file_sha256(Path(spec["model"]["mesh"]))
+            spec["model"]["mesh"] = file_sha256(spec["model"]["mesh"])
         text = json.dumps(spec, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
-
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
