@@ -125,25 +125,28 @@ def _judge(m: Measurements, name: str, ref: str, label: str, out: list[str]) -> 
     rows = []
     for k, q in enumerate(QOIS):
         dm, ds = _differences(ya[:, k], yr[:, k])
-        e = an[q]
-        err = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0))
         di, inp = max((abs(v - main_ref[q][i]), i) for i, v in main[q].items())
-        r = {"qoi": q, "mean": (dm, err * e["std"] / abs(e["mean"])), "std": (ds, err), "indices": (di, err)}
-        ok = [abs(r[s][0]) <= r[s][1] for s in STATISTICS]
-        r["ok"] = dict(zip(STATISTICS, ok))
+        r = _judged(q, an[q], dm, ds, di, inp)
         rows.append(r)
-        out.append(f"| {label} | {q} | {dm:+.2%} | {r['mean'][1]:.2%} | {ds:+.1%} | {err:.1%} | {di:.3f} ({inp}; "
-                   f"{how} points) | {err:.3f} | {' / '.join('yes' if v else 'no' for v in ok)} |")
+        out.append(_table_row(label, r, f"{how} points"))
     return rows
 
 
-def _surrogate_differences(e: dict, r_: dict, err: float) -> dict:
-    """Mean, std and largest main-index differences of surrogate ``e`` to ``r_``, each with its tolerance."""
-    di, inp = max((abs(v - r_["sobol_main"][i]), i) for i, v in e["sobol_main"].items())
-    out = {"mean": (e["mean"] / r_["mean"] - 1.0, err * e["std"] / abs(e["mean"])),
-           "std": (e["std"] / r_["std"] - 1.0, err), "indices": (di, err), "input": inp}
-    out["ok"] = {s: abs(out[s][0]) <= out[s][1] for s in STATISTICS}
-    return out
+def _judged(q: str, e: dict, dm: float, ds: float, di: float, inp: str) -> dict:
+    """One QoI's differences (mean, std, largest main index ``di`` of input ``inp``) beside the candidate's
+    surrogate error ``e``: RMS error sqrt(validation error) x std for the mean, sqrt(validation error) else."""
+    err = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0))
+    r = {"qoi": q, "mean": (dm, err * e["std"] / abs(e["mean"])), "std": (ds, err), "indices": (di, err),
+         "input": inp, "error": err}
+    r["ok"] = {s: abs(r[s][0]) <= r[s][1] for s in STATISTICS}
+    return r
+
+
+def _table_row(label: str, r: dict, how: str) -> str:
+    """The candidate-vs-reference table's row of one QoI (:func:`_judged`)."""
+    return (f"| {label} | {r['qoi']} | {r['mean'][0]:+.2%} | {r['mean'][1]:.2%} | {r['std'][0]:+.1%} | "
+            f"{r['error']:.1%} | {r['indices'][0]:.3f} ({r['input']}; {how}) | {r['error']:.3f} | "
+            f"{' / '.join('yes' if r['ok'][s] else 'no' for s in STATISTICS)} |")
 
 
 def _judge_corrected(an: dict, an_ref: dict, label: str, out: list[str]) -> list[dict]:
@@ -152,15 +155,13 @@ def _judge_corrected(an: dict, an_ref: dict, label: str, out: list[str]) -> list
     error against its own (P2) validation samples."""
     rows = []
     for q in QOIS:
-        e = an[q]
-        err = math.sqrt(max(e.get("validation_error") or e.get("loo_error") or 0.0, 0.0))
-        r = dict(_surrogate_differences(e, an_ref[q], err), qoi=q)
+        e, r_ = an[q], an_ref[q]
+        di, inp = max((abs(v - r_["sobol_main"][i]), i) for i, v in e["sobol_main"].items())
+        r = _judged(q, e, e["mean"] / r_["mean"] - 1.0, e["std"] / r_["std"] - 1.0, di, inp)
         rows.append(r)
         c = e["correction"]
-        out.append(f"| {label} | {q} | {r['mean'][0]:+.2%} | {r['mean'][1]:.2%} | {r['std'][0]:+.1%} | {err:.1%} | "
-                   f"{r['indices'][0]:.3f} ({r['input']}; P1 order {c['low_fidelity_order']} + order "
-                   f"{c['discrepancy_order']} on {e['n_samples']} P2 points) | {err:.3f} | "
-                   f"{' / '.join('yes' if r['ok'][s] else 'no' for s in STATISTICS)} |")
+        out.append(_table_row(label, r, f"P1 order {c['low_fidelity_order']} + order {c['discrepancy_order']} on "
+                                        f"{e['n_samples']} P2 points"))
     return rows
 
 
