@@ -21,7 +21,7 @@ import numpy as np
 
 from lvuq.sweep.store import read_attrs
 from lvuq.workflow.plots import plot_qoi, save_png
-from lvuq.workflow.report import format_tables
+from lvuq.workflow.report import correction_of, format_tables
 
 __all__ = ["model_b_tables", "plot_model_b_densities", "write_paper_report"]
 
@@ -116,7 +116,7 @@ def write_paper_report(store_path: str | Path, analyses: Mapping[str, dict], out
         info = an.get("_study", {})
         parts += [f"## {name}", "", f"Inputs: {', '.join(info.get('inputs', []))}; "
                   f"failed samples masked: {info.get('failed', 0)}.", ""]
-        corr = next((an[q]["correction"] for q in an if not q.startswith("_") and "correction" in an[q]), None)
+        corr = correction_of(an)
         if corr:  # a multi-fidelity study (lvuq.uq.correction)
             n_ok = info.get("counts", {}).get("collocation", {}).get("ok", "?")
             parts += [f"Multi-fidelity: the surrogates of {corr['low_fidelity']} (order {corr['low_fidelity_order']}, "

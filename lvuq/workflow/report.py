@@ -19,7 +19,7 @@ from pathlib import Path
 from lvuq.workflow.analysis import analyze_study
 from lvuq.workflow.plots import plot_error_history, plot_qoi
 
-__all__ = ["format_adaptive", "format_moments", "format_selection", "format_tables", "write_report"]
+__all__ = ["correction_of", "format_adaptive", "format_moments", "format_selection", "format_tables", "write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +30,11 @@ def _g(v, fmt: str = ".4g") -> str:
 
 def _qois(analysis: dict) -> list[str]:
     return [k for k in analysis if not k.startswith("_")]
+
+
+def correction_of(analysis: dict) -> dict | None:
+    """The ``correction`` entry of a multi-fidelity study's analysis (:mod:`lvuq.uq.correction`), else None."""
+    return next((analysis[q]["correction"] for q in _qois(analysis) if "correction" in analysis[q]), None)
 
 
 def format_tables(analysis: dict) -> str:
@@ -179,7 +184,7 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
               "Chosen per QoI by the smallest validation error (LOO without validation "
               "samples); errors are mean squared errors relative to the sample variance.", "",
               format_selection(analysis), ""]
-    corr = next((analysis[q]["correction"] for q in _qois(analysis) if "correction" in analysis[q]), None)
+    corr = correction_of(analysis)
     if corr:  # a multi-fidelity study: the candidates above are fits of the discrepancy
         parts[-1:-1] = ["", f"Multi-fidelity study: the candidates are PCEs of the discrepancy to the surrogates of "
                         f"{corr['low_fidelity']!r} (its samples at {corr['from_samples']} of these points, its "
