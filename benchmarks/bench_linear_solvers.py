@@ -246,7 +246,10 @@ def main(argv=None) -> int:
         ordering = "metis nested dissection (pymetis)"
     except ImportError:
         ordering = "SuperLU MMD_AT_PLUS_A (pymetis not installed)"
-    json.dump({"python": platform.python_version(), "machine": platform.machine(), "superlu_ordering": ordering,
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from machine import machine_info
+
+    json.dump({"python": platform.python_version(), "machine": machine_info(), "superlu_ordering": ordering,
                "pardiso": pardiso.available(), "cases": results}, sys.stdout, indent=1)
     print()
     return 0

@@ -207,6 +207,10 @@ def main(argv=None) -> int:
         if args.lv:
             result["lv_throughput"] = bench_lv(Path(tmp), args.lv_samples)
             result["warm_start"] = bench_warm_start(args.lv_samples)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from machine import machine_info
+
+    result["machine"] = machine_info()
     json.dump(result, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0

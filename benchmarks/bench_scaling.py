@@ -29,6 +29,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def study_file(folder: Path, mesh: Path, n: int, name: str = "scale", shift: float = 0.0,
@@ -92,7 +93,9 @@ def main() -> None:
         running = ([on_running_cluster(p, w, other) for _ in range(args.repeat) for w in (1, 2)]
                    if args.running_cluster else [])
     best = {w: min(r["wall_s"] for r in runs if r["workers"] == w) for w in (1, 2)}
-    out = {"mesh": args.mesh, "element": args.element, "samples": runs[0]["n"], "load_average": os.getloadavg(), "runs": runs,
+    from machine import machine_info
+
+    out = {"machine": machine_info(), "mesh": args.mesh, "element": args.element, "samples": runs[0]["n"], "load_average": os.getloadavg(), "runs": runs,
            "wall_1_worker_s": best[1], "wall_2_workers_s": best[2], "speedup": best[1] / best[2]}
     if running:
         warm = {w: min(r["wall_s"] for r in running if r["workers"] == w) for w in (1, 2)}

@@ -200,11 +200,14 @@ def _cmd_run(args) -> int:
 
     if Path(args.study).is_dir() or is_scan_file(args.study):  # a folder of studies or a [scan] file
         return _run_collection(args)
+    from lvuq.workflow.phases import Phases
     from lvuq.workflow.report import format_tables
     from lvuq.workflow.run import run_study
 
     _err = _progress(args)
-    summary = run_study(args.study, **_run_options(args, _err))
+    phases = Phases()  # since the process started: the interpreter and imports are the start-up phase
+    phases.add("start-up", phases.origin)
+    summary = run_study(args.study, **_run_options(args, _err), phases=phases)
     if args.dry_run:
         _err(f"dry run: {len(summary['todo'])} of {summary['n_samples']} samples would run "
              f"(store {summary['store']})")
@@ -730,8 +733,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def run() -> None:
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point; the process ends without Python's module teardown (0.3 s of CPU with
+    dask, zarr and scipy loaded), its output flushed (:func:`lvuq.sweep.workerstart.exit_at_once`)."""
+    from lvuq.sweep.workerstart import exit_at_once
+
+    exit_at_once(main())
 
 
 if __name__ == "__main__":

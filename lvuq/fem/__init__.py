@@ -1,15 +1,14 @@
 """Finite-element core: meshes, P1/P2 elements, quadrature, assembly, boundary terms, probes.
 
-Imports only numpy and scipy.
+Imports only numpy and scipy. The names below are loaded on first use
+(PEP 562), so that importing one small module of the package (say
+``lvuq.fem.elements`` for the element names a study file may give) does
+not import scipy.sparse and scipy.spatial (0.5 s of CPU for a study's driver).
 """
 
-from lvuq.fem.assembly import Pattern, Space, assemble_vector
-from lvuq.fem.boundary import FacetSpace, NodalBasis, facet_cells, plane_normal
-from lvuq.fem.elements import Element, element
-from lvuq.fem.generate import box, sphere_octant
-from lvuq.fem.locate import Located, evaluate, locate
-from lvuq.fem.mesh import Mesh
-from lvuq.fem.quadrature import QuadratureRule, tet_rule, triangle_rule
+from __future__ import annotations
+
+import importlib
 
 __all__ = [
     "Mesh",
@@ -31,3 +30,29 @@ __all__ = [
     "locate",
     "evaluate",
 ]
+
+#: public name -> the module of this package that defines it
+_HOME = {
+    "Pattern": "assembly", "Space": "assembly", "assemble_vector": "assembly",
+    "FacetSpace": "boundary", "NodalBasis": "boundary", "facet_cells": "boundary", "plane_normal": "boundary",
+    "Element": "elements", "element": "elements",
+    "box": "generate", "sphere_octant": "generate",
+    "Located": "locate", "evaluate": "locate", "locate": "locate",
+    "Mesh": "mesh",
+    "QuadratureRule": "quadrature", "tet_rule": "quadrature", "triangle_rule": "quadrature",
+}
+
+
+def __getattr__(name: str):
+    if name in _HOME:
+        value = getattr(importlib.import_module(f"lvuq.fem.{_HOME[name]}"), name)
+        globals()[name] = value
+        return value
+    try:  # a submodule, as ``import lvuq.fem`` made it an attribute before
+        return importlib.import_module(f"lvuq.fem.{name}")
+    except ModuleNotFoundError:
+        raise AttributeError(f"module 'lvuq.fem' has no attribute {name!r}") from None
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

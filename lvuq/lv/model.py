@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -40,7 +40,7 @@ from lvuq.fem.elements import ELEMENTS
 from lvuq.fibers.ldrb import DEFAULT_ANGLES
 from lvuq.lv.qoi import QOI_NAMES
 
-__all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "check_lv_mesh", "material_inputs",
+__all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "best_start", "check_lv_mesh", "material_inputs",
            "model_a_means"]
 
 log = logging.getLogger(__name__)
@@ -285,12 +285,16 @@ class LVForwardMap:
     _mover = None
 
     def solve(self, params: Mapping[str, float], fiber_angle: np.ndarray | None = None,
-              initial_guess: np.ndarray | None = None, careful: bool = False,
+              initial_guess: np.ndarray | Sequence[np.ndarray] | None = None, careful: bool = False,
               points: np.ndarray | None = None) -> ForwardResult:
         """Solve one sample; never raises for non-convergence (``converged=False``, ``reason``).
 
         ``points``: the sample's reference vertices (:meth:`move_to`); a
         sample whose points give no valid LV fails with the reason.
+
+        ``initial_guess`` may be a list of candidate starts: Newton starts from
+        the one with the smallest out-of-balance force at full load
+        (:func:`best_start`; one residual each).
 
         A P2 solve without ``initial_guess`` starts from the P1 solution of the
         same sample (load stepping on the P1 space, its nodal displacement
@@ -309,6 +313,8 @@ class LVForwardMap:
                                  np.zeros(self.n_dofs), {k: float("nan") for k in self.reference_qoi})
         out = self.outputs
         problem = self.problem(params, fiber_angle)
+        if isinstance(initial_guess, (list, tuple)):  # candidates: one alone is used as it is
+            initial_guess = initial_guess[0] if len(initial_guess) == 1 else best_start(problem, initial_guess)
         initial_guess, path = self._warm_start(initial_guess, problem.n_dofs)
         from_p1 = initial_guess is None and path is None and self.element == "P2"
         if from_p1:
@@ -333,6 +339,34 @@ class LVForwardMap:
                 reason = "non-finite QoIs"
         return ForwardResult(out.nan(), False, reason, sol.total_iterations, time.perf_counter() - t0, sol.u,
                              self.reference_qoi, sol, out.pv_pressures, states)
+
+    def sensitivities(self, params: Mapping[str, float], u: np.ndarray, names: Sequence[str],
+                      fiber_angle: np.ndarray | None = None, rel_step: float = 1e-4) -> np.ndarray:
+        """Derivatives du/dp (n_dofs, len(names)) of the solution ``u`` of ``params`` with respect to the
+        parameters ``names``: ``-A^{-1} dR/dp_j`` with the tangent ``A`` at ``u`` (the map's linear solver)
+        and the residual's derivative by a central difference of step ``rel_step * max(|p_j|, 1)``.
+
+        ``u + S (p' - p)`` is the first-order prediction of the solution at
+        ``p'`` (a sweep's warm starts, :mod:`lvuq.models.warmstarts`).
+        """
+        pb = self.problem(params, fiber_angle)
+        w = pb.to_basis(pb.apply_dirichlet(np.asarray(u, dtype=float), 1.0))
+        A = pb.jacobian(pb.from_basis(w), 1.0, pb.free)
+        self.linear_solver.bind(pb)
+        base = pb.from_basis(w)
+        out = np.zeros((pb.n_dofs, len(names)))
+
+        def residual(name: str, value: float) -> np.ndarray:
+            return self.problem(dict(params, **{name: value}), fiber_angle).basis_residual(w, 1.0)[0][pb.free]
+
+        for j, name in enumerate(names):
+            p, h = float(params[name]), rel_step * max(abs(float(params[name])), 1.0)
+            dr = (residual(name, p + h) - residual(name, p - h)) / (2.0 * h)
+            dw = self.linear_solver.solve(A, -dr, 1e-8)
+            wj = w.copy()
+            wj[pb.free] += dw
+            out[:, j] = pb.from_basis(wj) - base
+        return out
 
     def _warm_start(self, guess, n_dofs: int):
         """(u0, path) for :func:`~lvuq.mechanics.solution.solve` from an ``initial_guess`` (None: none)."""
@@ -381,6 +415,22 @@ class LVForwardMap:
         if not res.converged:
             raise ConvergenceError(f"LV solve failed: {res.reason}", res.solution)
         return res.qoi
+
+
+def best_start(problem, starts: Sequence[np.ndarray]) -> np.ndarray | None:
+    """Of candidate starts (n_dofs,) of a problem, the one whose out-of-balance force at full load
+    (free dofs, Dirichlet values applied) is smallest; None when none is usable (wrong size, not finite)."""
+    best, best_norm = None, np.inf
+    for u in starts:
+        if u is None or np.shape(u) != (problem.n_dofs,):
+            continue
+        with np.errstate(all="ignore"):
+            r = problem.basis_residual(problem.to_basis(problem.apply_dirichlet(np.asarray(u, dtype=float), 1.0)),
+                                       1.0)[0][problem.free]
+            norm = float(np.linalg.norm(r))
+        if norm < best_norm:  # NaN never is
+            best, best_norm = u, norm
+    return best
 
 
 def _ldrb_axes(mesh):

@@ -105,8 +105,11 @@ def available() -> bool:
 if nb is not None:
     if _CACHE is not None:
         nb.config.CACHE_DIR = _CACHE  # numba read the variable at import if it was imported earlier
-    jit = nb.njit(cache=True, nogil=True, error_model="numpy")
-    inline = nb.njit(cache=False, nogil=True, error_model="numpy", inline="always")
+    # fastmath without nnan/ninf (NaN marks an inverted element): FMA contraction and reassociation; tangents
+    # faster on AVX-512 and on AVX2 code (NUMBA_CPU_NAME=haswell), results equal to 1e-15 (docs/performance.md)
+    _FAST = {"contract", "reassoc", "nsz", "arcp"}
+    jit = nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST)
+    inline = nb.njit(cache=False, nogil=True, error_model="numpy", inline="always", fastmath=_FAST)
 else:  # pragma: no cover
     def jit(f):
         return f

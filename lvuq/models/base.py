@@ -179,6 +179,9 @@ class ModelKind:
         (the LV solver's smaller load steps); False where a retry would only
         repeat the same failure.
     random_field : the kind accepts a ``[random_field]``.
+    near_first : a worker's samples cost less one after another when they are
+        near (warm starts): the runner orders them by a nearest-neighbour chain
+        (:func:`lvuq.sweep.runner.near_first`).
     description : one line for the docs and ``lvuq init``.
     """
 
@@ -187,6 +190,7 @@ class ModelKind:
     free_inputs = False
     careful_retry = False
     random_field = False
+    near_first = False
     description = ""
 
     # ---------------------------------------------------------------- study file (driver)

@@ -11,12 +11,19 @@ name (defaults :func:`lvuq.lv.model.material_inputs`: the Model A means for
 Guccione, Holzapfel & Ogden 2009 for ``holzapfel-ogden``), each > 0, and the
 four LDRB angles (Model A means).
 
-Warm starts (``[model] warm_start``, default true): each solve starts from the
-worker's nearest earlier converged displacement (:class:`lvuq.models.warmstarts.WarmStarts`).
-Measured (``benchmarks/bench_runner.py --lv``): 3x less time per solve on
-lv-medium, 2.5x on lv-coarse; QoIs differ from cold solves by < 1e-10 relative
-(the Newton tolerance), so results of resumed runs equal uninterrupted ones to
-that level, not bit for bit (``warm_start = false`` gives bitwise reproducibility).
+Warm starts (``[model] warm_start``, default true): each solve starts from a
+first-order prediction of its displacement - the nominal solution, or the
+worker's nearest earlier one, moved by the derivatives of the nominal
+solution with respect to the inputs, whichever has the smaller residual
+(:class:`lvuq.models.warmstarts.WarmStarts`; the warm-up computes the
+derivatives) - and the runner hands a worker its samples in a
+nearest-neighbour order (``near_first``). Measured (``benchmarks/bench_runner.py --lv``):
+3x less time per solve on lv-medium, 2.5x on lv-coarse than cold solves from
+the nearest solution alone, and 3.5 instead of 4.7 Newton updates per sample
+with the prediction (``benchmarks/bench_latency.py``); QoIs differ from cold
+solves by < 1e-10 relative (the Newton tolerance), so results of resumed runs
+equal uninterrupted ones to that level, not bit for bit (``warm_start = false``
+gives bitwise reproducibility).
 
 QoIs (``[model] qois``, default the four of the original study): names of the LV QoI
 catalogue (:data:`lvuq.lv.catalogue.CATALOGUE`: strains, stresses, twist,
@@ -42,6 +49,8 @@ import threading
 import time
 from pathlib import Path
 from typing import Any, Mapping
+
+import numpy as np
 
 from lvuq.errors import InputError, did_you_mean
 from lvuq.fem.elements import ELEMENTS
@@ -83,6 +92,7 @@ class LVKind(ModelKind):
                    "volume, apex lengthening, ...")
     careful_retry = True
     random_field = True
+    near_first = True
     keys = (
         Key("mesh", "path", "LV mesh file (gmsh .msh or any meshio format), relative to the study file", MISSING),
         Key("element", "string", "finite element of the displacement", "P1", choices=ELEMENTS),
@@ -238,7 +248,11 @@ class LVKind(ModelKind):
         params = {n: float(row.values[n]) for n in task["model_inputs"] if n not in state.geometry.names}
         warm = bool(opts.get("warm_start", WARM_START_DEFAULT))
         z = list(row.coordinates)
-        guess = state.starts.nearest(z) if warm else None
+        if (warm and state.starts.fallback is not None and tuple(task["inputs"]) not in state.starts.origins
+                and not state.forward_map.outputs.stops and not state.geometry.names):
+            params0 = self._nominal(state, task)  # the first sample of inputs the warm-up did not know (a random field's)
+            _set_origin(state, task, params0, _nominal_key(opts, params0))
+        guess = (state.starts.guesses(z, task["inputs"]) or None) if warm else None
         t0 = time.perf_counter()
         n = len(task["qois"])
         try:
@@ -258,16 +272,42 @@ class LVKind(ModelKind):
             state.starts.add(z, _warm_state(res))
         return Evaluation(y, True, "", int(res.newton_iterations), wall)
 
-    def warm_up(self, state: "_LVState", task: Mapping) -> dict:
-        """Solve the nominal problem (fixed values, else Model A means): the first warm start."""
-        if state.primed:
-            return {"built": False}
-        state.primed = True
+    def _nominal(self, state: "_LVState", task: Mapping) -> dict[str, float]:
+        """The nominal parameters of a task: its fixed values, else the Model A means (no geometry inputs)."""
         params = dict(self.inputs(task["options"]), **{k: float(v) for k, v in task["fixed"].items()})
-        res = state.forward_map.solve({n: params[n] for n in task["model_inputs"] if n not in state.geometry.names})
-        if res.converged and task["options"].get("warm_start", WARM_START_DEFAULT) and state.starts.fallback is None:
-            state.starts.fallback = _warm_state(res)
-        return {"built": True, "converged": bool(res.converged)}
+        return {n: params[n] for n in task["model_inputs"] if n not in state.geometry.names}
+
+    def warm_up(self, state: "_LVState", task: Mapping) -> dict:
+        """Solve the nominal problem (fixed values, else Model A means): the first warm start.
+
+        From its solution kept on disk by an earlier warm-up when there is one
+        (:func:`lvuq.models.warmstarts.stored_solution`; one Newton update that
+        also loads the kernels and factors), else from zero; a solution from
+        zero is kept for the next worker. Then the derivatives of the nominal
+        solution with respect to the study's inputs, the origin of the first-order
+        warm starts (not with a pressure-volume curve, whose warm state is a path).
+        """
+        from lvuq.models.warmstarts import store_solution, stored_solution
+
+        warm = bool(task["options"].get("warm_start", WARM_START_DEFAULT))
+        params = self._nominal(state, task)
+        single = not state.forward_map.outputs.stops
+        key = _nominal_key(task["options"], params) if single else None
+        if state.primed:  # by an earlier study on this map; the derivatives of this one's inputs may be missing
+            out = {"built": False}
+        else:
+            state.primed = True
+            kept = stored_solution(key, state.forward_map.n_dofs)
+            res = state.forward_map.solve(params, initial_guess=kept)
+            if res.converged and kept is None and single:
+                store_solution(key, res.displacement)
+            if res.converged and warm and state.starts.fallback is None:
+                state.starts.fallback = _warm_state(res)
+            out = {"built": True, "converged": bool(res.converged), "from_kept_solution": kept is not None,
+                   "newton_iterations": int(res.newton_iterations)}
+        if warm and single and state.starts.fallback is not None and tuple(task["inputs"]) not in state.starts.origins:
+            out["derivatives"] = _set_origin(state, task, params, key)
+        return out
 
 
 def _warm_state(res):
@@ -320,6 +360,40 @@ class _LVState:
     def __init__(self, forward_map, starts, geometry):
         self.forward_map, self.starts, self.primed = forward_map, starts, False
         self.geometry = geometry  # lvuq.models.lvgeometry.Geometry: the samples' vertices
+
+
+def _set_origin(state: "_LVState", task: Mapping, params: Mapping[str, float], key: str | None) -> str:
+    """The derivatives of the nominal solution with respect to the study's inputs, the origin of the worker's
+    first-order warm starts (kept on disk beside the nominal solution); says whether computed or kept.
+
+    Inputs that are not parameters of the map (the KL coefficients of a random field) get zero columns.
+    """
+    from lvuq.models.warmstarts import store_solution, stored_solution
+
+    names = list(task["inputs"])
+    own = [n for n in names if n in params]  # the map's parameters (material law, fiber angles)
+    fm, u0 = state.forward_map, state.starts.fallback
+    skey = None if key is None else hashlib.sha256(f"{key}:derivatives:{','.join(names)}".encode()).hexdigest()
+    S = stored_solution(skey, (fm.n_dofs, len(names)))
+    how = "kept"
+    if S is None:
+        S = np.zeros((fm.n_dofs, len(names)))
+        if own:
+            S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own)
+        store_solution(skey, S)
+        how = "computed"
+    z0 = [float(params[n]) if n in own else 0.0 for n in names]
+    state.starts.set_origin(names, z0, u0, S)
+    return how
+
+
+def _nominal_key(opts: Mapping, params: Mapping[str, float]) -> str | None:
+    """Key of the nominal solution of a forward map: its preflight key and the parameters (None: no mesh)."""
+    base = _preflight_key(opts)
+    if base is None:
+        return None
+    text = json.dumps({k: float(v) for k, v in sorted(params.items())}, sort_keys=True)
+    return hashlib.sha256(f"{base}:nominal:{text}".encode()).hexdigest()
 
 
 def _preflight_key(opts: Mapping) -> str | None:

@@ -3,7 +3,8 @@
 lvuq uses Dask's own machinery for scale-out and nothing home-made:
 
 - ``local``: a :class:`distributed.LocalCluster` of worker *processes* with
-  one thread each and BLAS threads pinned to one (the default, 2 workers);
+  one thread each and BLAS threads pinned to one (the default, 2 workers),
+  which end at once when closed (:mod:`lvuq.sweep.workerstart`);
 - an existing scheduler: ``--scheduler tcp://host:8786`` or
   ``--scheduler-file scheduler.json`` (a cluster started by hand with
   ``dask scheduler --scheduler-file`` and ``dask worker --scheduler-file``);
@@ -56,12 +57,14 @@ __all__ = [
     "ClusterConfigError",
     "ClusterFile",
     "ClusterHandle",
+    "PendingCluster",
     "SlurmOptions",
     "bound_dashboard",
     "check_options",
     "check_versions",
     "close_cluster",
     "connect",
+    "connect_soon",
     "job_script",
     "load_cluster_config",
     "load_cluster_file",
@@ -194,7 +197,8 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
         os.environ.update(BLAS_ENV)  # inherited by the worker processes, whatever the spawn method
         tls = {"security": True} if cfg is not None and cfg.local_security else {}
         lc = _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                                    host=LOOPBACK, dashboard_address=dashboard, env=dict(BLAS_ENV), **tls)
+                                    host=LOOPBACK, dashboard_address=dashboard, env=dict(BLAS_ENV),
+                                    preload=["lvuq.sweep.workerstart"], **tls)  # workers end at once when closed
         try:
             handle = ClusterHandle(Client(lc), lc, "local")
         except BaseException:
@@ -238,3 +242,67 @@ def check_versions(client) -> None:
            for addr, v in theirs.items() for k in mine if v.get(k) != mine[k]]
     if bad:
         raise LvuqError("version mismatch between client and workers: " + "; ".join(bad))
+
+
+class PendingCluster:
+    """A cluster being connected to (or started) in a background thread (:func:`connect_soon`).
+
+    ``then(client)``, if given, runs in that thread once the client is
+    connected and the caller has called :meth:`release` (its checks passed;
+    e.g. the submission of the workers' warm-up); its result is :attr:`ready`.
+    :meth:`handle` releases, waits and returns the :class:`ClusterHandle`
+    (raising what :func:`connect` raised); :meth:`discard` closes it unused,
+    ``then`` not run. ``started`` and ``connected`` are the unix times of the two ends.
+    """
+
+    def __init__(self, then=None, **options):
+        import threading
+        import time
+
+        self.started, self.connected, self.ready = time.time(), None, None
+        self._handle, self._error = None, None
+        self._go, self._cancelled, self._taken = threading.Event(), False, False
+
+        def run():
+            try:
+                self._handle = connect(**options)
+                self.connected = time.time()
+                self._go.wait()
+                if then is not None and not self._cancelled:
+                    self.ready = then(self._handle.client)
+            except BaseException as exc:  # noqa: BLE001 - re-raised by handle()
+                self._error = exc
+
+        self._thread = threading.Thread(target=run, name="lvuq-connect", daemon=True)
+        self._thread.start()
+
+    def release(self) -> None:
+        """The caller's checks passed: ``then`` may run as soon as the cluster is there."""
+        self._go.set()
+
+    def handle(self) -> ClusterHandle:
+        """The connected cluster (releases, and waits for it)."""
+        self.release()
+        self._thread.join()
+        self._taken = True  # the caller closes it from now on
+        if self._error is not None:
+            if self._handle is not None:
+                self._handle.close()
+            raise self._error
+        return self._handle
+
+    def discard(self) -> None:
+        """Close the cluster without using it (a failed check of the study); errors of the start are ignored.
+        A no-op once :meth:`handle` gave it to the caller."""
+        if self._taken:
+            return
+        self._cancelled = True
+        self._go.set()
+        self._thread.join()
+        if self._handle is not None:
+            self._handle.close()
+
+
+def connect_soon(then=None, **options) -> PendingCluster:
+    """:func:`connect` in a background thread, while the caller goes on (checks, store): a :class:`PendingCluster`."""
+    return PendingCluster(then, **options)

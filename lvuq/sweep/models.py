@@ -165,7 +165,8 @@ def _evaluate_with_retry(task: Mapping, rows: Sequence[tuple[int, Sequence[float
 
 
 def run_batch(task: Mapping, todo: Sequence[int], x: Sequence[Sequence[float]]) -> dict:
-    """The Dask task of a batch: evaluate the samples ``todo`` (sorted; inputs ``x``) and record them.
+    """The Dask task of a batch: evaluate the samples ``todo`` (inputs ``x``) and record them, in this order
+    (sorted, unless each sample has its own block).
 
     The batch owns the whole blocks that hold its samples (the driver never
     gives one block to two tasks), so it reads, updates and writes each run of

@@ -14,6 +14,9 @@ sample ``run`` (the record's index), ``worker`` (the Dask worker's address,
 :func:`worker_identity`) and ``finished_at``; the start is ``finished_at -
 wall_time``. Two arrays more per sample and no more: each is one chunk write
 per task. :func:`sample_provenance` joins them into the query's columns.
+After the analysis and report, :func:`record_phases` adds to the run's record
+where the time of the whole command went (``phases``: name -> start, end,
+seconds since ``process_start``, the unix time the driver process started).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import numpy as np
 
 from lvuq.sweep import store as st
 
-__all__ = ["begin_run", "end_run", "run_records", "sample_provenance", "worker_identity"]
+__all__ = ["begin_run", "end_run", "record_phases", "run_records", "sample_provenance", "worker_identity"]
 
 
 def run_records(attrs: dict) -> list[dict]:
@@ -97,6 +100,18 @@ def end_run(store_path: str | Path, study: str, index: int, client=None, **field
         runs[index].update(fields, hosts=dict(runs[index].get("hosts", {}), **hosts), ended=time.time())
         g.attrs["runs"] = runs
         st.consolidate(store_path, study)
+
+
+def record_phases(store_path: str | Path, study: str, index: int, phases: dict, origin: float) -> None:
+    """Put the timeline of the command (``phases``: name -> {start, end, seconds} in s since ``origin``,
+    the unix time the driver process started) into run record ``index`` (driver only)."""
+    g = st.open_study(store_path, study, "r+")
+    runs = run_records(dict(g.attrs))
+    if not 0 <= index < len(runs):
+        return
+    runs[index].update(phases=phases, process_start=float(origin))
+    g.attrs["runs"] = runs
+    st.consolidate(store_path, study)
 
 
 def worker_identity() -> str:

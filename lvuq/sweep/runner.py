@@ -32,15 +32,17 @@ from lvuq.sweep import store as st
 from lvuq.sweep.models import run_batch
 from lvuq.sweep.samples import ROLES
 
-__all__ = ["Progress", "ROLE_COMPACT_BLOCKS", "TARGET_TASK_SECONDS", "batch_size", "cluster_client", "key_samples", "run_samples",
-           "task_key", "todo_samples"]
+__all__ = ["Progress", "ROLE_COMPACT_BLOCKS", "TARGET_TASK_SECONDS", "batch_size", "cluster_client", "key_samples",
+           "near_first", "run_samples", "task_key", "todo_samples"]
 
 log = logging.getLogger(__name__)
 
 
-def task_key(study, spec_hash: str, i: int, store: str | Path = "", stop: int | None = None) -> str:
+def task_key(study, spec_hash: str, i: int, store: str | Path = "", stop: int | None = None,
+             samples=None) -> str:
     """Deterministic Dask key of the batch of samples ``i..stop-1`` (or sample ``i``):
-    ``lvuq-<study>-<spec_hash[:8]>-<store hash[:6]>-<i>[-<stop>]``.
+    ``lvuq-<study>-<spec_hash[:8]>-<store hash[:6]>-<i>[-<stop>]``; a batch of ``samples`` that
+    are not consecutive (in the order of :func:`near_first`) ends ``-<i>_<j>_<k>...``.
 
     Two drivers of the same study and store on one scheduler share tasks (of equal
     batches); the store's path is in the key so that the same study run into two
@@ -49,14 +51,59 @@ def task_key(study, spec_hash: str, i: int, store: str | Path = "", stop: int | 
     import hashlib
 
     sh = hashlib.sha1(str(store).encode()).hexdigest()[:6]
+    if samples is not None and len(samples) > 1 and np.any(np.diff(np.asarray(samples)) != 1):
+        return f"lvuq-{study.name}-{spec_hash[:8]}-{sh}-" + "_".join(str(int(k)) for k in samples)
     tail = f"{i}" if stop is None else f"{i}-{stop}"
     return f"lvuq-{study.name}-{spec_hash[:8]}-{sh}-{tail}"
 
 
-def key_samples(key: str) -> range:
-    """The sample range of a batch key of :func:`task_key` (``range(start, stop)``)."""
+def key_samples(key: str) -> list[int] | range:
+    """The samples of a batch key of :func:`task_key` (``range(start, stop)`` or the listed ones).
+
+    >>> key_samples("lvuq-a-b-c-3-5"), key_samples("lvuq-a-b-c-7_2_9")
+    (range(3, 5), [7, 2, 9])
+    """
     parts = key.rsplit("-", 2)
+    if "_" in parts[-1]:
+        return [int(k) for k in parts[-1].split("_")]
     return range(int(parts[-2]), int(parts[-1]))
+
+
+#: At most this many samples are put in a nearest-neighbour order (quadratic work); more keep theirs.
+NEAR_FIRST_MAX = 20_000
+
+
+def near_first(todo: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The samples ``todo`` in the order of a nearest-neighbour chain through their inputs ``x[todo]``.
+
+    Each next sample is the nearest not yet taken (inputs scaled by their
+    standard deviation over ``todo``), starting from the one nearest to the
+    coordinate-wise median. Workers that take the samples in this order get
+    neighbours one after the other (warm starts and kept factors of the
+    linear solver fit better). ``todo`` unchanged beyond :data:`NEAR_FIRST_MAX`.
+
+    >>> near_first(np.arange(5), np.array([[0.0], [3.0], [1.0], [2.1], [4.0]])).tolist()
+    [3, 1, 4, 2, 0]
+    """
+    todo = np.asarray(todo, dtype=np.int64)
+    if todo.size < 3 or todo.size > NEAR_FIRST_MAX:
+        return todo
+    z = np.asarray(x, dtype=float)[todo].reshape(todo.size, -1)
+    scale = z.std(axis=0)
+    scale[~(scale > 0)] = 1.0
+    z = z / scale
+    left = np.ones(todo.size, dtype=bool)
+    k = int(np.argmin(((z - np.median(z, axis=0)) ** 2).sum(axis=1)))
+    order = []
+    for _ in range(todo.size):
+        order.append(k)
+        left[k] = False
+        if not left.any():
+            break
+        d = ((z - z[k]) ** 2).sum(axis=1)
+        d[~left] = np.inf
+        k = int(np.argmin(d))
+    return todo[np.asarray(order)]
 
 
 def todo_samples(status: np.ndarray, retry_failed: bool = False) -> np.ndarray:
@@ -68,10 +115,11 @@ def todo_samples(status: np.ndarray, retry_failed: bool = False) -> np.ndarray:
 
 
 @contextlib.contextmanager
-def cluster_client(client=None, **connect_options):
+def cluster_client(client=None, pending=None, **connect_options):
     """A client of the cluster the study runs on (:func:`lvuq.sweep.clusters.connect`), closed after.
 
     A given ``client`` (shared by the studies of a collection) is used as it is and left open;
+    a ``pending`` cluster (:func:`lvuq.sweep.clusters.connect_soon`) is waited for and closed after;
     ``connect_options`` are those of :func:`~lvuq.sweep.clusters.connect` (options set to None
     are left at its defaults).
     """
@@ -80,7 +128,10 @@ def cluster_client(client=None, **connect_options):
     if client is not None:
         yield client
         return
-    handle = connect(**{k: v for k, v in connect_options.items() if v is not None})
+    if pending is not None:
+        handle = pending.handle()
+    else:
+        handle = connect(**{k: v for k, v in connect_options.items() if v is not None})
     try:
         yield handle.client
     finally:
@@ -141,7 +192,8 @@ def batch_size(cost: float, remaining: int, workers: int, block: int) -> int:
 
 
 def _batches(todo: np.ndarray, block: int, size: int) -> list[np.ndarray]:
-    """Split ``todo`` (sorted) into batches of about ``size`` samples, cut only at block boundaries."""
+    """Split ``todo`` (sorted; in any order with blocks of one sample) into batches of about ``size`` samples,
+    cut only at block boundaries."""
     if not todo.size:
         return []
     blocks = todo // block
@@ -235,8 +287,12 @@ def _phases(todo: np.ndarray, roles: np.ndarray, block: int) -> list[tuple[int |
 
 
 def _run_phase(client, todo: np.ndarray, block: int, size: int | None, workers: int, submit, prog: Progress,
-               summary: dict) -> int | None:
-    """Run the samples ``todo`` to the end (no task left in flight); returns the batch size used."""
+               summary: dict, on_idle: Callable[[], None] | None = None) -> int | None:
+    """Run the samples ``todo`` to the end (no task left in flight); returns the batch size used.
+
+    ``on_idle`` is called once, as soon as every batch is submitted and fewer are in flight than there
+    are workers (a worker is idle until the end).
+    """
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
@@ -275,6 +331,9 @@ def _run_phase(client, todo: np.ndarray, block: int, size: int | None, workers: 
                 live.update({f.key: f for f in new})
                 ac.update(new)
             held.append(fut)
+        if on_idle is not None and size is not None and len(members) < workers:
+            on_idle()
+            on_idle = None
         if prog.due() or any(f.status == "error" for f in done):
             account(held)
             prog.update()
@@ -312,7 +371,8 @@ def _stop_on_store_failure(store, name: str, run: int, client, size, prog: Progr
 
 
 def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
-                report: Callable[[str], None], batch: int | None = None, compact: bool = True) -> None:
+                report: Callable[[str], None], batch: int | None = None, compact: bool = True,
+                on_idle: Callable[[], None] | None = None) -> None:
     """Run the samples ``todo`` in batches (:func:`lvuq.sweep.models.run_batch`) and follow them to the end.
 
     ``batch``: samples per task (rounded up to whole blocks of the store;
@@ -329,7 +389,9 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
     errors), ``summary["failed"]`` (sample -> reason of model failures) and
     ``summary["batch"]`` / ``summary["run"]`` / ``summary["compaction"]`` /
     ``summary["role_compactions"]``. The study's lease (:mod:`lvuq.sweep.lease`) is held
-    throughout (the caller's, if it holds it already).
+    throughout (the caller's, if it holds it already). ``on_idle`` is called once when the last
+    batches run and a worker has nothing left to do (the caller may start
+    what comes after the samples there, e.g. the imports of the analysis).
     """
     from lvuq.sweep.lease import study_lease
 
@@ -346,10 +408,13 @@ def _run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x:
     todo = np.sort(np.asarray(todo, dtype=np.int64))
     if not todo.size:
         return
+    kind = getattr(study, "kind", None)
     if is_compacted(store, name):  # resume a compacted study: its new rows are staged, the rest stays sharded
         compact_study(store, name, force=True, keep_live=True)
     g = st.open_study(store, name)
     block = st.block_of(g)
+    if block == 1 and getattr(kind, "near_first", False):  # one sample per chunk: any order can be batched
+        todo = near_first(todo, x)
     roles = st.read_arrays(store, name, ["role"])["role"]
     phases = _phases(todo, roles, block) if compact else [(None, todo)]
     run = begin_run(store, name, client=client, submitted=int(todo.size), batch=batch)
@@ -364,13 +429,14 @@ def _run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x:
             log.info("batch %d rounded up to %d (whole blocks of %d samples)", batch, size, block)
 
     def submit(batches):
-        keys = [task_key(study, spec_hash, int(b[0]), store, int(b[-1]) + 1) for b in batches]
+        keys = [task_key(study, spec_hash, int(b[0]), store, int(b[-1]) + 1, samples=b) for b in batches]
         return client.map(run_batch, [task] * len(batches), [b.tolist() for b in batches],
                           [x[b].tolist() for b in batches], key=keys, pure=False)
 
     prog = Progress(int(todo.size), report)
     for k, (role, rows) in enumerate(phases):
-        size = _run_phase(client, rows, block, size, workers, submit, prog, summary)
+        size = _run_phase(client, rows, block, size, workers, submit, prog, summary,
+                          on_idle if k + 1 == len(phases) else None)
         if "store_failure" in summary:
             _stop_on_store_failure(store, name, run, client, size, prog, summary, todo)
         if k + 1 < len(phases):  # no task in flight: compact the finished role, stage the rows still to run

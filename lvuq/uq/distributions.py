@@ -65,8 +65,13 @@ def make_joint(inputs: Sequence[Mapping]):
 
 
 def to_inputs(unit: np.ndarray, inputs: Sequence[Mapping]) -> np.ndarray:
-    """Map points of the unit cube, shape (n, d), to input values (n, d) by inverse CDFs."""
-    from scipy import stats
+    """Map points of the unit cube (0, 1)^d, shape (n, d), to input values (n, d) by inverse CDFs.
+
+    The normal quantile is ``scipy.special.ndtri``, with the same operations as
+    ``scipy.stats.norm.ppf`` / ``lognorm.ppf`` (equal to them bit for bit,
+    tested) without importing scipy.stats (a second of CPU at start-up).
+    """
+    from scipy.special import ndtri
 
     unit = np.asarray(unit, dtype=float)
     out = np.empty_like(unit)
@@ -74,10 +79,10 @@ def to_inputs(unit: np.ndarray, inputs: Sequence[Mapping]) -> np.ndarray:
         u = unit[:, j]
         kind = spec["distribution"]
         if kind == "normal":
-            out[:, j] = stats.norm.ppf(u, loc=spec["mean"], scale=spec["std"])
+            out[:, j] = ndtri(u) * float(spec["std"]) + float(spec["mean"])
         elif kind == "lognormal":
             mu, s = lognormal_parameters(float(spec["mean"]), float(spec["std"]))
-            out[:, j] = stats.lognorm.ppf(u, s, scale=math.exp(mu))
+            out[:, j] = np.exp(s * ndtri(u)) * math.exp(mu) + 0.0
         elif kind == "uniform":
             out[:, j] = spec["lower"] + u * (spec["upper"] - spec["lower"])
         else:
@@ -99,14 +104,14 @@ def widen(unit: np.ndarray, inputs: Sequence[Mapping], spread: float) -> np.ndar
     >>> np.round(stats.norm.ppf(u[:, 0]) / stats.norm.ppf([0.2, 0.9]), 12), u[:, 1]
     (array([2., 2.]), array([0.1, 0.1]))
     """
-    from scipy import stats
+    from scipy.special import ndtr, ndtri
 
     out = np.array(unit, dtype=float)
     if spread == 1.0:
         return out
     for j, spec in enumerate(inputs):
         if spec["distribution"] in ("normal", "lognormal"):
-            out[:, j] = stats.norm.cdf(spread * stats.norm.ppf(out[:, j]))
+            out[:, j] = ndtr(spread * ndtri(out[:, j]))
     return out
 
 

@@ -5,7 +5,8 @@ for a joint distribution of independent inputs: products of univariate
 orthonormal polynomials, one factor per input, with the multi-indices of
 ``numpoly.glexindex`` (graded, reverse lexicographic, total degree <= N) in
 chaospy's order. The univariate polynomials are evaluated here with numpy
-from chaospy's three-term recurrence coefficients (``chaospy.stieltjes``):
+from the three-term recurrence coefficients of chaospy's ``stieltjes``, in
+closed form (:func:`recurrence_coefficients`):
 
     sqrt(B_{k+1}) p_{k+1}(x) = (x - A_k) p_k(x) - sqrt(B_k) p_{k-1}(x),
     p_0 = 1, p_{-1} = 0,
@@ -139,15 +140,45 @@ def hyperbolic_indices(order: int, d: int, q: float, limit: int | None = None) -
 
 def recurrence_coefficients(inputs: Sequence[Mapping], order: int) -> np.ndarray:
     """Three-term recurrence coefficients (2, d, order + 1) of the inputs' monic
-    orthogonal polynomials: A_k = [0], B_k = [1] (B_0 = 1), from chaospy."""
-    import chaospy
+    orthogonal polynomials: A_k = [0], B_k = [1] (B_0 = 1).
 
-    from lvuq.uq.distributions import make_distribution
+    In closed form, as chaospy's ``stieltjes`` gives them for these
+    distributions (equal to it to rounding, tested) without importing chaospy
+    and scipy.stats (a second of CPU): Hermite for a normal input (A_k = mean,
+    B_k = k std^2), Legendre for a uniform one (A_k = (lower + upper) / 2,
+    B_k = ((upper - lower) / 2)^2 k^2 / (4 k^2 - 1)) and Stieltjes-Wigert for a
+    log-normal one (ln X ~ N(mu, s^2), q = e^{s^2}: A_k = e^mu (q^k (q + 1) - 1) q^{k - 1/2},
+    B_k = e^{2 mu} (q^k - 1) q^{3k - 2}).
 
+    >>> rec = recurrence_coefficients([{"distribution": "normal", "mean": 1.0, "std": 2.0}], 3)
+    >>> rec[0, 0].tolist(), rec[1, 0].tolist()
+    ([1.0, 1.0, 1.0, 1.0], [1.0, 4.0, 8.0, 12.0])
+    """
+    from lvuq.uq.distributions import DISTRIBUTIONS, lognormal_parameters
+
+    k = np.arange(int(order) + 1, dtype=float)
     out = np.empty((2, len(inputs), int(order) + 1))
     for j, spec in enumerate(inputs):
-        coeffs, _, _ = chaospy.stieltjes(int(order), make_distribution(spec))
-        out[:, j, :] = np.asarray(coeffs).reshape(2, -1)[:, : int(order) + 1]
+        kind = spec["distribution"]
+        if kind == "normal":  # shift mean, scale std of the standard normal's (0, k)
+            a = np.zeros_like(k) * float(spec["std"]) + float(spec["mean"])
+            b = 1.0 * k * float(spec["std"]) * float(spec["std"])
+        elif kind == "uniform":  # of the uniform on [-1, 1]: (0, k^2 / (4 k^2 - 1))
+            lo, hi = float(spec["lower"]), float(spec["upper"])
+            scale, shift = (hi - lo) / 2.0, lo - -1.0 * (hi - lo) / 2.0
+            a = np.zeros_like(k) * scale + shift
+            with np.errstate(divide="ignore", invalid="ignore"):
+                b = k * k / (4.0 * k * k - 1) * scale * scale
+        elif kind == "lognormal":  # the standard log-normal's, scaled by e^mu
+            mu, sd = lognormal_parameters(float(spec["mean"]), float(spec["std"]))
+            e, s2, scale = math.e, sd * sd, math.e ** mu  # scalar powers: numpy's vector pow may round differently
+            a = np.array([(e ** (n * s2) * (e ** s2 + 1) - 1) * e ** (0.5 * (2 * n - 1) * s2) * scale
+                          for n in range(int(order) + 1)])
+            b = np.array([(e ** (n * s2) - 1) * e ** ((3 * n - 2) * s2) * scale * scale for n in range(int(order) + 1)])
+        else:
+            raise ValueError(f"unknown distribution {kind!r}; allowed: {', '.join(DISTRIBUTIONS)}")
+        out[0, j], out[1, j] = a, b
+        out[1, j, 0] = 1.0
     return out
 
 
@@ -155,9 +186,9 @@ _REC_CACHE: dict[tuple[str, int], np.ndarray] = {}
 
 
 def cached_recurrence(inputs: Sequence[Mapping], order: int) -> np.ndarray:
-    """:func:`recurrence_coefficients`, cached per process by the inputs and the order (chaospy's Stieltjes
-    procedure takes about a second at order 12; an adaptive design refits after every batch, a calibration
-    loads a surrogate per QoI column). The array is shared: do not modify it."""
+    """:func:`recurrence_coefficients`, cached per process by the inputs and the order (an adaptive design
+    refits after every batch, a calibration loads a surrogate per QoI column). The array is shared: do not
+    modify it."""
     import json
 
     key = (json.dumps([dict(i) for i in inputs], sort_keys=True), int(order))

@@ -8,7 +8,10 @@
 - 95% prediction interval: the 2.5% and 97.5% quantiles of ``n_samples``
   surrogate samples, inputs drawn by inverse CDF from the uniforms of a numpy
   Generator (never the global random state).
-- density: scipy's gaussian_kde of (at most 20,000 of) those samples on a grid.
+- density: a Gaussian kernel density estimate of (at most 20,000 of) those
+  samples on a grid, Scott's bandwidth: scipy's ``gaussian_kde`` in numpy
+  (equal to it to rounding, tested), so that an analysis does not import
+  scipy.stats (a second of CPU).
 
 A surrogate without coefficients (the Gaussian-process emulator's posterior
 mean) has every statistic from its samples (:func:`sampled_statistics`).
@@ -22,7 +25,7 @@ import numpy as np
 
 from lvuq.uq.pce import Surrogate, gauss_rule
 
-__all__ = ["exact_moments", "sample_surrogate", "sampled_statistics", "surrogate_statistics"]
+__all__ = ["exact_moments", "gaussian_kde", "sample_surrogate", "sampled_statistics", "surrogate_statistics"]
 
 log = logging.getLogger(__name__)
 
@@ -88,8 +91,6 @@ def surrogate_statistics(surrogate: Surrogate, n_samples: int = 100_000, rng=Non
     ``skewness``, ``kurtosis`` (excess), ``moments_method`` ("quadrature" or
     "sampling"), ``n_surrogate_samples`` and ``density`` {"x": [...], "pdf": [...]}.
     """
-    from scipy import stats
-
     mean = surrogate.mean
     std = float(np.sqrt(surrogate.variance))
     samples = sample_surrogate(surrogate, n_samples, rng)
@@ -97,8 +98,7 @@ def surrogate_statistics(surrogate: Surrogate, n_samples: int = 100_000, rng=Non
     if exact is not None:
         skew, kurt, how = exact["skewness"], exact["kurtosis"], "quadrature"
     else:
-        skew = float(stats.skew(samples))
-        kurt = float(stats.kurtosis(samples, fisher=True))
+        skew, kurt = _sample_moments(samples)
         how = "sampling"
     lo, hi = np.quantile(samples, [0.025, 0.975])
     out = {
@@ -121,20 +121,54 @@ def sampled_statistics(surrogate, n_samples: int = 100_000, rng=None, density_po
     ``surrogate`` is any object with ``inputs`` and ``evaluate(x (n, d)) -> (n,)``;
     ``moments_method`` is "sampling", std with ddof = 1.
     """
-    from scipy import stats
-
     samples = sample_surrogate(surrogate, n_samples, rng)
     mean, std = float(samples.mean()), float(samples.std(ddof=1))
     lo, hi = np.quantile(samples, [0.025, 0.975])
+    skew, kurt = _sample_moments(samples)
     return {"mean": mean, "std": std, "cov": std / abs(mean) if mean != 0 else float("nan"),
-            "pi95": [float(lo), float(hi)], "skewness": float(stats.skew(samples)),
-            "kurtosis": float(stats.kurtosis(samples, fisher=True)), "moments_method": "sampling",
+            "pi95": [float(lo), float(hi)], "skewness": skew, "kurtosis": kurt, "moments_method": "sampling",
             "n_surrogate_samples": int(n_samples), "density": _density(samples, density_points)}
 
 
-def _density(samples: np.ndarray, n_points: int) -> dict:
-    from scipy import stats
+def _sample_moments(x: np.ndarray) -> tuple[float, float]:
+    """Skewness and excess kurtosis of samples, biased (scipy.stats' ``skew`` and ``kurtosis`` defaults).
 
+    >>> s, k = _sample_moments(np.array([0.0, 0.0, 0.0, 3.0]))
+    >>> round(s, 6), round(k, 6)
+    (1.154701, -0.666667)
+    """
+    d = np.asarray(x, dtype=float) - np.mean(x)
+    m2 = float(np.mean(d * d))
+    if m2 <= 0.0:
+        return float("nan"), float("nan")
+    return float(np.mean(d**3)) / m2**1.5, float(np.mean(d**4)) / m2**2 - 3.0
+
+
+def gaussian_kde(samples: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Gaussian kernel density estimate of 1-D ``samples`` (n,) at ``grid`` (m,), Scott's bandwidth
+    ``std n^(-1/5)`` (ddof 1): scipy.stats.gaussian_kde(samples)(grid).
+
+    >>> pdf = gaussian_kde(np.array([-1.0, 1.0]), np.array([0.0]))
+    >>> h2 = 2.0 * 2.0**-0.4  # (std n^(-1/5))^2, std^2 = 2
+    >>> bool(np.isclose(pdf[0], np.exp(-0.5 / h2) / np.sqrt(2 * np.pi * h2)))
+    True
+    """
+    x = np.asarray(samples, dtype=float).ravel()
+    var = float(np.var(x, ddof=1)) if x.size > 1 else 0.0
+    if not var > 0.0:
+        raise np.linalg.LinAlgError("the samples have no spread: no density")
+    h = float(np.sqrt(var)) * float(np.power(float(x.size), -1.0 / 5.0))
+    xs, gs = x / h, np.asarray(grid, dtype=float) / h
+    norm = (2.0 * np.pi) ** -0.5 / h / x.size
+    out = np.empty(gs.size)
+    step = max(1, 4_000_000 // max(x.size, 1))  # ~32 MB blocks
+    for lo in range(0, gs.size, step):
+        r = xs[:, None] - gs[None, lo:lo + step]
+        out[lo:lo + step] = np.exp(-0.5 * r * r).sum(axis=0) * norm
+    return out
+
+
+def _density(samples: np.ndarray, n_points: int) -> dict:
     sub = samples[:20_000]
     lo, hi = float(samples.min()), float(samples.max())
     if not np.isfinite(lo) or hi - lo <= 1e-14 * max(1.0, abs(hi)):
@@ -142,7 +176,7 @@ def _density(samples: np.ndarray, n_points: int) -> dict:
     pad = 0.05 * (hi - lo)
     grid = np.linspace(lo - pad, hi + pad, n_points)
     try:
-        pdf = stats.gaussian_kde(sub)(grid)
+        pdf = gaussian_kde(sub, grid)
     except np.linalg.LinAlgError:  # degenerate samples
         pdf = np.full_like(grid, np.nan)
     return {"x": grid.tolist(), "pdf": pdf.tolist()}

@@ -1,5 +1,11 @@
 """Figures of the report (matplotlib's Agg canvas, imported lazily; pyplot is not used).
 
+The margins are fixed (no constrained layout: its extra measuring pass of
+every text was half of a figure's drawing time, ``benchmarks/bench_latency.py``).
+:func:`render_png` draws a figure into PNG bytes, so that the figures of a
+report can be drawn in parallel elsewhere (on the cluster's workers) and
+written by the caller.
+
 One PNG per scalar QoI: left, the surrogate's density with the mean, mean +- std
 and the 95% prediction interval marked; right, bars of the main and total
 Sobol indices per input. One PNG per vector QoI (a time series, a
@@ -15,15 +21,45 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_error_history", "plot_qoi", "plot_vector"]
+__all__ = ["PLOTS", "plot_error_history", "plot_qoi", "plot_vector", "prefetch", "render_job", "render_png"]
 
 
-def save_png(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Write a matplotlib figure as a PNG (folders made as needed); returns the path."""
+def save_png(fig, path, dpi: int = 110):
+    """Write a matplotlib figure as a PNG to ``path`` (folders made as needed) or a binary file object;
+    returns ``path``."""
+    if hasattr(path, "write"):
+        fig.savefig(path, dpi=dpi, format="png")
+        return path
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, format="png")
     return path
+
+
+def render_png(plot: str, *args) -> bytes:
+    """The PNG bytes of figure ``plot`` (a name of :data:`PLOTS`) drawn with ``args`` (all but the path)."""
+    import io
+
+    buf = io.BytesIO()
+    PLOTS[plot](*args[:PLOT_PATH_ARG[plot]], buf, *args[PLOT_PATH_ARG[plot]:])
+    return buf.getvalue()
+
+
+def render_job(job: tuple) -> bytes:
+    """``render_png(*job)`` for a job ``(plot name, args)``: a Dask task that draws one figure of a report."""
+    plot, args = job
+    return render_png(plot, *args)
+
+
+def prefetch() -> None:
+    """Import matplotlib's figure and Agg canvas and draw one text (fonts loaded), ahead of a report."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(1, 1))
+    FigureCanvasAgg(fig)
+    fig.text(0.5, 0.5, "lvuq")
+    fig.canvas.draw()
 
 
 def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
@@ -31,8 +67,10 @@ def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 4), layout="constrained")
+    fig = Figure(figsize=(11, 4))
     FigureCanvasAgg(fig)  # the Agg canvas, without touching pyplot's global backend
+    tilted = len(entry.get("sobol_main") or {}) > 6
+    fig.subplots_adjust(left=0.075, right=0.99, top=0.93, bottom=0.2 if tilted else 0.12, wspace=0.2)
     ax, bx = fig.subplots(1, 2, width_ratios=[1, 1.3])
     dens = entry.get("density") or {}
     x = np.asarray(dens.get("x") or [], dtype=float)
@@ -66,8 +104,7 @@ def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:
     vt = [total.get(n) if total.get(n) is not None else np.nan for n in names]
     bx.bar(pos - 0.2, vm, width=0.4, label="main $S_i$", color="C2")
     bx.bar(pos + 0.2, vt, width=0.4, label="total $S_i^T$", color="C3")
-    bx.set_xticks(pos, names, rotation=45 if len(names) > 6 else 0, ha="right" if len(names) > 6 else "center",
-                  fontsize=8)
+    bx.set_xticks(pos, names, rotation=45 if tilted else 0, ha="right" if tilted else "center", fontsize=8)
     bx.set_ylim(0, 1.05)
     bx.set_ylabel("Sobol index")
     bx.set_title(f"{name}: Sobol indices", fontsize=9)
@@ -85,8 +122,9 @@ def plot_error_history(adaptive: dict, path: str | Path, dpi: int = 110) -> Path
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7, 4.2), layout="constrained")
+    fig = Figure(figsize=(7, 4.2))
     FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=0.11, right=0.98, top=0.93, bottom=0.12)
     ax = fig.subplots()
     hist = adaptive.get("history") or []
     qois = list(hist[-1]["qois"]) if hist else []
@@ -118,8 +156,9 @@ def plot_vector(name: str, entries: list[dict], path: str | Path, axis: dict | N
     def num(v):
         return np.nan if v is None else float(v)
 
-    fig = Figure(figsize=(8, 6), layout="constrained")
+    fig = Figure(figsize=(8, 6))
     FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=0.1, right=0.98, top=0.95, bottom=0.09, hspace=0.08)
     ax, bx = fig.subplots(2, 1, sharex=True, height_ratios=[1.3, 1])
     values = (axis or {}).get("values") or list(range(len(entries)))
     t = np.asarray(values[:len(entries)], dtype=float)
@@ -140,3 +179,8 @@ def plot_vector(name: str, entries: list[dict], path: str | Path, axis: dict | N
     if inputs:
         bx.legend(fontsize=7, ncol=min(5, len(inputs)))
     return save_png(fig, path, dpi)
+
+
+#: figure name -> its function, and the position of the ``path`` argument of each
+PLOTS = {"qoi": plot_qoi, "vector": plot_vector, "error_history": plot_error_history}
+PLOT_PATH_ARG = {"qoi": 2, "vector": 2, "error_history": 1}

@@ -16,12 +16,14 @@ import logging
 import re
 from pathlib import Path
 
+from typing import Callable, Sequence
+
 from lvuq.workflow.analysis import analyze_study
 from lvuq.models.base import split_column
-from lvuq.workflow.plots import plot_error_history, plot_qoi, plot_vector
+from lvuq.workflow.plots import render_job
 
 __all__ = ["correction_of", "format_adaptive", "format_emulators", "format_moments", "format_selection",
-           "format_tables", "write_report"]
+           "format_tables", "render_here", "write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -190,8 +192,14 @@ def _shape_groups(analysis: dict) -> list[str]:
             "four angles; shape: the geometry inputs):", "", *rows, ""] if rows else []
 
 
+def render_here(jobs: Sequence[tuple]) -> list[bytes]:
+    """Draw figure jobs ``(plot name, args)`` in this process (:func:`lvuq.workflow.plots.render_job`)."""
+    return [render_job(job) for job in jobs]
+
+
 def write_report(store_path: str | Path, study: str, out_dir: str | Path | None = None,
-                 analysis: dict | None = None, sparse: str = "none") -> Path:
+                 analysis: dict | None = None, sparse: str = "none",
+                 render: Callable[[Sequence[tuple]], list[bytes]] | None = None) -> Path:
     """Write ``report.md`` (tables, model selection, figures) for one study.
 
     Parameters
@@ -205,6 +213,10 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
         surrogates written) when not given.
     sparse
         Passed to ``analyze_study`` when ``analysis`` is None.
+    render
+        Draws the figures: called once with the list of jobs ``(plot name, args)``
+        (:func:`lvuq.workflow.plots.render_job`), returns their PNG bytes in order;
+        default :func:`render_here` (``lvuq run`` draws them on the cluster's workers, in parallel).
 
     Returns
     -------
@@ -249,8 +261,10 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
                         f"surrogate at {corr['from_surrogate']}), their errors relative to the discrepancy's "
                         "variance; the surrogate used is the sum, whose validation error against this study's "
                         "own samples is in the tables above."]
+    figures: list[tuple[str, tuple]] = []  # (file name, job), drawn together at the end
     if analysis.get("_adaptive"):
-        png = plot_error_history(analysis["_adaptive"], out / "error_history.png")
+        png = out / "error_history.png"
+        figures.append((png.name, ("error_history", (analysis["_adaptive"],))))
         parts += ["## Adaptive design", "",
                   "Errors are the selection criterion of each QoI's chosen surrogate (validation error; "
                   "LOO, corrected for sparse fits, without validation samples) after each batch.", "",
@@ -262,12 +276,16 @@ def write_report(store_path: str | Path, study: str, out_dir: str | Path | None 
         if k is not None:  # a component of a vector QoI: one figure for the whole vector
             vectors.setdefault(base, []).append(q)
             continue
-        png = plot_qoi(q, analysis[q], out / f"{_slug(q)}.png")
+        png = out / f"{_slug(q)}.png"
+        figures.append((png.name, ("qoi", (q, analysis[q]))))
         parts += [f"### {q}", "", f"![{q}]({png.name})", ""]
     axes = _qoi_axes(store_path, study) if vectors else {}
     for base, cols in vectors.items():
-        png = plot_vector(base, [analysis[c] for c in cols], out / f"vector-{_slug(base)}.png", axes.get(base))
+        png = out / f"vector-{_slug(base)}.png"
+        figures.append((png.name, ("vector", (base, [analysis[c] for c in cols], axes.get(base)))))
         parts += [f"### {base} (vector of {len(cols)})", "", f"![{base}]({png.name})", ""]
+    for (name, _), data in zip(figures, (render or render_here)([job for _, job in figures])):
+        (out / name).write_bytes(data)
     (out / "analysis.json").write_text(json.dumps(analysis, indent=1))
     path = out / "report.md"
     path.write_text("\n".join(parts))

@@ -30,11 +30,12 @@ from lvuq.sweep.samples import ROLES
 from lvuq.sweep.warmup import warm_up
 from lvuq.workflow.analysis import fit_study, store_surrogates
 from lvuq.workflow.design import StudyDesign, design_rows
+from lvuq.workflow.phases import Phases
 from lvuq.workflow.report import write_report
 from lvuq.workflow.study import Study
 from lvuq.workflow.studyfile import load_study
 
-__all__ = ["analysis_task", "default_store", "plan", "prepare", "run_study"]
+__all__ = ["analysis_task", "default_store", "plan", "prefetch_analysis", "prepare", "run_study"]
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +127,8 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
               retry_failed: bool = False, analysis: bool = True, report_dir: str | Path | None = None,
               dry_run: bool = False, cluster: str = "local", cluster_config: str | None = None,
               progress: Callable[[str], None] | None = None, client=None,
-              dashboard_address: str | None = None, checked: bool = False, take_over=False) -> dict:
+              dashboard_address: str | None = None, checked: bool = False, take_over=False,
+              phases: Phases | None = None) -> dict:
     """Run or resume one study; returns a summary dict.
 
     Parameters
@@ -159,6 +161,9 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
         Take the study's lease even from a live driver (True, or a function asked with the
         holder's description, see :func:`lvuq.sweep.lease.study_lease`); by default a study
         held by another driver is refused (StudyBusyError) before anything is written.
+    phases
+        The timeline to add this run's phases to (:class:`lvuq.workflow.phases.Phases`; the CLI's
+        starts at the process start); default a new one starting now.
 
     Returns
     -------
@@ -166,9 +171,12 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
     (status -> n), ``submitted``, ``lost`` (sample indices left not done - pending or running - by
     KilledWorker), ``failed`` (sample -> reason of this run), ``wall_time`` (s),
     ``sample_time`` (s, submission to last sample result),
-    ``dashboard``, and ``analysis`` / ``report`` when run.
+    ``dashboard``, ``phases`` (name -> start, end, seconds since the timeline's origin; also kept in
+    the run record), and ``analysis`` / ``report`` when run.
     """
     t_start = time.perf_counter()
+    phases = Phases(origin=time.time()) if phases is None else phases
+    t_checks = time.time()
     report = progress or log.info
     # a bad study file raises before anything is written; a Study object (a scan point) is already valid
     study = study_path if isinstance(study_path, Study) else load_study(study_path)
@@ -185,40 +193,78 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
         study, _ = _with_kl(study, store)
         summary["spec_hash"] = study.spec_hash()
         return _dry_run(study, store, retry_failed, summary)
-    if not checked:
-        preflight(task_spec(study, store, 0))  # an unrunnable model: one line, nothing written
-    _refuse_changed(study, store)
-    if analysis and study.correction:
-        _check_low_fidelity(study, store)
-    with study_lease(store, study.name, take_over=take_over):  # one driver per study, before any write
-        _run_held(study, store, client, connect_opts, retry_failed, analysis, report_dir, summary, report)
+    pending = None
+    if client is None and analysis:  # the study needs a cluster: it starts while the study is checked
+        from lvuq.sweep.clusters import connect_soon
+
+        pending = connect_soon(lambda c: _warm_up(c, study, store),
+                               **{k: v for k, v in connect_opts.items() if v is not None})
+    try:
+        if not checked:
+            preflight(task_spec(study, store, 0))  # an unrunnable model: one line, nothing written
+        _refuse_changed(study, store)
+        if analysis and study.correction:
+            _check_low_fidelity(study, store)
+        with study_lease(store, study.name, take_over=take_over):  # one driver per study, before any write
+            if pending is not None:
+                pending.release()  # the warm-up is submitted as soon as the cluster is there
+            phases.add("checks", t_checks)
+            _run_held(study, store, client, connect_opts, retry_failed, analysis, report_dir, summary, report,
+                      phases, pending)
+    except BaseException:
+        if pending is not None:
+            pending.discard()  # a failed check or lease: the cluster closed unused (a no-op once it was used)
+        raise
     final = st.read_status(store, study.name)
     summary["counts"] = {name: int(np.sum(final == code)) for code, name in enumerate(st.STATUS)}
     summary["wall_time"] = time.perf_counter() - t_start
+    summary["phases"] = phases.as_dict()
+    if "run" in summary:  # where the time of this command went, in the record of the run it made
+        from lvuq.sweep.provenance import record_phases
+
+        record_phases(store, study.name, int(summary["run"]), summary["phases"], phases.origin)
     return summary
 
 
-def _run_held(study, store, client, connect_opts, retry_failed, analysis, report_dir, summary, report) -> None:
-    """The run of :func:`run_study` once it holds the study's lease."""
+def _run_held(study, store, client, connect_opts, retry_failed, analysis, report_dir, summary, report,
+              phases: Phases, pending=None) -> None:
+    """The run of :func:`run_study` once it holds the study's lease (``pending``: the cluster being started)."""
+    t_cluster = time.time()
+
+    def connected(cl) -> list:
+        """The cluster phase recorded; the warm-up futures (submitted by the pending cluster, or now)."""
+        if pending is None:
+            phases.add("cluster", t_cluster)
+            return _warm_up(cl, study, store)
+        phases.add("cluster", pending.started, pending.connected)
+        return pending.ready
+
     if study.design.adaptive:  # nested batches until target_error or max_samples
-        with cluster_client(client=client, **connect_opts) as cl:
-            warming = _warm_up(cl, study, store)
-            _run_adaptive(cl, study, store, retry_failed, summary, report)
+        with cluster_client(client=client, pending=pending, **connect_opts) as cl:
+            warming = connected(cl)
+            with phases.phase("sampling"):
+                _run_adaptive(cl, study, store, retry_failed, summary, report)
             del warming
             if analysis:
-                _analysis(cl, study, store, report_dir, summary, report)
+                _analysis(cl, study, store, report_dir, summary, report, phases)
+            t_close = time.time()
+        phases.add("shutdown", t_close)
     elif not analysis and _finished(study, store, retry_failed):  # a finished study needs no cluster
         report(f"study {study.name!r}: all samples already recorded; nothing to run")
         _finish_compaction(store, study.name, summary)
         summary.update(spec_hash=st.read_attrs(store, study.name)["spec_hash"], submitted=0, lost=[], failed={},
                        n_samples=int(st.read_status(store, study.name).size))
     else:
-        with cluster_client(client=client, **connect_opts) as cl:
-            warming = _warm_up(cl, study, store)  # overlaps the KL basis and the store preparation
-            _run(cl, study, store, retry_failed, summary, report)
+        with cluster_client(client=client, pending=pending, **connect_opts) as cl:
+            warming = connected(cl)  # the warm-up overlaps the KL basis and the store preparation
+            ahead: list = []  # the analysis imported on idle workers at the end of the samples
+            _run(cl, study, store, retry_failed, summary, report, phases,
+                 on_idle=(lambda: ahead.extend(_prefetch(cl))) if analysis else None)
             del warming
             if analysis:
-                _analysis(cl, study, store, report_dir, summary, report)
+                _analysis(cl, study, store, report_dir, summary, report, phases)
+            t_close = time.time()
+        phases.add("shutdown", t_close)
 
 
 def _refuse_changed(study: Study, store: Path) -> None:
@@ -256,8 +302,10 @@ def _warm_up(client, study: Study, store: Path) -> list:
                           key=f"lvuq-warmup-{study.name}-{k}-{time.time_ns()}") for k, w in enumerate(workers)]
 
 
-def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, report) -> None:
+def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, report, phases: Phases,
+         on_idle=None) -> None:
     """KL basis, store, then every sample not done (the cluster is already warming up)."""
+    t_prepare = time.time()
     study, basis = _with_kl(study, store)
     spec_hash = study.spec_hash()
     attrs = prepare(store, study, kl=basis)
@@ -268,6 +316,7 @@ def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, r
     if n_running:
         report(f"{n_running} samples left 'running' by an interrupted run: submitting them again")
     summary.update(spec_hash=spec_hash, n_samples=n, submitted=int(todo.size), lost=[], failed={})
+    phases.add("prepare", t_prepare)
     if not todo.size:
         report(f"study {study.name!r}: all {n} samples already recorded; nothing to run")
         _finish_compaction(store, study.name, summary)
@@ -275,7 +324,9 @@ def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, r
     summary["dashboard"] = client.dashboard_link
     report(f"study {study.name!r}: {todo.size} of {n} samples to run; dashboard {client.dashboard_link}")
     t0 = time.perf_counter()
-    run_samples(client, study, spec_hash, task_spec(study, store, n), todo, arrays["x"], summary, report)
+    with phases.phase("sampling"):
+        run_samples(client, study, spec_hash, task_spec(study, store, n), todo, arrays["x"], summary, report,
+                    on_idle=on_idle)
     summary["sample_time"] = time.perf_counter() - t0
 
 
@@ -298,6 +349,37 @@ def _run_adaptive(client, study: Study, store: Path, retry_failed: bool, summary
                  retry_failed=retry_failed)
 
 
+def prefetch_analysis() -> None:
+    """Import the analysis and draw a first figure in this process (a Dask task on workers that have no
+    samples left: the analysis and the report's figures that follow start at once)."""
+    import lvuq.workflow.analysis  # noqa: F401
+    from lvuq.workflow.plots import prefetch
+
+    prefetch()
+
+
+def _prefetch(client) -> list:
+    """:func:`prefetch_analysis` on every worker, after whatever sample it still runs; futures."""
+    workers = list(client.scheduler_info(n_workers=-1).get("workers", {}))
+    return [client.submit(prefetch_analysis, workers=[w], allow_other_workers=False, pure=False, priority=-10,
+                          key=f"lvuq-prefetch-{k}-{time.time_ns()}") for k, w in enumerate(workers)]
+
+
+def _render_on(client):
+    """Draw a report's figures as Dask tasks, in parallel on the workers (:func:`lvuq.workflow.plots.render_job`)."""
+    from lvuq.workflow.plots import render_job
+
+    def render(jobs):
+        jobs = [[plot, list(args)] for plot, args in jobs]
+        try:
+            return client.gather(client.map(render_job, jobs, pure=False)) if jobs else []
+        except Exception as exc:  # noqa: BLE001 - e.g. workers without matplotlib: drawn here instead
+            log.warning("figures not drawn on the workers (%s: %s); drawing them here", type(exc).__name__, exc)
+            return [render_job(job) for job in jobs]
+
+    return render
+
+
 def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict]:
     """The analysis as a Dask task: ``(analysis dict, surrogates)``; writes nothing.
 
@@ -307,16 +389,18 @@ def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict]:
     return fit_study(store_path, study_name)
 
 
-def _analysis(client, study, store, report_dir, summary, report) -> None:
+def _analysis(client, study, store, report_dir, summary, report, phases: Phases) -> None:
     status = st.read_status(store, study.name)
     pending = int(np.sum((status == st.PENDING) | (status == st.RUNNING)))
     if pending:
         report(f"analysis skipped: {pending} samples are not done yet")
         return
     t0 = time.perf_counter()
-    out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
-    store_surrogates(store, study.name, out, surrogates)
+    with phases.phase("analysis"):
+        out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
+        store_surrogates(store, study.name, out, surrogates)
     summary["analysis"] = out
     dest = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
-    summary["report"] = str(write_report(str(store), study.name, dest, analysis=out))
+    with phases.phase("report"):
+        summary["report"] = str(write_report(str(store), study.name, dest, analysis=out, render=_render_on(client)))
     report(f"analysis and report in {time.perf_counter() - t0:.1f} s: {summary['report']}")

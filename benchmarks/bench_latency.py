@@ -1,0 +1,188 @@
+"""Small LV studies end to end, as a user runs them, against their ideal; prints JSON.
+
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py [--mesh meshes/lv-medium.msh]
+        [--samples 20] [--scaling-samples 60] [--no-scaling] [--against OLD_SRC]
+
+1. ``latency``: a Model A study (9 inputs, PCE order 1, ``--samples`` collocation
+   samples, lv-medium P1) run by ``python -m lvuq.cli -v run --workers 2`` in a
+   subprocess into a new store, report included. Its stderr lines are stamped
+   on arrival; the phases (start-up, checks, cluster, prepare, sampling,
+   analysis, report, shutdown) come from the run record of the store
+   (:mod:`lvuq.workflow.phases`; for an older lvuq without them, from its log
+   lines: first result, last result, report written). ``ideal`` = the sum of
+   the samples' in-worker solve times (store column ``wall_time``) / workers;
+   ``ratio_to_ideal`` = end to end (process start to exit) / ideal. ``cpu_s``:
+   CPU seconds of the command and its worker processes (``getrusage`` of
+   children), which a loaded machine does not inflate as much as wall times.
+2. ``scaling``: the ``--scaling-samples`` study end to end on 1 and on 2
+   workers (``speedup``), and the cost of a sweep sample: the median in-worker
+   time of the 2-worker run's samples against a warm-neighbour solve of
+   ``bench_solve.py`` (``--case medium P1``, best of 3, same machine, just
+   before).
+3. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
+   (``git archive main lvuq | tar -x -C OLD_SRC``), the two alternating, so both
+   see the same machine load.
+
+On-disk caches (numba kernels, PARDISO orderings, model checks) are warm:
+each measured run follows one that filled them. The machine
+(:func:`machine.machine_info`) and the load average are in the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from machine import machine_info  # noqa: E402
+
+#: log lines of an lvuq without phases -> the event they mark
+_MARKERS = {"samples to run": "submitted", "measured": "first_result", "report written": "report_written"}
+
+
+def study_file(folder: Path, mesh: Path, n: int, name: str) -> Path:
+    """Model A (its 9 inputs) with ``n`` collocation samples of a PCE of order 1, no validation or QMC."""
+    from bench_scaling import study_file as model_a
+
+    return model_a(folder, mesh, n, name=name)
+
+
+def _cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT) -> dict:
+    """``lvuq -v run`` in a subprocess: end to end wall and CPU time, stamped stderr lines, exit code."""
+    env = dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "lvuq.cli", "-v", "run", str(study), "--store", str(store), "--workers", str(workers),
+           "--report-dir", str(store.parent / f"report-{store.stem}")]
+    cpu0 = _cpu_children()
+    t0 = time.time()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=store.parent)
+    lines = [(round(time.time() - t0, 3), line.rstrip()) for line in p.stderr]
+    stdout = p.stdout.read()
+    rc = p.wait()
+    wall = time.time() - t0
+    events = {}
+    for t, line in lines:
+        for pattern, event in _MARKERS.items():
+            if pattern in line and event not in events:
+                events[event] = t
+        if " done (" in line:
+            events["last_progress"] = t
+    return {"workers": workers, "exit": rc, "wall_s": round(wall, 3), "cpu_s": round(_cpu_children() - cpu0, 3),
+            "log_events": events, "stderr_tail": [ln for _, ln in lines[-3:]] if rc else [],
+            "report": next((ln.split("report: ", 1)[1] for ln in stdout.splitlines() if ln.startswith("report: ")), None),
+            "t0": t0}
+
+
+def store_facts(store: Path, study: str, workers: int) -> dict:
+    """In-worker sample times, the ideal, the phases of the run record."""
+    import numpy as np
+
+    from lvuq.sweep import store as st
+    from lvuq.sweep.provenance import run_records
+
+    a = st.read_arrays(store, study, ["wall_time", "newton_iterations", "status", "finished_at"])
+    ok = a["status"] == st.OK
+    wall = np.asarray(a["wall_time"], dtype=float)[ok]
+    runs = run_records(st.read_attrs(store, study))
+    rec = runs[-1] if runs else {}
+    return {"n_ok": int(ok.sum()), "solve_sum_s": round(float(wall.sum()), 3),
+            "ideal_s": round(float(wall.sum()) / workers, 3),
+            "sample_median_s": round(float(np.median(wall)), 4), "sample_mean_s": round(float(wall.mean()), 4),
+            "newton_median": float(np.median(np.asarray(a["newton_iterations"])[ok])),
+            "newton_mean": round(float(np.mean(np.asarray(a["newton_iterations"])[ok])), 2),
+            "phases": rec.get("phases"), "process_start": rec.get("process_start"),
+            "finished_at": np.asarray(a["finished_at"], dtype=float)[ok]}
+
+
+def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = ROOT) -> dict:
+    """One measured run of the n-sample study (into a new store) and what its store says."""
+    study = study_file(folder, mesh, n, name=f"lat{n}")
+    store = folder / f"{tag}.zarr"
+    out = run_cli(study, store, workers, src)
+    if out["exit"] != 0:
+        return out
+    facts = store_facts(store, f"lat{n}", workers)
+    fin = facts.pop("finished_at")
+    out.update(facts)
+    out["first_sample_done_s"] = round(float(fin.min() - out["t0"]), 3)
+    out["last_sample_done_s"] = round(float(fin.max() - out["t0"]), 3)
+    out["ratio_to_ideal"] = round(out["wall_s"] / facts["ideal_s"], 2) if facts["ideal_s"] else None
+    ph = facts.get("phases") or {}
+    if ph:
+        start = ph.get("start-up", {}).get("seconds", 0.0)
+        ready = max(ph.get("checks", {}).get("end", 0.0), ph.get("cluster", {}).get("end", 0.0))
+        out["startup_to_running_cluster_s"] = round(max(start, ready), 3)
+        ar = [ph[k]["seconds"] for k in ("analysis", "report") if k in ph]
+        out["analysis_and_report_s"] = round(sum(ar), 3) if ar else None
+    out.pop("t0")
+    return out
+
+
+def warm_neighbour(mesh: str = "medium") -> dict:
+    """bench_solve.py's warm-neighbour solve on the same mesh (P1), in its own process."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_solve.py"), "--case", mesh, "P1", "--repeat",
+                        "3"], capture_output=True, text=True, env=env, check=True)
+    case = json.loads(p.stdout)
+    return {"warm_wall_s": case["warm"]["wall_time"], "warm_cpu_s": case["warm"]["cpu_time"],
+            "warm_newton": case["warm"]["total_newton_iterations"], "cold_wall_s": case["cold"]["wall_time"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mesh", default=str(ROOT / "meshes" / "lv-medium.msh"))
+    ap.add_argument("--samples", type=int, default=20)
+    ap.add_argument("--scaling-samples", type=int, default=60)
+    ap.add_argument("--no-scaling", action="store_true", help="only the small study")
+    ap.add_argument("--against", type=Path, default=None, help="source tree of an older lvuq (its lvuq/ inside)")
+    ap.add_argument("--rounds", type=int, default=1, help="measured runs of the small study (the best is summarised)")
+    args = ap.parse_args()
+    mesh = Path(args.mesh).resolve()
+    out = {"machine": machine_info(), "load_average_before": os.getloadavg(), "mesh": str(mesh)}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        one(folder, mesh, args.samples, 2, "fill")  # fills the on-disk caches (kernels, orderings, checks)
+        if args.against:
+            one(folder, mesh, args.samples, 2, "fill-old", src=args.against.resolve())
+        runs, old = [], []
+        for k in range(args.rounds):
+            runs.append(one(folder, mesh, args.samples, 2, f"new{k}"))
+            if args.against:
+                old.append(one(folder, mesh, args.samples, 2, f"old{k}", src=args.against.resolve()))
+        best = min((r for r in runs if r["exit"] == 0), key=lambda r: r["wall_s"], default=runs[0])
+        out["latency"] = {"samples": args.samples, "workers": 2, "best": best, "runs": runs,
+                          "targets": {"ratio_to_ideal": 2.0, "startup_to_running_cluster_s": 1.5,
+                                      "analysis_and_report_s": 1.0}}
+        if old:
+            out["against"] = {"src": str(args.against), "runs": old,
+                              "best_wall_s": min(r["wall_s"] for r in old if r["exit"] == 0)}
+        if not args.no_scaling:
+            ref = warm_neighbour()
+            by = {w: one(folder, mesh, args.scaling_samples, w, f"scale{w}") for w in (1, 2)}
+            ok = all(r["exit"] == 0 for r in by.values())
+            out["scaling"] = {"samples": args.scaling_samples, "runs": by, "warm_neighbour": ref,
+                              "speedup": round(by[1]["wall_s"] / by[2]["wall_s"], 3) if ok else None,
+                              "sample_median_vs_warm_neighbour": (round(by[2]["sample_median_s"] / ref["warm_wall_s"], 3)
+                                                                  if ok else None),
+                              "targets": {"speedup": 1.7, "sample_median_vs_warm_neighbour": 1.3}}
+    out["load_average_after"] = os.getloadavg()
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,245 @@
+"""Where the time of ``lvuq run`` goes (phases in the run record) and the speed-ups that must not change results."""
+
+from __future__ import annotations
+
+import logging
+
+from helpers import write_study
+
+from lvuq.sweep import store as st
+from lvuq.workflow.phases import Phases, process_start
+from lvuq.workflow.run import run_study
+
+DESIGN = "orders = [1, 2]\noversampling = [1, 2]\nvalidation = 4\nqmc = 6"
+
+
+def test_process_start_is_before_now_and_after_boot():
+    import time
+
+    t = process_start()
+    assert time.time() - 3600 * 24 * 365 < t <= time.time()
+
+
+def test_phases_are_recorded_in_order_in_the_run_record(tmp_path, cluster_address, caplog):
+    store = tmp_path / "st.zarr"
+    phases = Phases()
+    phases.add("start-up", phases.origin)
+    with caplog.at_level(logging.INFO, logger="lvuq.workflow.phases"):
+        out = run_study(write_study(tmp_path / "a", name="p", design=DESIGN), store=store, scheduler=cluster_address,
+                        phases=phases, report_dir=tmp_path / "rep")
+    names = ["start-up", "checks", "cluster", "prepare", "sampling", "analysis", "report", "shutdown"]
+    assert list(out["phases"]) == names
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("phase ")]
+    assert [ln.split()[1] for ln in lines] == names[1:], lines  # one line per phase, as `lvuq -v run` prints them
+    rec = st.read_attrs(store, "p")["runs"][out["run"]]
+    assert rec["phases"] == out["phases"] and abs(rec["process_start"] - phases.origin) < 1e-6
+    ph = rec["phases"]
+    assert all(ph[a]["start"] <= ph[a]["end"] for a in names)
+    # the cluster starts while the study is checked; the other phases follow one another
+    assert ph["start-up"]["end"] <= ph["checks"]["start"] + 1e-3 <= ph["cluster"]["start"] + 2e-3
+    assert max(ph["checks"]["end"], ph["cluster"]["end"]) <= ph["prepare"]["start"] + 1e-3
+    for a, b in zip(names[3:], names[4:]):
+        assert ph[a]["end"] <= ph[b]["start"] + 1e-3
+    assert ph["start-up"]["start"] == 0.0
+    # the samples were recorded during the sampling phase
+    fin = st.read_arrays(store, "p", ["finished_at"])["finished_at"] - rec["process_start"]
+    assert (fin >= ph["sampling"]["start"] - 1e-3).all() and (fin <= ph["sampling"]["end"] + 1e-3).all()
+
+
+def test_a_library_run_starts_its_timeline_at_the_call(tmp_path, cluster_address):
+    out = run_study(write_study(tmp_path / "a", name="q", design=DESIGN), store=tmp_path / "s.zarr",
+                    scheduler=cluster_address, analysis=False)
+    assert "start-up" not in out["phases"] and out["phases"]["checks"]["start"] < 1.0
+
+
+# ------------------------------------------------------------ analysis without chaospy / scipy.stats
+SPECS = [{"name": "a", "distribution": "normal", "mean": 6.6, "std": 0.99},
+         {"name": "b", "distribution": "lognormal", "mean": 10.0, "std": 1.5},
+         {"name": "c", "distribution": "uniform", "lower": -3.14159, "upper": 3.14159},
+         {"name": "d", "distribution": "lognormal", "mean": 1.1, "std": 0.165},
+         {"name": "e", "distribution": "lognormal", "mean": 3.0, "std": 2.5}]
+
+
+def test_closed_form_recurrences_equal_chaospy_stieltjes():
+    import chaospy
+    import numpy as np
+
+    from lvuq.uq.distributions import make_distribution
+    from lvuq.uq.pce import recurrence_coefficients
+
+    for order in (0, 1, 2, 5, 12):
+        rec = recurrence_coefficients(SPECS, order)
+        for j, spec in enumerate(SPECS):
+            ref = np.asarray(chaospy.stieltjes(order, make_distribution(spec))[0]).reshape(2, -1)[:, :order + 1]
+            np.testing.assert_allclose(rec[:, j], ref, rtol=1e-13, atol=0)
+
+
+def test_inverse_cdfs_equal_scipy_stats_bit_for_bit():
+    import math
+
+    import numpy as np
+    from scipy import stats
+
+    from lvuq.uq.distributions import lognormal_parameters, to_inputs, widen
+
+    u = np.clip(np.random.default_rng(1).random((5000, 3)), 2.0**-53, 1 - 2.0**-53)
+    u[:3] = [[2.0**-53] * 3, [1 - 2.0**-53] * 3, [0.5] * 3]
+    mu, s = lognormal_parameters(10.0, 1.5)
+    ref = np.column_stack([stats.norm.ppf(u[:, 0], loc=6.6, scale=0.99),
+                           stats.lognorm.ppf(u[:, 1], s, scale=math.exp(mu)), -3.14159 + u[:, 2] * 2 * 3.14159])
+    assert np.array_equal(to_inputs(u, SPECS[:3]), ref)
+    wide = u.copy()
+    wide[:, :2] = stats.norm.cdf(1.7 * stats.norm.ppf(u[:, :2]))
+    assert np.array_equal(widen(u, SPECS[:3], 1.7), wide)
+
+
+def test_density_and_sample_moments_equal_scipy_stats():
+    import numpy as np
+    from scipy import stats
+
+    from lvuq.uq.statistics import _sample_moments, gaussian_kde
+
+    x = np.random.default_rng(0).lognormal(size=20_000)
+    grid = np.linspace(-1.0, 30.0, 128)
+    ref = stats.gaussian_kde(x)(grid)
+    np.testing.assert_allclose(gaussian_kde(x, grid), ref, rtol=0, atol=1e-13 * ref.max())
+    skew, kurt = _sample_moments(x)
+    assert abs(skew - stats.skew(x)) < 1e-12 * abs(skew) and abs(kurt - stats.kurtosis(x)) < 1e-12 * abs(kurt)
+
+
+def test_halton_points_equal_scipy_bit_for_bit():
+    import numpy as np
+    from scipy.stats import qmc
+
+    from lvuq.sweep.samples import halton
+
+    for d, seed, scramble, start, stop in [(1, 0, True, 0, 10), (3, 1, False, 1, 300), (9, 12345, True, 250, 1130),
+                                           (27, 7, True, 1, 60), (40, 0, False, 5000, 5050), (9, 3, False, 0, 50)]:
+        def rng():
+            return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
+        engine = qmc.Halton(d, scramble=scramble, rng=rng())
+        if start:
+            engine.fast_forward(start)
+        assert np.array_equal(halton(d, start, stop, rng(), scramble), engine.random(stop - start))
+
+
+# ------------------------------------------------------------------ warm-up from the kept nominal solution
+def test_the_second_warm_up_solves_from_the_kept_nominal_solution(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    import numpy as np
+
+    from lvuq.models.registry import prepared_states
+    from lvuq.sweep import models
+    from lvuq.sweep.warmup import warm_up
+    from lvuq.workflow.studyfile import load_study
+
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path / "cache"))
+    mesh = Path(__file__).resolve().parents[1] / "meshes" / "lv-coarse.msh"
+    study = tmp_path / "lv.toml"
+    study.write_text(f'[study]\nname = "w"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n'
+                     '[inputs.C]\ndistribution = "lognormal"\nmean = 1.1\nstd = 0.165\n'
+                     '[fixed]\nK = 12.0\n[design]\norders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0\n')
+    task = models.task_spec(load_study(study), tmp_path / "s.zarr", 4)
+    out, starts, qoi = [], [], []
+    for _ in range(2):  # two workers, one after the other, on one machine
+        models.clear_caches()
+        out.append(warm_up(task))
+        (state,) = prepared_states().values()
+        starts.append(state.starts.fallback)
+        qoi.append(models.evaluate(task, [1.2]).y)
+    models.clear_caches()
+    assert not out[0]["from_kept_solution"] and out[0]["newton_iterations"] > 5, out
+    assert out[1]["from_kept_solution"] and out[1]["newton_iterations"] <= 1, out
+    np.testing.assert_allclose(starts[1], starts[0], rtol=0, atol=1e-9 * np.abs(starts[0]).max())
+    np.testing.assert_allclose(qoi[1], qoi[0], rtol=1e-10)
+    assert out[0]["derivatives"] == "computed" and out[1]["derivatives"] == "kept"
+    # damaged entries are ignored (and replaced)
+    kept = sorted((tmp_path / "cache" / "solutions").glob("*.npy"))
+    assert len(kept) == 2  # the nominal solution and its derivatives
+    for f in kept:
+        f.write_bytes(b"not an array")
+    models.clear_caches()
+    again = warm_up(task)
+    assert not again["from_kept_solution"] and again["derivatives"] == "computed"
+    models.clear_caches()
+    again = warm_up(task)
+    assert again["from_kept_solution"] and again["derivatives"] == "kept"
+    models.clear_caches()
+
+
+# ------------------------------------------------------------------ first-order warm starts, near-first order
+COARSE = "meshes/lv-coarse.msh"
+
+
+def test_sensitivities_equal_finite_differences_of_solutions():
+    from pathlib import Path
+
+    import numpy as np
+
+    from lvuq.lv.model import LVForwardMap, model_a_means
+
+    fm = LVForwardMap(Path(__file__).resolve().parents[1] / COARSE)
+    p = model_a_means()
+    u0 = fm.solve(p).displacement
+    names = ["C", "bff", "alpha_endo"]
+    S = fm.sensitivities(p, u0, names)
+    for j, name in enumerate(names):
+        h = 1e-3 * abs(p[name])
+        up = fm.solve(dict(p, **{name: p[name] + h}), initial_guess=u0).displacement
+        um = fm.solve(dict(p, **{name: p[name] - h}), initial_guess=u0).displacement
+        fd = (up - um) / (2 * h)  # central difference: error O(h^2)
+        assert np.linalg.norm(S[:, j] - fd) < 1e-4 * np.linalg.norm(fd), name
+
+
+def test_best_start_takes_the_candidate_of_smaller_residual():
+    from pathlib import Path
+
+    import numpy as np
+
+    from lvuq.lv.model import LVForwardMap, best_start, model_a_means
+
+    fm = LVForwardMap(Path(__file__).resolve().parents[1] / COARSE)
+    p = model_a_means()
+    u = fm.solve(p).displacement
+    pb = fm.problem(p)
+    assert best_start(pb, [0.5 * u, u, np.full_like(u, np.nan)]) is u
+    assert best_start(pb, [np.zeros(3), None]) is None
+
+
+def test_near_first_is_a_permutation_that_steps_to_the_nearest():
+    import numpy as np
+
+    from lvuq.sweep.runner import near_first
+
+    x = np.random.default_rng(3).random((200, 4)) * [1.0, 10.0, 100.0, 0.1]
+    todo = np.arange(5, 200, 2)
+    order = near_first(todo, x)
+    assert sorted(order.tolist()) == todo.tolist()
+    z = x / x[todo].std(axis=0)
+    for k in range(len(order) - 1):  # each step goes to the nearest sample not yet taken
+        rest = order[k + 1:]
+        d = ((z[rest] - z[order[k]]) ** 2).sum(axis=1)
+        assert order[k + 1] == rest[int(np.argmin(d))]
+
+
+def test_lv_study_with_predicted_warm_starts_equals_cold_solves(tmp_path, cluster_address):
+    import numpy as np
+    from pathlib import Path
+
+    mesh = Path(__file__).resolve().parents[1] / COARSE
+    base = (f'[study]\nname = "lvw"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n{{warm}}'
+            '[inputs.C]\ndistribution = "lognormal"\nmean = 1.1\nstd = 0.165\n'
+            '[inputs.bff]\ndistribution = "normal"\nmean = 6.6\nstd = 0.99\n'
+            '[inputs.alpha_endo]\ndistribution = "normal"\nmean = 50.0\nstd = 7.5\n'
+            '[design]\norders = [1]\noversampling = [3]\nvalidation = 0\nqmc = 0\n')
+    y = {}
+    for warm in ("true", "false"):
+        f = tmp_path / f"{warm}.toml"
+        f.write_text(base.format(warm=f"warm_start = {warm}\n"))
+        out = run_study(f, store=tmp_path / f"{warm}.zarr", scheduler=cluster_address, analysis=False)
+        assert out["counts"]["ok"] == 12, out
+        a = st.read_arrays(tmp_path / f"{warm}.zarr", "lvw", ["y", "newton_iterations"])
+        y[warm] = a
+    np.testing.assert_allclose(y["true"]["y"], y["false"]["y"], rtol=1e-8)
+    assert y["true"]["newton_iterations"].sum() < y["false"]["newton_iterations"].sum()
