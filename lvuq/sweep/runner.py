@@ -396,11 +396,11 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
     from lvuq.sweep.lease import study_lease
 
     with study_lease(task["store"], task["study"]):
-        _run_samples(client, study, spec_hash, task, todo, x, summary, report, batch, compact)
+        _run_samples(client, study, spec_hash, task, todo, x, summary, report, batch, compact, on_idle)
 
 
 def _run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
-                 report: Callable[[str], None], batch: int | None, compact: bool) -> None:
+                 report: Callable[[str], None], batch: int | None, compact: bool, on_idle=None) -> None:
     from lvuq.sweep.compact import compact_study, is_compacted
     from lvuq.sweep.provenance import begin_run, end_run
 
