@@ -20,6 +20,19 @@ def test_process_start_is_before_now_and_after_boot():
     assert time.time() - 3600 * 24 * 365 < t <= time.time()
 
 
+def test_process_start_is_the_start_of_the_process_to_a_clock_tick():
+    """A child's own process_start lies between its spawn and its report (not whole seconds off)."""
+    import subprocess
+    import sys
+    import time
+
+    before = time.time()
+    out = subprocess.run([sys.executable, "-c", "import time; from lvuq.workflow.phases import process_start; "
+                          "print(process_start(), time.time())"], capture_output=True, text=True, check=True)
+    start, now = map(float, out.stdout.split())
+    assert before - 0.02 <= start <= now
+
+
 def test_phases_are_recorded_in_order_in_the_run_record(tmp_path, cluster_address, caplog):
     store = tmp_path / "st.zarr"
     phases = Phases()

@@ -22,14 +22,15 @@ log = logging.getLogger(__name__)
 
 
 def process_start() -> float:
-    """Unix time at which this process started (Linux ``/proc``; else psutil; else now)."""
+    """Unix time at which this process started (Linux ``/proc``, to a clock tick; else psutil; else now)."""
     try:
         with open("/proc/self/stat") as f:
             ticks = int(f.read().rsplit(")", 1)[1].split()[19])  # field 22, starttime, in clock ticks since boot
-        with open("/proc/stat") as f:
-            boot = next(int(line.split()[1]) for line in f if line.startswith("btime"))
-        return boot + ticks / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError, StopIteration, AttributeError):
+        # the age of the process on the boot clock: /proc/stat's btime is whole seconds, which
+        # would misplace the origin by up to one second
+        age = time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK")
+        return time.time() - age
+    except (OSError, ValueError, IndexError, AttributeError):
         pass
     try:
         import psutil
