@@ -28,7 +28,9 @@ rounds, best time kept) so that they see the same machine load. Per solver:
 
 ``--factorizations``: only the tangent at full load, factorised by SuperLU
 (METIS), PARDISO LU and PARDISO Cholesky of the symmetric part (best of 3),
-with PARDISO's factor nonzeros and flops.
+with PARDISO's factor nonzeros and flops; and, where scikit-sparse is
+installed (it is not a dependency of lvuq), CHOLMOD's Cholesky of the
+symmetric part, a vendor-neutral direct solver to compare with MKL on AMD CPUs.
 
 Solvers (see :mod:`lvuq.mechanics.linsolve`): ``pardiso-sym`` (GMRES on
 kept PARDISO Cholesky factors of the tangent's symmetric part),
@@ -147,6 +149,9 @@ def factorizations(problem, u, repeat: int) -> dict:
         backends["pardiso_lu"] = lambda M: (handles["pardiso_lu"].factor(M), handles["pardiso_lu"])[1]
         backends["pardiso_cholesky_sym"] = lambda M: (handles["pardiso_cholesky_sym"].factor(sym(M)),
                                                        handles["pardiso_cholesky_sym"])[1]
+    cholmod = _cholmod(A)
+    if cholmod is not None:
+        backends["cholmod_sym"] = cholmod
     for name, make in backends.items():
         best_f = best_s = np.inf
         for _ in range(repeat):
@@ -159,10 +164,37 @@ def factorizations(problem, u, repeat: int) -> dict:
         rec = {"factor_s": round(best_f, 4), "substitution_s": round(best_s, 4)}
         if name.startswith("pardiso"):
             rec.update(factor_nnz=int(f.iparm[17]), factor_gflop=round(int(f.iparm[18]) / 1e3, 2))
+        elif name == "cholmod_sym":
+            rec["factor_nnz"] = int(f.L().nnz)
         else:
             rec["factor_nnz"] = int(f.lu.L.nnz + f.lu.U.nnz)
         out[name] = rec
     return out
+
+
+def _cholmod(A):
+    """CHOLMOD (SuiteSparse, through scikit-sparse when installed) on the symmetric part of ``A``: a
+    vendor-neutral Cholesky beside PARDISO's. The analysis (its own fill-reducing ordering) is done once,
+    as PARDISO's is; the timed call refactors numerically. None when scikit-sparse is not installed."""
+    try:
+        from sksparse.cholmod import analyze
+    except ImportError:
+        return None
+    sym = ((A + A.T) * 0.5).tocsc()
+    factor = analyze(sym)
+
+    class Factored:
+        def solve(self, b):
+            return factor(b)
+
+        def L(self):
+            return factor.L()
+
+    def make(M):
+        factor.cholesky_inplace(((M + M.T) * 0.5).tocsc())
+        return Factored()
+
+    return make
 
 
 def run_case(case: str, solvers: list[str], repeat: int, factor_only: bool = False) -> dict:

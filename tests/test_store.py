@@ -185,3 +185,11 @@ def test_direct_chunk_files_only_for_the_live_layout(tmp_path):
                    compressors=zarr.codecs.BloscCodec())
     for name in ("sharded", "big_endian", "v2_keys", "blosc"):
         assert st.ChunkFiles.of(tmp_path / "s.zarr" / name) is None, name
+
+
+def test_an_unknown_array_is_named_not_taken_for_a_compaction(tmp_path):
+    store = tmp_path / "st.zarr"
+    prepare(store, _study(tmp_path))
+    with pytest.raises(StoreError, match=r"no per-sample array 'started_at'.*finished_at"):
+        st.read_arrays(store, "ish", ["status", "started_at"])
+    assert st.read_arrays(store, "ish", ["sample", "x", "worker"])["x"].shape == (13, 3)

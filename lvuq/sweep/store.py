@@ -30,7 +30,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from lvuq.errors import StoreError
+from lvuq.errors import StoreError, did_you_mean
 from lvuq.sweep.chunkfiles import ChunkFiles
 
 __all__ = [
@@ -189,6 +189,10 @@ def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None 
     g = open_study(store_path, study)
     gpath = Path(store_path) / study
     names = list(dict.fromkeys(names or DEFAULT_READ))
+    unknown = [n for n in names if n not in SAMPLE_ARRAYS and n not in ("x", "sample")]
+    if unknown:
+        raise StoreError(f"{store_path}/{study}: no per-sample array {unknown[0]!r}; "
+                         f"{did_you_mean(unknown[0], ['x', 'sample', *SAMPLE_ARRAYS])}")
     for attempt in range(READ_ATTEMPTS):
         try:
             n = None if whole else g.attrs.get("n_samples")
