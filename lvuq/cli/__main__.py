@@ -1,0 +1,5 @@
+"""``python -m lvuq.cli``: the ``lvuq`` command."""
+
+from lvuq.cli import run
+
+run()

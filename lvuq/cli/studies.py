@@ -1,0 +1,121 @@
+"""Handlers of the subcommands that run studies: ``lvuq run`` (a study, a folder or a scan), ``lvuq calibrate``,
+``lvuq findings``, ``lvuq init``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lvuq.cli.common import print_json, quiet_distributed, run_progress, say, store_of, take_over
+from lvuq.errors import InputError
+
+def cmd_run(args) -> int:
+    """``lvuq run``: progress on stderr, tables and report path on stdout."""
+    quiet_distributed(args)
+    from lvuq.workflow.scan import is_scan_file
+
+    if Path(args.study).is_dir() or is_scan_file(args.study):  # a folder of studies or a [scan] file
+        return _run_collection(args)
+    from lvuq.workflow.phases import Phases
+    from lvuq.workflow.report import format_tables
+    from lvuq.workflow.run import run_study
+
+    _err = run_progress(args)
+    phases = Phases()  # since the process started: the interpreter and imports are the start-up phase
+    phases.add("start-up", phases.origin)
+    summary = run_study(args.study, **_run_options(args, _err), phases=phases)
+    if args.dry_run:
+        _err(f"dry run: {len(summary['todo'])} of {summary['n_samples']} samples would run "
+             f"(store {summary['store']})")
+        trial = summary.get("trial")
+        if trial is not None:
+            got = ", ".join(f"{k} = {v:.6g}" for k, v in trial["qois"].items()) if trial["ok"] else trial["reason"]
+            _err(f"dry run: sample {trial['sample']} evaluated in this process in {trial['seconds']:.3g} s: {got}")
+        print_json(summary["rows"], indent=1)
+        return 0 if trial is None or trial["ok"] else 1
+    c = summary["counts"]
+    _err(f"study {summary['study']!r}: {c['ok']} ok, {c['failed']} failed, {c['pending'] + c['running']} "
+         f"not done, {summary['wall_time']:.1f} s; store {summary['store']}")
+    if "analysis" in summary:
+        print(format_tables(summary["analysis"]))
+        print(f"report: {summary['report']}")
+    return 1 if summary["lost"] else 0
+
+
+def _run_options(args, progress) -> dict:
+    return dict(store=store_of(args, announce=False), workers=args.workers, threads_per_worker=args.threads_per_worker,
+                scheduler=args.scheduler, scheduler_file=args.scheduler_file, cluster=args.cluster,
+                cluster_config=args.cluster_config, retry_failed=args.retry_failed,
+                analysis=not args.no_analysis, report_dir=args.out, dry_run=args.dry_run,
+                dashboard_address=args.dashboard_address, progress=progress, take_over=take_over(args))
+
+
+def _run_collection(args) -> int:
+    """``lvuq run FOLDER``: progress on stderr; the studies (dry run) or the report path on stdout."""
+    from lvuq.workflow.collection import run_collection
+    from lvuq.workflow.report import format_tables
+
+    _err = run_progress(args)
+    out = run_collection(args.study, **_run_options(args, _err))
+    if args.dry_run:
+        for s in out["studies"]:
+            _err(f"{s['study']}: {s['to_run']} of {s['n_samples']} samples to run {s['to_run_by_role']}")
+        _err(f"dry run: {out['to_run']} of {out['n_samples']} samples in {len(out['studies'])} studies would run")
+        print_json(out, indent=1)
+        return 0
+    lost = sum(len(s.get("lost", [])) for s in out["studies"])
+    for s in out["studies"]:
+        c = s["counts"]
+        _err(f"{s['study']}: {c['ok']} ok, {c['failed']} failed, {c['pending'] + c['running']} not done")
+    _err(f"store {out['store']}")
+    if "report" in out:
+        for s in out["studies"]:
+            if "analysis" in s:
+                print(f"## {s['study']}\n\n{format_tables(s['analysis'])}\n")
+        print(f"report: {out['report']}")
+    return 1 if lost else 0
+
+
+def cmd_calibrate(args) -> int:
+    """``lvuq calibrate``: progress on stderr; the posterior table (or JSON) and the report path on stdout."""
+    quiet_distributed(args)
+    from lvuq.workflow.calibrate import run_calibration
+    from lvuq.workflow.calibreport import format_posterior
+
+    def progress(line: str) -> None:
+        say(args, f"[lvuq calibrate] {line}")
+
+    doc = run_calibration(args.calibration, report_dir=args.out, progress=progress, workers=args.workers,
+                          threads_per_worker=args.threads_per_worker, scheduler=args.scheduler,
+                          scheduler_file=args.scheduler_file, cluster=args.cluster,
+                          cluster_config=args.cluster_config, dashboard_address=args.dashboard_address)
+    if args.format == "json":
+        print_json(doc)
+        return 0
+    s = doc["sampler"]
+    progress(f"{doc['status']}: {s['steps']} steps x {s['walkers']} walkers, acceptance "
+             f"{doc['acceptance_fraction']:.2f}, {doc['wall_time']:.1f} s")
+    print(format_posterior(doc))
+    if doc.get("check"):
+        print(f"posterior check: {doc['check']['coverage']:.0%} of the observations covered by the model")
+    print(f"report: {doc['report']}")
+    return 0 if doc["status"] == "converged" else 1
+
+
+def cmd_findings(args) -> int:
+    """``lvuq findings``: docs/findings.md (and its figures) from the store; prints the path."""
+    from lvuq.workflow.findings import write_findings
+
+    store = store_of(args)
+    if not store.is_dir():
+        raise InputError(f"lvuq findings: --store {str(store)!r}: no such store")
+    print(write_findings(store, args.workflows, args.out))
+    return 0
+
+
+def cmd_init(args) -> int:
+    """``lvuq init KIND``: a commented study file to start from (and the mesh it needs); prints the paths."""
+    from lvuq.workflow.templates import write_template
+
+    for path in write_template(args.kind, Path(args.out or f"{args.kind}.toml"), force=args.force):
+        print(path)
+    return 0
