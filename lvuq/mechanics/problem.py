@@ -174,11 +174,12 @@ class MechanicsProblem:
                 v = np.broadcast_to(v, (nv, 3))
             if v.shape != (nv, 3):
                 raise InputError(f"MechanicsProblem: fiber field {name} has shape {v.shape}; expected ({nv}, 3) or (3,)")
-            fields.append(space.interpolate_p1(v))
-        frame, frame_det = _frame(*fields)
+            fields.append(v)
+        at_points = space.interpolate_p1(np.concatenate(fields, axis=1))  # the three fields at once: (m, q, 9)
+        frame, frame_det = _frame(*(at_points[..., 3 * i:3 * i + 3] for i in range(3)))
         self.frame = np.ascontiguousarray(frame)  # (m, q, 3, 3)
         self.frame_det = np.ascontiguousarray(frame_det, dtype=float)  # (m, q)
-        self.local_grads = np.ascontiguousarray(np.einsum("cqad,cqdb->cqab", space.grads, self.frame, optimize=True))
+        self.local_grads = np.ascontiguousarray(np.matmul(space.grads, self.frame))  # (m, q, nb, 3); einsum is slower
         self.timers = {"assembly": 0.0}
         self._setup_bcs(list(bcs))
 
