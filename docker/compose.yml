@@ -1,4 +1,5 @@
-# A scheduler, two workers and a driver running the demo study against them.
+# A scheduler, two workers and a driver running the demo study against them (another study of the
+# image: LVUQ_STUDY=workflows/demo-quick.toml docker compose -f docker/compose.yml up).
 # The store is on the shared volume /data (every worker writes its own samples).
 #   docker compose -f docker/compose.yml up --build
 # (the same with docker-compose 1.29; the project is named after this folder unless -p NAME).
@@ -44,8 +45,9 @@ services:
     depends_on:
       - scheduler
       - worker
-    command: ["lvuq", "run", "workflows/demo.toml", "--scheduler", "tcp://scheduler:8786",
-              "--store", "/data/store.zarr", "--report-dir", "/data/report-demo"]
+    # LVUQ_STUDY: another study file of the image (workflows/demo-quick.toml: 32 solves, a quick check)
+    command: ["lvuq", "run", "${LVUQ_STUDY:-workflows/demo.toml}", "--scheduler", "tcp://scheduler:8786",
+              "--store", "/data/store.zarr", "--out", "/data/report"]
     volumes:
       - store:/data
 

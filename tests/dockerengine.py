@@ -10,6 +10,9 @@
 - :func:`wheelhouse`: the wheels of lvuq's dependencies (``pip download`` on
   the host, cached per ``pyproject.toml``) for the Dockerfile's ``WHEELHOUSE``
   build argument.
+- :class:`Phases` and :func:`run_logged`: the wall time of each phase, and
+  commands whose output lines are logged with the seconds since the start
+  (where a build or a run spends its time).
 
 The cache folder is ``$XDG_CACHE_HOME/lvuq/docker`` (default ``~/.cache/lvuq/docker``);
 a machine without it builds everything from the package archives.
@@ -26,12 +29,13 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import tomllib
 from pathlib import Path
 
-__all__ = ["BASE_IMAGE", "CACHE", "EngineUnavailable", "base_image", "debian_mirror", "docker_versions", "engine",
-           "unavailable", "wheelhouse"]
+__all__ = ["BASE_IMAGE", "CACHE", "EngineUnavailable", "Phases", "base_image", "debian_mirror", "docker_versions",
+           "engine", "run_logged", "unavailable", "wheelhouse"]
 
 CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lvuq" / "docker"
 BASE_IMAGE = "lvuq-base:bookworm"
@@ -52,6 +56,51 @@ def unavailable() -> str:
     if missing:
         return f"not installed: {', '.join(missing)} (apt-get install docker.io docker-compose debootstrap)"
     return ""
+
+
+class Phases:
+    """Wall time of named phases in seconds (``with phases("build"): ...``); ``t0`` is when it was made."""
+
+    def __init__(self):
+        self.t0 = time.monotonic()
+        self.seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        start = time.monotonic()
+        try:
+            yield
+        finally:
+            self.seconds[name] = round(time.monotonic() - start, 1)
+
+    def elapsed(self) -> float:
+        """Seconds since this was made."""
+        return round(time.monotonic() - self.t0, 1)
+
+
+def run_logged(cmd: list[str], log, t0: float, timeout: float, **kwargs) -> None:
+    """Run ``cmd`` to success, each line of its output written to ``log`` after the seconds since ``t0``."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace",
+                            **kwargs)
+    expired = threading.Event()
+
+    def kill():
+        expired.set()
+        proc.kill()
+
+    timer = threading.Timer(timeout, kill)
+    timer.start()
+    try:
+        for line in proc.stdout:
+            log.write(f"{time.monotonic() - t0:7.1f}  {line}")
+        code = proc.wait()
+    finally:
+        timer.cancel()
+        log.flush()
+    if expired.is_set():
+        raise subprocess.TimeoutExpired(cmd, timeout)
+    if code != 0:
+        raise subprocess.CalledProcessError(code, cmd)
 
 
 def _docker(*args: str, timeout: float = 600, check: bool = True, **kwargs) -> subprocess.CompletedProcess:
@@ -128,8 +177,9 @@ def debian_mirror(sources: Path = Path("/etc/apt")) -> str | None:
     return None
 
 
-def base_image(cache: Path = CACHE, log=None) -> str:
-    """:data:`BASE_IMAGE` in the engine: imported from the cached root file system, made first if need be."""
+def base_image(log, phases: Phases, cache: Path = CACHE) -> str:
+    """:data:`BASE_IMAGE` in the engine: imported from the cached root file system, made first if need be
+    (phases ``debootstrap`` and ``import``)."""
     if _docker("image", "inspect", BASE_IMAGE, check=False).returncode == 0:
         return BASE_IMAGE
     key = hashlib.sha256(" ".join((SUITE, "minbase") + BASE_PACKAGES).encode()).hexdigest()[:12]
@@ -141,14 +191,14 @@ def base_image(cache: Path = CACHE, log=None) -> str:
         if mirror is None:
             raise EngineUnavailable(f"no Debian {SUITE} archive in apt's sources to debootstrap the base image from")
         cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+        with phases("debootstrap"), tempfile.TemporaryDirectory(dir=cache) as tmp:
             root = Path(tmp) / "root"
-            subprocess.run(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", SUITE,
-                            str(root), mirror], check=True, timeout=1800, stdout=log, stderr=subprocess.STDOUT)
+            run_logged(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", SUITE,
+                        str(root), mirror], log, phases.t0, timeout=1800)
             part = Path(tmp) / "root.tar"
             subprocess.run(["tar", "-C", str(root), "-cf", str(part), "."], check=True, timeout=600)
             part.replace(tarball)
-    with open(tarball, "rb") as f:
+    with phases("import"), open(tarball, "rb") as f:
         subprocess.run(["docker", "import", "-", BASE_IMAGE], stdin=f, check=True, timeout=600,
                        capture_output=True)
     return BASE_IMAGE
@@ -160,8 +210,9 @@ def _requirements(root: Path) -> list[str]:
     return list(doc["build-system"]["requires"]) + list(doc["project"]["dependencies"])
 
 
-def wheelhouse(root: Path, cache: Path = CACHE, log=None) -> Path:
-    """A folder with the wheels of lvuq's build and run dependencies (``pip download`` once per requirement set)."""
+def wheelhouse(root: Path, log, phases: Phases, cache: Path = CACHE) -> Path:
+    """A folder with the wheels of lvuq's build and run dependencies (``pip download`` once per requirement set;
+    phase ``pip download``)."""
     reqs = _requirements(root)
     key = hashlib.sha256("\n".join([PYTHON] + reqs).encode()).hexdigest()[:12]
     folder = cache / f"wheelhouse-{key}"
@@ -170,9 +221,9 @@ def wheelhouse(root: Path, cache: Path = CACHE, log=None) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     part = Path(tempfile.mkdtemp(dir=cache, prefix="wheelhouse-part-"))
     try:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--python-version", PYTHON,
-                        "--dest", str(part), *reqs],
-                       check=True, timeout=1800, stdout=log, stderr=subprocess.STDOUT)
+        with phases("pip download"):
+            run_logged([sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--python-version", PYTHON,
+                        "--dest", str(part), *reqs], log, phases.t0, timeout=1800)
         part.replace(folder)
     finally:
         shutil.rmtree(part, ignore_errors=True)
