@@ -38,12 +38,12 @@ COPY README.md ./
 COPY lvuq ./lvuq
 # The same install step as the README's main command.
 RUN python -m pip install -e .
-# The element kernels compiled into the image (numba's cache beside them, in /opt/lvuq/lvuq), so that
-# no container compiles them again: one solve of the coarse LV (lvuq's own caches off, so that the
-# image holds no kept solution or ordering of this build).
+# lvuq's modules and its element kernels compiled into the image (.pyc files, numba's cache beside
+# the kernels), so that no container compiles them again: one solve of the coarse LV (lvuq's own
+# caches off, so that the image holds no kept solution or ordering of this build).
 COPY meshes ./meshes
-RUN LVUQ_CACHE_DIR=off python -c "from lvuq.lv.model import LVForwardMap, model_a_means; \
-        LVForwardMap('meshes/lv-coarse.msh').solve(model_a_means())"
+RUN python -m compileall -q lvuq && LVUQ_CACHE_DIR=off python -c "from lvuq.lv.model import LVForwardMap, \
+        model_a_means; LVForwardMap('meshes/lv-coarse.msh').solve(model_a_means())"
 COPY workflows ./workflows
 # (pip.conf goes: pip in a container built from a wheelhouse reaches the package index again)
 RUN rm -rf /tmp/wheelhouse /tmp/requirements.txt /opt/venv/pip.conf

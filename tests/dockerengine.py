@@ -3,16 +3,16 @@
 - :func:`engine`: the running Docker engine, or a ``dockerd`` started for the
   test (its log in a file) and stopped afterwards;
   :class:`EngineUnavailable` says why there is none.
-- :func:`base_image`: ``lvuq-base:bookworm`` made from Debian packages
+- :func:`base_image`: ``lvuq-base:bookworm-KEY`` made from Debian packages
   (``debootstrap --variant=minbase bookworm`` with Python 3.11, from the Debian
   mirror apt uses, then ``docker import``); the root file system is cached as
   a tarball, so that later runs only import it.
 - :func:`wheelhouse`: the wheels of lvuq's dependencies (``pip download`` on
   the host, cached per ``pyproject.toml``) for the Dockerfile's ``WHEELHOUSE``
   build argument.
-- :class:`Phases` and :func:`run_logged`: the wall time of each phase, and
-  commands whose output lines are logged with the seconds since the start
-  (where a build or a run spends its time).
+- :func:`run_logged`: a command whose output lines are logged with the
+  seconds since the start (where a build or a run spends its time; the
+  phases themselves on a :class:`lvuq.workflow.phases.Phases`).
 
 The cache folder is ``$XDG_CACHE_HOME/lvuq/docker`` (default ``~/.cache/lvuq/docker``);
 a machine without it builds everything from the package archives.
@@ -34,11 +34,14 @@ import time
 import tomllib
 from pathlib import Path
 
-__all__ = ["BASE_IMAGE", "CACHE", "EngineUnavailable", "Phases", "base_image", "debian_mirror", "docker_versions",
+from lvuq.workflow.phases import Phases
+
+__all__ = ["BASE_REPOSITORY", "CACHE", "EngineUnavailable", "base_image", "debian_mirror", "docker_versions",
            "engine", "run_logged", "unavailable", "wheelhouse"]
 
 CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lvuq" / "docker"
-BASE_IMAGE = "lvuq-base:bookworm"
+#: The base image is tagged ``SUITE-KEY``, KEY a hash of what makes it (a changed package list: a new image).
+BASE_REPOSITORY = "lvuq-base"
 #: Debian packages of the base image: Python 3.11 with venv (ensurepip), and `python` for python3.
 BASE_PACKAGES = ("python3", "python3-venv", "python-is-python3")
 SUITE = "bookworm"
@@ -58,28 +61,9 @@ def unavailable() -> str:
     return ""
 
 
-class Phases:
-    """Wall time of named phases in seconds (``with phases("build"): ...``); ``t0`` is when it was made."""
-
-    def __init__(self):
-        self.t0 = time.monotonic()
-        self.seconds: dict[str, float] = {}
-
-    @contextlib.contextmanager
-    def __call__(self, name: str):
-        start = time.monotonic()
-        try:
-            yield
-        finally:
-            self.seconds[name] = round(time.monotonic() - start, 1)
-
-    def elapsed(self) -> float:
-        """Seconds since this was made."""
-        return round(time.monotonic() - self.t0, 1)
-
-
-def run_logged(cmd: list[str], log, t0: float, timeout: float, **kwargs) -> None:
-    """Run ``cmd`` to success, each line of its output written to ``log`` after the seconds since ``t0``."""
+def run_logged(cmd: list[str], log, origin: float, timeout: float, **kwargs) -> None:
+    """Run ``cmd`` to success, each line of its output written to ``log`` after the seconds since ``origin``
+    (unix time)."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace",
                             **kwargs)
     expired = threading.Event()
@@ -92,7 +76,7 @@ def run_logged(cmd: list[str], log, t0: float, timeout: float, **kwargs) -> None
     timer.start()
     try:
         for line in proc.stdout:
-            log.write(f"{time.monotonic() - t0:7.1f}  {line}")
+            log.write(f"{time.time() - origin:7.1f}  {line}")
         code = proc.wait()
     finally:
         timer.cancel()
@@ -178,11 +162,12 @@ def debian_mirror(sources: Path = Path("/etc/apt")) -> str | None:
 
 
 def base_image(log, phases: Phases, cache: Path = CACHE) -> str:
-    """:data:`BASE_IMAGE` in the engine: imported from the cached root file system, made first if need be
-    (phases ``debootstrap`` and ``import``)."""
-    if _docker("image", "inspect", BASE_IMAGE, check=False).returncode == 0:
-        return BASE_IMAGE
+    """The base image in the engine (its name): imported from the cached root file system, made first if need
+    be (phases ``debootstrap`` and ``import``)."""
     key = hashlib.sha256(" ".join((SUITE, "minbase") + BASE_PACKAGES).encode()).hexdigest()[:12]
+    name = f"{BASE_REPOSITORY}:{SUITE}-{key}"
+    if _docker("image", "inspect", name, check=False).returncode == 0:
+        return name
     tarball = cache / f"lvuq-base-{SUITE}-{key}.tar"
     if not tarball.exists():
         if shutil.which("debootstrap") is None:
@@ -191,17 +176,16 @@ def base_image(log, phases: Phases, cache: Path = CACHE) -> str:
         if mirror is None:
             raise EngineUnavailable(f"no Debian {SUITE} archive in apt's sources to debootstrap the base image from")
         cache.mkdir(parents=True, exist_ok=True)
-        with phases("debootstrap"), tempfile.TemporaryDirectory(dir=cache) as tmp:
+        with phases.phase("debootstrap"), tempfile.TemporaryDirectory(dir=cache) as tmp:
             root = Path(tmp) / "root"
             run_logged(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", SUITE,
-                        str(root), mirror], log, phases.t0, timeout=1800)
+                        str(root), mirror], log, phases.origin, timeout=1800)
             part = Path(tmp) / "root.tar"
             subprocess.run(["tar", "-C", str(root), "-cf", str(part), "."], check=True, timeout=600)
             part.replace(tarball)
-    with phases("import"), open(tarball, "rb") as f:
-        subprocess.run(["docker", "import", "-", BASE_IMAGE], stdin=f, check=True, timeout=600,
-                       capture_output=True)
-    return BASE_IMAGE
+    with phases.phase("import"), open(tarball, "rb") as f:
+        subprocess.run(["docker", "import", "-", name], stdin=f, check=True, timeout=600, capture_output=True)
+    return name
 
 
 # ------------------------------------------------------------------------ the wheelhouse
@@ -221,9 +205,9 @@ def wheelhouse(root: Path, log, phases: Phases, cache: Path = CACHE) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     part = Path(tempfile.mkdtemp(dir=cache, prefix="wheelhouse-part-"))
     try:
-        with phases("pip download"):
+        with phases.phase("pip download"):
             run_logged([sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--python-version", PYTHON,
-                        "--dest", str(part), *reqs], log, phases.t0, timeout=1800)
+                        "--dest", str(part), *reqs], log, phases.origin, timeout=1800)
         part.replace(folder)
     finally:
         shutil.rmtree(part, ignore_errors=True)

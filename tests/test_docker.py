@@ -89,18 +89,20 @@ def test_compose_demo_on_a_real_engine_equals_a_local_run(tmp_path):
     import json
     import os
     import subprocess
+    import time
     from concurrent.futures import ThreadPoolExecutor
 
     import dockerengine
+    from lvuq.workflow.phases import Phases
 
     reason = dockerengine.unavailable()
     if reason:
         pytest.skip(reason)
-    phases = dockerengine.Phases()
+    phases = Phases(origin=time.time())
     log = open(tmp_path / "docker.log", "w")  # every step, each line after the seconds since the start
     stack = contextlib.ExitStack()
     try:
-        with phases("engine start"):
+        with phases.phase("engine start"):
             stack.enter_context(dockerengine.engine(tmp_path / "dockerd.log"))
         # the local run of the same study while the image is made; fetching the base image and the wheels
         # mostly waits for the network: the three at once
@@ -114,14 +116,14 @@ def test_compose_demo_on_a_real_engine_equals_a_local_run(tmp_path):
             compose = ["docker-compose", "-f", str(ROOT / "docker" / "compose.yml"), "-p", project]
             env = dict(os.environ, LVUQ_BASE_IMAGE=base, LVUQ_DASHBOARD_PORT=str(_free_port()),
                        LVUQ_STUDY=QUICK_STUDY.relative_to(ROOT).as_posix())
-            with phases("image build"), dockerengine.in_build_context(wheels, ROOT) as context_wheels:
-                dockerengine.run_logged(compose + ["build"], log, phases.t0, timeout=1800,
+            with phases.phase("image build"), dockerengine.in_build_context(wheels, ROOT) as context_wheels:
+                dockerengine.run_logged(compose + ["build"], log, phases.origin, timeout=1800,
                                         env=dict(env, LVUQ_WHEELHOUSE=context_wheels))
             try:
-                with phases("compose up"):
+                with phases.phase("compose up"):
                     dockerengine.run_logged(compose + ["up", "--no-build", "--exit-code-from", "driver", "-t", "5"],
-                                            log, phases.t0, timeout=1800, env=env)
-                with phases("copy out"):
+                                            log, phases.origin, timeout=1800, env=env)
+                with phases.phase("copy out"):
                     driver = subprocess.run(compose + ["ps", "-q", "driver"], env=env, capture_output=True,
                                             text=True, check=True).stdout.strip()
                     for src, dst in (("/data/store.zarr", "docker.zarr"), ("/data/report", "docker-report")):
@@ -129,11 +131,11 @@ def test_compose_demo_on_a_real_engine_equals_a_local_run(tmp_path):
                                        capture_output=True, timeout=600)
                 versions = dockerengine.docker_versions()
             finally:
-                with phases("compose down"):
-                    dockerengine.run_logged(compose + ["down", "-v", "-t", "5"], log, phases.t0, timeout=600,
+                with phases.phase("compose down"):
+                    dockerengine.run_logged(compose + ["down", "-v", "-t", "5"], log, phases.origin, timeout=600,
                                             env=env)
             assert local.result() == 0, (tmp_path / "local.log").read_text()[-3000:]
-        with phases("engine stop"):
+        with phases.phase("engine stop"):
             stack.close()
     except subprocess.CalledProcessError as exc:
         raise AssertionError(f"{exc}: {(tmp_path / 'docker.log').read_text()[-6000:]}") from None
@@ -142,10 +144,11 @@ def test_compose_demo_on_a_real_engine_equals_a_local_run(tmp_path):
     finally:
         stack.close()
         log.close()
-    with phases("comparison"):
+    with phases.phase("comparison"):
         _compare(tmp_path / "docker.zarr", tmp_path / "docker-report", tmp_path / "local.zarr",
                  tmp_path / "local-report")
-    print(json.dumps({"versions": versions, "seconds": dict(phases.seconds, total=phases.elapsed())}))
+    total = round(time.time() - phases.origin, 1)
+    print(json.dumps({"versions": versions, "phases": phases.as_dict(), "total": total}))
 
 
 def _compare(store: Path, report: Path, store_here: Path, report_here: Path) -> None:
@@ -183,7 +186,7 @@ def _local_run(tmp_path: Path, phases) -> int:
 
     from helpers import cli_env
 
-    with phases("local run"), open(tmp_path / "local.log", "w") as err:
+    with phases.phase("local run"), open(tmp_path / "local.log", "w") as err:
         return subprocess.run([sys.executable, "-m", "lvuq.cli", "run", str(QUICK_STUDY), "--store",
                                str(tmp_path / "local.zarr"), "--out", str(tmp_path / "local-report")],
                               env=cli_env(), cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=err,
