@@ -63,9 +63,10 @@ def unavailable() -> str:
 
 def run_logged(cmd: list[str], log, origin: float, timeout: float, **kwargs) -> None:
     """Run ``cmd`` to success, each line of its output written to ``log`` after the seconds since ``origin``
-    (unix time)."""
+    (unix time; Python programs such as docker-compose and pip unbuffered, so that the times are theirs)."""
+    env = dict(kwargs.pop("env", os.environ), PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace",
-                            **kwargs)
+                            env=env, **kwargs)
     expired = threading.Event()
 
     def kill():
