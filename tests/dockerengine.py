@@ -121,12 +121,14 @@ def engine(log: Path, timeout: float = 90):
             time.sleep(0.5)
         yield proc
     finally:
+        # SIGTERM: dockerd stops its containers and its containerd and removes its pid file and socket, so that
+        # the next test (or .ci/run) starts it again; one that hangs goes with its whole session (containerd too)
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
             try:
                 proc.wait(timeout=60)
             except subprocess.TimeoutExpired:
-                proc.kill()
+                os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(timeout=10)
 
 
