@@ -3,13 +3,16 @@
 - :func:`engine`: the running Docker engine, or a ``dockerd`` started for the
   test (its log in a file) and stopped afterwards;
   :class:`EngineUnavailable` says why there is none.
-- :func:`base_image`: ``lvuq-base:bookworm`` made from Debian packages
+- :func:`base_image`: ``lvuq-base:bookworm-KEY`` made from Debian packages
   (``debootstrap --variant=minbase bookworm`` with Python 3.11, from the Debian
   mirror apt uses, then ``docker import``); the root file system is cached as
   a tarball, so that later runs only import it.
 - :func:`wheelhouse`: the wheels of lvuq's dependencies (``pip download`` on
   the host, cached per ``pyproject.toml``) for the Dockerfile's ``WHEELHOUSE``
   build argument.
+- :func:`run_logged`: a command whose output lines are logged with the
+  seconds since the start (where a build or a run spends its time; the
+  phases themselves on a :class:`lvuq.workflow.phases.Phases`).
 
 The cache folder is ``$XDG_CACHE_HOME/lvuq/docker`` (default ``~/.cache/lvuq/docker``);
 a machine without it builds everything from the package archives.
@@ -26,15 +29,19 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import tomllib
 from pathlib import Path
 
-__all__ = ["BASE_IMAGE", "CACHE", "EngineUnavailable", "base_image", "debian_mirror", "docker_versions", "engine",
-           "unavailable", "wheelhouse"]
+from lvuq.workflow.phases import Phases
+
+__all__ = ["BASE_REPOSITORY", "CACHE", "EngineUnavailable", "base_image", "debian_mirror", "docker_versions",
+           "engine", "run_logged", "unavailable", "wheelhouse"]
 
 CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lvuq" / "docker"
-BASE_IMAGE = "lvuq-base:bookworm"
+#: The base image is tagged ``SUITE-KEY``, KEY a hash of what makes it (a changed package list: a new image).
+BASE_REPOSITORY = "lvuq-base"
 #: Debian packages of the base image: Python 3.11 with venv (ensurepip), and `python` for python3.
 BASE_PACKAGES = ("python3", "python3-venv", "python-is-python3")
 SUITE = "bookworm"
@@ -52,6 +59,33 @@ def unavailable() -> str:
     if missing:
         return f"not installed: {', '.join(missing)} (apt-get install docker.io docker-compose debootstrap)"
     return ""
+
+
+def run_logged(cmd: list[str], log, origin: float, timeout: float, **kwargs) -> None:
+    """Run ``cmd`` to success, each line of its output written to ``log`` after the seconds since ``origin``
+    (unix time; Python programs such as docker-compose and pip unbuffered, so that the times are theirs)."""
+    env = dict(kwargs.pop("env", os.environ), PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace",
+                            env=env, **kwargs)
+    expired = threading.Event()
+
+    def kill():
+        expired.set()
+        proc.kill()
+
+    timer = threading.Timer(timeout, kill)
+    timer.start()
+    try:
+        for line in proc.stdout:
+            log.write(f"{time.time() - origin:7.1f}  {line}")
+        code = proc.wait()
+    finally:
+        timer.cancel()
+        log.flush()
+    if expired.is_set():
+        raise subprocess.TimeoutExpired(cmd, timeout)
+    if code != 0:
+        raise subprocess.CalledProcessError(code, cmd)
 
 
 def _docker(*args: str, timeout: float = 600, check: bool = True, **kwargs) -> subprocess.CompletedProcess:
@@ -87,12 +121,14 @@ def engine(log: Path, timeout: float = 90):
             time.sleep(0.5)
         yield proc
     finally:
+        # SIGTERM: dockerd stops its containers and its containerd and removes its pid file and socket, so that
+        # the next test (or .ci/run) starts it again; one that hangs goes with its whole session (containerd too)
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
             try:
                 proc.wait(timeout=60)
             except subprocess.TimeoutExpired:
-                proc.kill()
+                os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(timeout=10)
 
 
@@ -128,11 +164,13 @@ def debian_mirror(sources: Path = Path("/etc/apt")) -> str | None:
     return None
 
 
-def base_image(cache: Path = CACHE, log=None) -> str:
-    """:data:`BASE_IMAGE` in the engine: imported from the cached root file system, made first if need be."""
-    if _docker("image", "inspect", BASE_IMAGE, check=False).returncode == 0:
-        return BASE_IMAGE
+def base_image(log, phases: Phases, cache: Path = CACHE) -> str:
+    """The base image in the engine (its name): imported from the cached root file system, made first if need
+    be (phases ``debootstrap`` and ``import``)."""
     key = hashlib.sha256(" ".join((SUITE, "minbase") + BASE_PACKAGES).encode()).hexdigest()[:12]
+    name = f"{BASE_REPOSITORY}:{SUITE}-{key}"
+    if _docker("image", "inspect", name, check=False).returncode == 0:
+        return name
     tarball = cache / f"lvuq-base-{SUITE}-{key}.tar"
     if not tarball.exists():
         if shutil.which("debootstrap") is None:
@@ -141,17 +179,16 @@ def base_image(cache: Path = CACHE, log=None) -> str:
         if mirror is None:
             raise EngineUnavailable(f"no Debian {SUITE} archive in apt's sources to debootstrap the base image from")
         cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+        with phases.phase("debootstrap"), tempfile.TemporaryDirectory(dir=cache) as tmp:
             root = Path(tmp) / "root"
-            subprocess.run(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", SUITE,
-                            str(root), mirror], check=True, timeout=1800, stdout=log, stderr=subprocess.STDOUT)
+            run_logged(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", SUITE,
+                        str(root), mirror], log, phases.origin, timeout=1800)
             part = Path(tmp) / "root.tar"
             subprocess.run(["tar", "-C", str(root), "-cf", str(part), "."], check=True, timeout=600)
             part.replace(tarball)
-    with open(tarball, "rb") as f:
-        subprocess.run(["docker", "import", "-", BASE_IMAGE], stdin=f, check=True, timeout=600,
-                       capture_output=True)
-    return BASE_IMAGE
+    with phases.phase("import"), open(tarball, "rb") as f:
+        subprocess.run(["docker", "import", "-", name], stdin=f, check=True, timeout=600, capture_output=True)
+    return name
 
 
 # ------------------------------------------------------------------------ the wheelhouse
@@ -160,8 +197,9 @@ def _requirements(root: Path) -> list[str]:
     return list(doc["build-system"]["requires"]) + list(doc["project"]["dependencies"])
 
 
-def wheelhouse(root: Path, cache: Path = CACHE, log=None) -> Path:
-    """A folder with the wheels of lvuq's build and run dependencies (``pip download`` once per requirement set)."""
+def wheelhouse(root: Path, log, phases: Phases, cache: Path = CACHE) -> Path:
+    """A folder with the wheels of lvuq's build and run dependencies (``pip download`` once per requirement set;
+    phase ``pip download``)."""
     reqs = _requirements(root)
     key = hashlib.sha256("\n".join([PYTHON] + reqs).encode()).hexdigest()[:12]
     folder = cache / f"wheelhouse-{key}"
@@ -170,9 +208,9 @@ def wheelhouse(root: Path, cache: Path = CACHE, log=None) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     part = Path(tempfile.mkdtemp(dir=cache, prefix="wheelhouse-part-"))
     try:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--python-version", PYTHON,
-                        "--dest", str(part), *reqs],
-                       check=True, timeout=1800, stdout=log, stderr=subprocess.STDOUT)
+        with phases.phase("pip download"):
+            run_logged([sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--python-version", PYTHON,
+                        "--dest", str(part), *reqs], log, phases.origin, timeout=1800)
         part.replace(folder)
     finally:
         shutil.rmtree(part, ignore_errors=True)
