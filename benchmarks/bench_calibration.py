@@ -1,18 +1,28 @@
 """Benchmark: calibration of a 9-input study's surrogates to ESS 1,000, and a GP fit on 400 x 9 (one core).
 
-    python benchmarks/bench_calibration.py [--store S --study X] [--out result.json]
+    python benchmarks/bench_calibration.py [--store S --study X [--edv V --edp-mmhg P --v0 V0]] [--out result.json]
 
 Calibration: against one volume (``cavity_volume``) and a 10-point Klotz curve
-(``pv_volume[0..9]`` at k 2 kPa / 10) to an ESS of 1,000 per parameter, the
-posterior check not included. With ``--store``/``--study``: a stored, analysed
-9-input study with those QoIs (e.g. Model A with ``pv_points = 10``); by
-default a synthetic one built here: the Model A inputs and distributions, a
-Klotz-like EDPVR whose stiffness is a product of powers of C, bff, bxx, bfx and
-the fiber angles and whose exponent depends on K (the C - b ridge included),
-its 330 + 50 samples written to a store and analysed by lvuq (PCE orders 1-3).
+(``pv_volume[0..9]`` at the study's pressures k p / 10) to an ESS of 1,000 per
+parameter, noise std 3 cm^3 on each, the posterior check not included.
 
-GP fit: :func:`lvuq.uq.gp.fit_gp` with the analysis's restarts on 400 Halton
-points of the 9 Model A inputs of a smooth non-polynomial function.
+With ``--store``/``--study``: a stored, analysed 9-input study with those QoIs
+(e.g. Model A with ``pv_points = 10``). The data are then the study's own
+scale: EDV (``--edv``) the median of its collocation samples' cavity volume,
+EDP (``--edp-mmhg``) its ``[model] pressure`` in mmHg, and the Klotz curve
+through them from V0 (``--v0``) the unloaded cavity volume of its mesh (an LV
+study; else Klotz's V0 = EDV (0.6 - 0.006 EDP)).
+
+By default a synthetic study built here: the Model A inputs and distributions,
+a Klotz-like EDPVR whose stiffness is a product of powers of C, bff, bxx, bfx
+and the fiber angles and whose exponent depends on K (the C - b ridge
+included), its 330 + 50 samples written to a store and analysed by lvuq (PCE
+orders 1-3), against EDV = 140 cm^3 at EDP = 12 mmHg.
+
+GP fit: :func:`lvuq.uq.gp.fit_gp` with the analysis's restarts on 400 x 9: with
+``--store`` the study's first 400 collocation samples of ``cavity_volume``,
+by default 400 Halton points of the 9 Model A inputs of a smooth
+non-polynomial function.
 
 Prints JSON: the machine (``benchmarks/machine.py``), the load average, the calibration's wall time, sampling time, steps, walkers,
 smallest ESS, largest tau, acceptance; the GP fit's time and LOO error.
@@ -102,53 +112,107 @@ def _synthetic_store(folder: Path) -> tuple[Path, str]:
     return store, "model-a"
 
 
-def bench_calibration(store: Path, study: str, folder: Path) -> dict:
+def stored_data(store: Path, study: str, edv: float | None, edp: float | None, v0: float | None) -> dict:
+    """EDV, EDP (mmHg) and V0 of the Klotz data for a stored study (see the module docstring); given values kept."""
+    from lvuq.uq.klotz import MMHG_KPA
+    from lvuq.workflow.analysis import load_study_data
+
+    data, attrs, _ = load_study_data(store, study)
+    model = (attrs.get("spec") or {}).get("model") or {}
+    if edv is None:
+        use = data.collocation & data.usable
+        edv = float(np.median(data.y[use, list(data.qois).index("cavity_volume")]))
+    if edp is None:
+        edp = float(model.get("pressure", 2.0)) / MMHG_KPA
+    if v0 is None and attrs.get("model") == "lv" and model.get("mesh"):
+        from lvuq.lv.frame import load_lv_mesh
+        from lvuq.lv.qoi import LVGeometry, lv_qois
+
+        mesh = load_lv_mesh(model["mesh"], model.get("units", "cm"), model.get("groups")).mesh
+        v0 = float(lv_qois(LVGeometry.from_mesh(mesh), mesh.points)["cavity_volume"])
+    return {"edv": edv, "edp_mmhg": edp, "v0": v0}
+
+
+def bench_calibration(store: Path, study: str, folder: Path, edv: float, edp_mmhg: float, v0: float | None) -> dict:
     from lvuq.workflow.calibrate import run_calibration
 
     cal = folder / "cal.toml"
+    v0_key = "" if v0 is None else f", v0 = {v0!r}"
     cal.write_text(f'[calibration]\nname = "bench"\nstudy = "{study}"\nstore = "{store}"\n\n[data]\n'
-                   f'cavity_volume = {{value = {EDV}, std = 3.0}}\n'
-                   f'klotz = {{volume = {EDV}, pressure_mmHg = {EDP}, std = 3.0}}\n\n[sampler]\nseed = 0\n')
+                   f'cavity_volume = {{value = {edv!r}, std = 3.0}}\n'
+                   f'klotz = {{volume = {edv!r}, pressure_mmHg = {edp_mmhg!r}, std = 3.0{v0_key}}}\n\n[sampler]\nseed = 0\n')
     t0 = time.perf_counter()
     doc = run_calibration(cal, report_dir=folder / "report")
     wall = time.perf_counter() - t0
     ess = [e["ess"] for e in doc["posterior"].values()]
-    return {"wall_time_s": round(wall, 2), "sample_time_s": round(doc["sampler"]["sample_time"], 2),
+    return {"data": {"edv": round(edv, 3), "edp_mmhg": round(edp_mmhg, 3), "v0": None if v0 is None else round(v0, 3)},
+            "wall_time_s": round(wall, 2), "sample_time_s": round(doc["sampler"]["sample_time"], 2),
             "steps": doc["sampler"]["steps"], "walkers": doc["sampler"]["walkers"], "status": doc["status"],
             "min_ess": round(min(ess)), "max_tau": round(max(doc["autocorrelation_time"].values()), 1),
             "acceptance_fraction": round(doc["acceptance_fraction"], 3), "observations": len(doc["observations"]),
             "inputs": len(doc["posterior"]), "target_wall_time_s": 60}
 
 
-def bench_gp(n: int = 400) -> dict:
-    from lvuq.sweep.samples import unit_points
-    from lvuq.uq.distributions import to_inputs
+def _gp_data(store: Path | None, study: str | None, n: int) -> tuple[np.ndarray, np.ndarray, list, str]:
+    """400 x 9 training data: the stored study's first collocation samples of cavity_volume, else synthetic."""
+    if store is None:
+        from lvuq.sweep.samples import unit_points
+        from lvuq.uq.distributions import to_inputs
+
+        inputs = _inputs()
+        x = to_inputs(unit_points("halton", 9, 0, 0, n), inputs)
+        return x, _model(x)[:, 0] + 2.0 * np.sin(x[:, 5] / 10.0), inputs, "synthetic (Halton)"
+    from lvuq.workflow.analysis import load_study_data
+
+    data, _, _ = load_study_data(store, study)
+    rows = np.flatnonzero(data.collocation & data.usable)
+    rows = rows[np.argsort(data.collocation_index[rows], kind="stable")][:n]
+    return data.x[rows], data.y[rows, list(data.qois).index("cavity_volume")], data.inputs, "stored cavity_volume"
+
+
+def bench_gp(store: Path | None = None, study: str | None = None, n: int = 400) -> dict:
     from lvuq.uq.gp import fit_gp
     from lvuq.uq.selection import GP_RESTARTS
 
-    inputs = _inputs()
-    x = to_inputs(unit_points("halton", 9, 0, 0, n), inputs)
-    y = _model(x)[:, 0] + 2.0 * np.sin(x[:, 5] / 10.0)
+    x, y, inputs, what = _gp_data(store, study, n)
     t0 = time.perf_counter()
     gp = fit_gp(x, y, inputs, restarts=GP_RESTARTS, rng=0)
-    return {"fit_time_s": round(time.perf_counter() - t0, 2), "n": n, "d": 9, "restarts": GP_RESTARTS,
-            "loo_error": gp.errors["loo_error"], "target_fit_time_s": 30}
+    return {"fit_time_s": round(time.perf_counter() - t0, 2), "data": what, "n": len(x), "d": x.shape[1],
+            "restarts": GP_RESTARTS, "loo_error": gp.errors["loo_error"], "target_fit_time_s": 30}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", default=None, help="a store with an analysed 9-input study (default: synthetic)")
     ap.add_argument("--study", default=None)
+    ap.add_argument("--edv", type=float, default=None, help="with --store: measured volume, cm^3 (default: the "
+                    "median of the study's cavity_volume)")
+    ap.add_argument("--edp-mmhg", type=float, default=None, help="with --store: its pressure, mmHg (default: the "
+                    "study's [model] pressure)")
+    ap.add_argument("--v0", type=float, default=None, help="with --store: the Klotz curve's V0, cm^3 (default: the "
+                    "mesh's unloaded cavity volume)")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
+    if bool(args.store) != bool(args.study):
+        ap.error("--store and --study go together")
+    if not args.store and (args.edv, args.edp_mmhg, args.v0) != (None, None, None):
+        ap.error("--edv, --edp-mmhg and --v0 need --store")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         t0 = time.perf_counter()
-        store, study = (Path(args.store).resolve(), args.study) if args.store else _synthetic_store(folder)
+        if args.store:
+            store, study = Path(args.store).resolve(), args.study
+            klotz = stored_data(store, study, args.edv, args.edp_mmhg, args.v0)
+        else:
+            store, study = _synthetic_store(folder)
+            klotz = {"edv": EDV, "edp_mmhg": EDP, "v0": None}
         setup = time.perf_counter() - t0
-        out = {"machine": machine_info(), "cores_used": 1, "load_average": list(os.getloadavg()),
+        load = list(os.getloadavg())
+        out = {"machine": machine_info(), "cores_used": 1, "load_average_start": load,
                "study": "synthetic 9-input Model A EDPVR" if not args.store else f"{store}/{study}",
-               "setup_s": round(setup, 1), "calibration": bench_calibration(store, study, folder), "gp_fit": bench_gp()}
+               "setup_s": round(setup, 1), "calibration": bench_calibration(store, study, folder, **klotz),
+               "gp_fit": bench_gp(store if args.store else None, study)}
+        out["load_average_end"] = list(os.getloadavg())
     text = json.dumps(out, indent=1)
     print(text)
     if args.out:
