@@ -7,7 +7,9 @@ Calibration: against one volume (``cavity_volume``) and a 10-point Klotz curve
 parameter, noise std 3 cm^3 on each, the posterior check not included.
 
 With ``--store``/``--study``: a stored, analysed 9-input study with those QoIs
-(e.g. Model A with ``pv_points = 10``). The data are then the study's own
+(e.g. Model A with ``pv_points = 10``), copied to a temporary store first (the
+chains go there: the given store is left as it is, and a second run samples
+anew instead of resuming the first one's chains). The data are then the study's own
 scale: EDV (``--edv``) the median of its collocation samples' cavity volume,
 EDP (``--edp-mmhg``) its ``[model] pressure`` in mmHg, and the Klotz curve
 through them from V0 (``--v0``) the unloaded cavity volume of its mesh (an LV
@@ -133,6 +135,20 @@ def stored_data(store: Path, study: str, edv: float | None, edp: float | None, v
     return {"edv": edv, "edp_mmhg": edp, "v0": v0}
 
 
+def copy_study(store: Path, study: str, folder: Path) -> Path:
+    """The study's group (and the store's root metadata) copied to ``folder``: the calibration's chains go
+    there, so the given store is not changed and every run samples from zero instead of resuming."""
+    import shutil
+
+    if not (store / study / "zarr.json").is_file():
+        raise SystemExit(f"{store}: no study {study!r}")
+    dest = folder / "store.zarr"
+    dest.mkdir()
+    shutil.copy2(store / "zarr.json", dest / "zarr.json")
+    shutil.copytree(store / study, dest / study)
+    return dest
+
+
 def bench_calibration(store: Path, study: str, folder: Path, edv: float, edp_mmhg: float, v0: float | None) -> dict:
     from lvuq.workflow.calibrate import run_calibration
 
@@ -203,13 +219,14 @@ def main() -> None:
         if args.store:
             store, study = Path(args.store).resolve(), args.study
             klotz = stored_data(store, study, args.edv, args.edp_mmhg, args.v0)
+            store = copy_study(store, study, folder)
         else:
             store, study = _synthetic_store(folder)
             klotz = {"edv": EDV, "edp_mmhg": EDP, "v0": None}
         setup = time.perf_counter() - t0
         load = list(os.getloadavg())
         out = {"machine": machine_info(), "cores_used": 1, "load_average_start": load,
-               "study": "synthetic 9-input Model A EDPVR" if not args.store else f"{store}/{study}",
+               "study": "synthetic 9-input Model A EDPVR" if not args.store else f"{Path(args.store).resolve()}/{study}",
                "setup_s": round(setup, 1), "calibration": bench_calibration(store, study, folder, **klotz),
                "gp_fit": bench_gp(store if args.store else None, study)}
         out["load_average_end"] = list(os.getloadavg())
