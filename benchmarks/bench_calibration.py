@@ -26,7 +26,7 @@ GP fit: :func:`lvuq.uq.gp.fit_gp` with the analysis's restarts on 400 x 9: with
 by default 400 Halton points of the 9 Model A inputs of a smooth
 non-polynomial function.
 
-Prints JSON: the machine (``benchmarks/machine.py``), the load average, the calibration's wall time, sampling time, steps, walkers,
+Prints JSON: the machine (``benchmarks/machine.py``), the load average at start and end, the data, the calibration's wall time, sampling time, steps, walkers,
 smallest ESS, largest tau, acceptance; the GP fit's time and LOO error.
 """
 
