@@ -111,6 +111,29 @@ def test_correction_collection_runs_cheap_study_first_and_corrects_it(tmp_path, 
     assert hi["validation_error"] < 1e-3
 
 
+def test_a_cheap_study_with_emulators_is_corrected_through_its_best_pce(tmp_path, capsys, cluster_address):
+    """The cheap study chose Gaussian-process emulators: the discrepancy PCE is added to its best PCE
+    (named in the analysis), and the corrected statistics are the expensive model's."""
+    folder = tmp_path / "mf"
+    folder.mkdir()
+    (folder / "a-hi.toml").write_text(ISHIGAMI.format(name="hi", a=7.5, order=6, ratio=2, val=20,
+                                                      extra='[correction]\nlow_fidelity = "lo"'))
+    (folder / "b-lo.toml").write_text(ISHIGAMI.format(name="lo", a=7.0, order=8, ratio=2, val=50,
+                                                      extra='surrogates = ["gp"]'))
+    store = tmp_path / "s.zarr"
+    assert main(["run", str(folder), "--store", str(store), "--scheduler", cluster_address]) == 0
+    capsys.readouterr()
+    assert main(["analyze", "--store", str(store), "--study", "lo"]) == 0
+    assert json.loads(capsys.readouterr().out)["y"]["method"] == "gp"
+    assert main(["analyze", "--store", str(store), "--study", "hi"]) == 0
+    hi = json.loads(capsys.readouterr().out)["y"]
+    exact = ishigami_exact(7.5, 0.1)
+    assert hi["correction"]["pce_instead_of_gp"] == ["y"]
+    assert hi["mean"] == pytest.approx(exact["mean"], rel=2e-3)
+    for k in ("x1", "x2"):
+        assert hi["sobol_main"][k] == pytest.approx(exact["main"][k], abs=0.005)
+
+
 def test_correction_errors_are_one_line(tmp_path, capsys, cluster_address):
     bad = tmp_path / "bad.toml"
     bad.write_text(ISHIGAMI.format(name="hi", a=7.5, order=2, ratio=2, val=5, extra='[correction]\nlow_fidelty = "lo"'))

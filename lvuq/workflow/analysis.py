@@ -11,6 +11,7 @@ store's API (:mod:`lvuq.sweep.attachments`, driver side), which
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -113,10 +114,16 @@ def low_fidelity(store_path: str | Path, study: str, data: StudyData, low: str, 
         lo = {q: load_surrogate(store_path, low, q) for q in data.qois}
     except (KeyError, FileNotFoundError, StoreError):
         lo = fit_study(store_path, low, sparse=sparse)[1]
+    emulated = [q for q in data.qois if lo[q].kind == "gp"]
+    if emulated:  # the discrepancy is added to a PCE: the cheap study's best PCE for those QoIs
+        log.warning("%s: its Gaussian-process emulators of %s are not corrected; its best PCE is used instead",
+                    where, ", ".join(emulated))
+        pce = analyze_data(dataclasses.replace(lo_data, surrogates=("pce",)), sparse=sparse, rng=0)[1]
+        lo.update({q: pce[q] for q in emulated})
     y_lo, found = low_at(data.x, lo_data.x, lo_data.y, lo_data.usable, [lo[q] for q in data.qois])
     used = data.usable & (data.collocation | data.validation)
     return lo, y_lo, {"low_fidelity": low, "from_samples": int(np.sum(found & used)),
-                      "from_surrogate": int(np.sum(~found & used))}
+                      "from_surrogate": int(np.sum(~found & used)), "pce_instead_of_gp": emulated}
 
 
 def write_surrogates(store_path: str | Path, study: str, surrogates: dict,
