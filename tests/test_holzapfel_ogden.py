@@ -80,8 +80,7 @@ def test_isotropic_term_is_isochoric_and_the_fibers_are_not():
 # ------------------------------------------------------------------ LV solves
 LV_MESHES = sorted(p.stem for p in (ROOT / "meshes").glob("*.msh") if p.stem != "beam")
 FAST = {("lv-coarse", "P1"), ("lv-coarse", "P2")}
-#: P2 on lv-fine (about 450,000 dofs): a cold Holzapfel-Ogden solve loads from zero on P2 (the P1 start
-#: diverges at full load), many minutes and several GB: marked heavy, run by hand (`pytest -m heavy`).
+#: P2 on lv-fine (about 420,000 dofs): several GB, marked heavy, run by hand (`pytest -m heavy`).
 HEAVY = {("lv-fine", "P2")}
 
 
@@ -101,6 +100,21 @@ def test_lv_solve_converges_at_2_kpa(mesh, element):
     # the cavity inflates, the wall keeps its volume within the compressibility of K = 10 kPa
     assert 1.2 * ref["cavity_volume"] < res.qoi["cavity_volume"] < 2.0 * ref["cavity_volume"]
     assert abs(res.qoi["wall_volume"] / ref["wall_volume"] - 1.0) < 0.15
+
+
+def test_p2_solve_from_the_p1_start_is_the_p2_solution_from_zero():
+    """Full Newton steps overshoot from the P1 start of a Holzapfel-Ogden P2 solve; the damped attempt converges
+    at full load, to the solution of P2 load stepping from zero within the Newton tolerance."""
+    from lvuq.mechanics import solve
+
+    fm = LVForwardMap(ROOT / "meshes" / "lv-coarse.msh", element="P2", material="holzapfel-ogden")
+    p = {**material_inputs("holzapfel-ogden"), **DEFAULT_ANGLES}
+    res = fm.solve(p)
+    assert res.converged, res.reason
+    assert res.solution.warm_start == "P1 damped" and res.solution.load_factors == [1.0]
+    ref = solve(fm.problem(p), load_steps=4, linear_solver=fm.linear_solver)
+    assert ref.converged and len(ref.load_factors) > 1
+    assert np.abs(res.displacement - ref.u).max() <= 1e-8 * np.abs(ref.u).max()
 
 
 @pytest.fixture(scope="module")

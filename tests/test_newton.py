@@ -80,6 +80,35 @@ def test_warm_start_from_neighbouring_sample(element):
     assert np.abs(warm.u - cold.u).max() < 1e-8 * np.abs(cold.u).max()
 
 
+def test_a_warm_start_full_steps_cannot_take_converges_damped_to_the_same_solution():
+    """Twice the solution as a start: full Newton steps fail from it, the backtracking attempt does not."""
+    pb = sphere_problem()
+    cold = solve(pb)
+    sol = solve(pb, u0=2.0 * cold.u)
+    assert sol.converged and sol.warm_start == "damped" and sol.load_factors == [1.0]
+    assert np.abs(sol.u - cold.u).max() < 1e-8 * np.abs(cold.u).max()
+
+
+def test_backtracking_halves_only_updates_that_raise_the_residual():
+    """arctan(u) = 0 from u = 1.5: full Newton steps overshoot further each time and fail; halving the ones
+    that raise |r| converges, and from u = 0.3 (full steps converge) the iterates are those of plain Newton."""
+    def jacobian(u):
+        return np.array([[1.0 / (1.0 + u[0] ** 2)]])
+
+    def linear_solve(A, b, rtol):
+        return b / A[0, 0]
+
+    free = np.array([0])
+    with pytest.raises(ConvergenceError):
+        newton(np.arctan, jacobian, np.array([1.5]), free, linear_solve, reference=1.0)
+    u, hist = newton(np.arctan, jacobian, np.array([1.5]), free, linear_solve, reference=1.0, backtrack=6)
+    assert abs(u[0]) < 1e-9
+    assert np.all(np.diff(hist.residuals) < 0)  # every accepted update lowered the residual
+    damped = newton(np.arctan, jacobian, np.array([0.3]), free, linear_solve, reference=1.0, backtrack=6)[1]
+    plain = newton(np.arctan, jacobian, np.array([0.3]), free, linear_solve, reference=1.0)[1]
+    assert damped.residuals == plain.residuals and damped.increments == plain.increments
+
+
 def test_failed_warm_start_falls_back_and_careful_mode():
     pb = sphere_problem()
     bad = np.full(pb.n_dofs, -5.0)  # inverts every cell

@@ -297,10 +297,13 @@ class LVForwardMap:
         (:func:`best_start`; one residual each).
 
         A P2 solve without ``initial_guess`` starts from the P1 solution of the
-        same sample (load stepping on the P1 space, its nodal displacement
-        interpolated to the P2 nodes, then Newton at full load on P2; load
-        stepping on P2 if that fails): P1 costs a few percent of P2 and leaves
-        P2 a handful of Newton updates at one load level.
+        same sample (load stepping on the P1 space with P2's quadrature rule,
+        :meth:`_p1_space`; its nodal displacement interpolated to the P2 nodes,
+        then Newton at full load on P2, damped if full steps fail,
+        :func:`~lvuq.mechanics.solution.solve`; load stepping on P2 if that
+        fails too): P1 costs a few percent of P2 and leaves P2 a handful of
+        Newton updates at one load level (``warm_start`` ``"P1"``, or ``"P1
+        damped"`` for the damped attempt, as Holzapfel-Ogden takes).
         """
         from lvuq.lv.userqoi import UserQoIError
         from lvuq.mechanics.solution import solve
@@ -323,7 +326,7 @@ class LVForwardMap:
         sol = solve(problem, u0=initial_guess, load_steps=self.load_steps, careful=careful,
                     linear_solver=self.linear_solver, stops=out.stops, path=path)
         if from_p1:
-            sol.warm_start = "P1" if sol.warm_start in ("used", "path") else "P1 failed"
+            sol.warm_start = {"used": "P1", "path": "P1", "damped": "P1 damped"}.get(sol.warm_start, "P1 failed")
         states = np.array(sol.stop_states) if out.stops and sol.converged else None
         reason = sol.reason
         if sol.converged:
@@ -382,13 +385,10 @@ class LVForwardMap:
     def _p1_start(self, params, fiber_angle, careful: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The P1 solution of a sample interpolated to the P2 nodes (vertices, then edge midpoints): (u0, None),
         or with a pressure-volume curve (None, its P1 states at the curve's pressures); (None, None) if P1 fails."""
-        from lvuq.fem.assembly import Space
-        from lvuq.mechanics.linsolve import make_linear_solver
         from lvuq.mechanics.solution import solve
 
         if self._p1 is None:
-            space = Space(self.mesh, "P1")
-            self._p1 = (space, make_linear_solver(self._linear_solver_name, element="P1", n_dofs=space.n_dofs))
+            self._p1 = self._p1_space()
         space, linear_solver = self._p1
         stops = self.outputs.stops
         # only a start for P2, which differs from P1 by a few percent: no need for the full Newton tolerance
@@ -406,6 +406,23 @@ class LVForwardMap:
         if stops:
             return None, np.array([to_p2(u) for u in sol.stop_states])
         return to_p2(sol.u), None
+
+    def _p1_space(self):
+        """(space, linear solver) of the P1 start: P1 with the P2 space's quadrature rule.
+
+        With P1's one point per cell the P1 state balances the fiber frame at
+        the cell centres only; near the apex, where the LDRB frame turns fast,
+        it then stretches the fibers at P2's quadrature points far more than
+        P2's solution does (Holzapfel-Ogden, lv-medium: I4f up to 1.76 against
+        1.23, a start at 1e4 times the reference residual). On P2's points
+        the start has I4f at most 1.29 and the P1 solve itself needs fewer
+        Newton updates (25 against 27 there; lv-coarse 26 against 36).
+        """
+        from lvuq.fem.assembly import Space
+        from lvuq.mechanics.linsolve import make_linear_solver
+
+        space = Space(self.mesh, "P1", self.space.rule.degree)
+        return space, make_linear_solver(self._linear_solver_name, element="P1", n_dofs=space.n_dofs)
 
     def __call__(self, params: Mapping[str, float], **kwargs) -> dict[str, float]:
         """QoIs of a sample (raises :class:`~lvuq.errors.ConvergenceError` if it fails)."""

@@ -79,11 +79,7 @@ class GeometryMover:
     def __init__(self, fm):
         self.fm = fm
         if fm.element == "P2" and fm._p1 is None:  # the P1 start of P2 solves moves with the mesh: build it now
-            from lvuq.fem.assembly import Space
-            from lvuq.mechanics.linsolve import make_linear_solver
-
-            space = Space(fm.mesh, "P1")
-            fm._p1 = (space, make_linear_solver(fm._linear_solver_name, element="P1", n_dofs=space.n_dofs))
+            fm._p1 = fm._p1_space()
         self.template = self._state()
         mesh = fm.mesh
         self.n_vertices = mesh.n_vertices

@@ -84,6 +84,16 @@ class NewtonOptions:
         in that solve). Load stepping uses it at full load only: on the Land
         beam (K / C = 500) chord steps at intermediate loads raised the residual
         and took it from 31 to 47 Newton updates. 0 disables.
+    backtrack
+        Halvings allowed of a Newton update that does not decrease the
+        residual norm (a backtracking line search on ``|r|``; the trial
+        residual is the next iteration's, so an accepted full step costs
+        nothing extra). 0 (default): full steps. Used by
+        :func:`lvuq.mechanics.solution.solve` for a warm start that full steps
+        cannot take: from a P1 start of a Holzapfel-Ogden P2 solve the first
+        full step leaves the residual at 1e38 (fibers stretched to I4f = 2.3,
+        J = 0.2 where the P1 state already had I4f = 1.59), a quarter step
+        converges.
     """
 
     rtol: float = 1e-9
@@ -94,6 +104,7 @@ class NewtonOptions:
     forcing: float = 1e-3
     floor_factor: float = 1.0
     chord: float = 0.3
+    backtrack: int = 0
 
 
 @dataclass
@@ -135,6 +146,19 @@ def _converged(rn: float, floor: float, tol: float, hist: NewtonHistory, u_norm:
         return False
     small_step = bool(hist.increments) and hist.increments[-1] <= opts.inc_tol * max(u_norm, 1.0)
     return small_step or rn <= 1e-3 * tol
+
+
+def _backtrack(residual, u, du, free, rn: float, halvings: int):
+    """Halve the update ``du`` just added to ``u`` (both in place) until the residual norm is below ``rn``, at most
+    ``halvings`` times; returns the residual at the final ``u`` (the next iteration's)."""
+    out = _split(residual(u))
+    for _ in range(halvings):
+        if float(np.linalg.norm(out[0][free])) < rn:  # False for NaN
+            break
+        du *= 0.5
+        u[free] -= du
+        out = _split(residual(u))
+    return out
 
 
 def newton(
@@ -189,8 +213,10 @@ def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, ref
     tangent_scale = 0.0  # | |A_prev| |u| | of the last tangent
     A_abs = None
     chord_ok, undo = opts.chord > 0.0, None  # undo: (du, r, r_abs, |r|) before the last chord step
+    trial = None  # the residual at u after a backtracking search
     for it in range(opts.max_iterations + 1):
-        r, r_abs = _split(residual(u))
+        r, r_abs = trial if trial is not None else _split(residual(u))
+        trial = None
         r = r[free]
         rn = float(np.linalg.norm(r))
         if undo is not None and not rn < undo[3]:  # the chord step did not help: back, then a Newton step
@@ -238,6 +264,8 @@ def _iterate(residual, jacobian, u, free, linear_solve, opts: NewtonOptions, ref
         else:
             A_abs = _abs_matrix(A)
         u[free] += du
+        if opts.backtrack and not chord:
+            trial = _backtrack(residual, u, du, free, rn, opts.backtrack)
         hist.increments.append(float(np.linalg.norm(du)))
     raise ConvergenceError(
         f"Newton: not converged in {opts.max_iterations} iterations, residual {hist.residuals[-1]:.3e} "

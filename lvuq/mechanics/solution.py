@@ -21,6 +21,21 @@ cost of a cold solve). A warm start ``path`` (one guess per stop, e.g. the
 stop states of a neighbouring sample or of a coarser element) is: Newton at
 each stop from the previous stop's state plus the guesses' increment, and
 load stepping from the last converged stop if one fails.
+
+A warm start ``u0`` that full Newton steps cannot take to equilibrium gets a
+second attempt at full load with a backtracking line search on the residual
+norm (:attr:`~lvuq.mechanics.newton.NewtonOptions.backtrack`, at most
+:data:`BACKTRACK` halvings, twice the iterations) before load stepping from
+zero (``warm_start = "damped"``). The case is the P1 start of a
+Holzapfel-Ogden P2 LV solve (:meth:`lvuq.lv.model.LVForwardMap.solve`): its
+first full step takes the exponential fiber term far past equilibrium where
+the start already stretches the fibers more than P2's solution does (I4f
+1.29 against 1.23 on lv-medium; the residual goes from 47 to 1e38 times the
+reference). Measured on lv-medium P2 (2026-12-24): 1 failed and 12 damped
+updates from the P1 start, 19 s CPU, against 32 updates and 2 cut steps,
+42 s, loading P2 from zero. A continuation in a blending parameter from
+the start (``R(u) - (1 - t) R(u0)``, stepped as the load) took 115 updates
+there.
 """
 
 from __future__ import annotations
@@ -41,6 +56,9 @@ __all__ = ["Solution", "default_forcing", "solve"]
 
 log = logging.getLogger(__name__)
 
+#: Halvings of a Newton update allowed in the second attempt from a warm start (:func:`solve`).
+BACKTRACK = 6
+
 
 @dataclass
 class Solution:
@@ -56,8 +74,9 @@ class Solution:
     newton_iterations : Newton updates per accepted step
     total_iterations : all Newton updates, failed attempts included
     failed_steps : attempts that were cut
-    warm_start : ``"used"``, ``"failed"`` or ``"none"`` (the LV model: ``"P1"`` or ``"P1 failed"`` for a P2 solve
-        started from the P1 solution); ``"path"`` / ``"path failed"`` for a ``path`` warm start
+    warm_start : ``"used"``, ``"damped"`` (the second, damped attempt from ``u0`` converged), ``"failed"`` or
+        ``"none"`` (the LV model: ``"P1"``, ``"P1 damped"`` or ``"P1 failed"`` for a P2 solve started from the P1
+        solution); ``"path"`` / ``"path failed"`` for a ``path`` warm start
     stop_states : (n_dofs,) states at the ``stops`` of :func:`solve`, in order (fewer if not converged)
     residual_histories : residual norms of each accepted step
     floor_histories : the round-off floor of each of those residuals (:mod:`lvuq.mechanics.newton`)
@@ -100,9 +119,13 @@ class _Attempts:
         self.failed = 0
 
     def __call__(self, u_start: np.ndarray, lam: float):
-        pb = self.problem
         final = lam >= 1.0
         opts = self.final if final else (self.at_stop if lam in self.stops else self.intermediate)
+        return self.run(u_start, lam, opts, self.reference * (1.0 if final else max(lam, 1e-12)))
+
+    def run(self, u_start: np.ndarray, lam: float, opts: NewtonOptions, reference: float):
+        """Newton at load factor ``lam`` from ``u_start`` with ``opts``, ``rtol`` relative to ``reference``."""
+        pb = self.problem
         try:
             # Newton runs on the coordinates w = T^T u of the constraint basis (w = u without normal constraints)
             w, hist = newton(
@@ -112,7 +135,7 @@ class _Attempts:
                 pb.free,
                 self.linear_solver.solve,
                 opts,
-                reference=self.reference * (1.0 if final else max(lam, 1e-12)),
+                reference=reference,
             )
         except (RuntimeError, FloatingPointError, np.linalg.LinAlgError) as exc:
             # ConvergenceError, or a singular factorisation: the step failed
@@ -190,8 +213,10 @@ def solve(
         its ``basis_residual``, ``jacobian``, ``free``, ``to_basis``,
         ``from_basis``, ``apply_dirichlet``, ``timers``).
     u0
-        Warm start (n_dofs,): Newton at full load from ``u0`` first; on failure
-        load stepping from zero.
+        Warm start (n_dofs,): Newton at full load from ``u0`` first; if that
+        fails, the same with a backtracking line search and twice the
+        iterations (module docstring); if that fails too, load stepping from
+        zero.
     load_steps, careful, min_step, max_steps, predictor
         See :class:`StepControl`; careful mode also allows 6 more iterations.
     linear_solver
@@ -249,6 +274,13 @@ def solve(
             record.accept(1.0, out)
             return attempt.solution(u, "", 1.0, record, "used")
         warm = "failed"
+        # full Newton steps overshoot from it: the same Newton with a backtracking line search (NewtonOptions.backtrack)
+        damped = dataclasses.replace(attempt.final, backtrack=BACKTRACK, max_iterations=2 * attempt.final.max_iterations)
+        u, out = attempt.run(u0, 1.0, damped, attempt.reference)
+        if u is not None:
+            record = StepRecord()
+            record.accept(1.0, out)
+            return attempt.solution(u, "", 1.0, record, "damped")
     u, lam, record, reason = load_stepping(attempt, np.zeros(n), control)
     return attempt.solution(u, reason, lam, record, warm)
 
