@@ -80,8 +80,6 @@ def test_isotropic_term_is_isochoric_and_the_fibers_are_not():
 # ------------------------------------------------------------------ LV solves
 LV_MESHES = sorted(p.stem for p in (ROOT / "meshes").glob("*.msh") if p.stem != "beam")
 FAST = {("lv-coarse", "P1"), ("lv-coarse", "P2")}
-#: P2 on lv-fine (about 420,000 dofs): several GB, marked heavy, run by hand (`pytest -m heavy`).
-HEAVY = {("lv-fine", "P2")}
 
 
 def test_every_lv_mesh_is_listed():
@@ -89,7 +87,7 @@ def test_every_lv_mesh_is_listed():
 
 
 @pytest.mark.parametrize("mesh,element", [
-    pytest.param(m, e, marks=() if (m, e) in FAST else pytest.mark.heavy if (m, e) in HEAVY else pytest.mark.slow)
+    pytest.param(m, e, marks=() if (m, e) in FAST else pytest.mark.slow)
     for m in LV_MESHES for e in ("P1", "P2")])
 def test_lv_solve_converges_at_2_kpa(mesh, element):
     fm = LVForwardMap(ROOT / "meshes" / f"{mesh}.msh", element=element, material="holzapfel-ogden")

@@ -90,10 +90,7 @@ class NewtonOptions:
         residual is the next iteration's, so an accepted full step costs
         nothing extra). 0 (default): full steps. Used by
         :func:`lvuq.mechanics.solution.solve` for a warm start that full steps
-        cannot take: from a P1 start of a Holzapfel-Ogden P2 solve the first
-        full step leaves the residual at 1e38 (fibers stretched to I4f = 2.3,
-        J = 0.2 where the P1 state already had I4f = 1.59), a quarter step
-        converges.
+        cannot take (the P1 start of a Holzapfel-Ogden P2 solve).
     """
 
     rtol: float = 1e-9

@@ -27,15 +27,14 @@ second attempt at full load with a backtracking line search on the residual
 norm (:attr:`~lvuq.mechanics.newton.NewtonOptions.backtrack`, at most
 :data:`BACKTRACK` halvings, twice the iterations) before load stepping from
 zero (``warm_start = "damped"``). The case is the P1 start of a
-Holzapfel-Ogden P2 LV solve (:meth:`lvuq.lv.model.LVForwardMap.solve`): its
-first full step takes the exponential fiber term far past equilibrium where
-the start already stretches the fibers more than P2's solution does (I4f
-1.29 against 1.23 on lv-medium; the residual goes from 47 to 1e38 times the
-reference). Measured on lv-medium P2 (2026-12-24): 1 failed and 12 damped
-updates from the P1 start, 19 s CPU, against 32 updates and 2 cut steps,
-42 s, loading P2 from zero. A continuation in a blending parameter from
-the start (``R(u) - (1 - t) R(u0)``, stepped as the load) took 115 updates
-there.
+Holzapfel-Ogden P2 LV solve (:meth:`lvuq.lv.model.LVForwardMap.solve`),
+where the start stretches some fibers more than P2's solution does and the
+first full step takes the exponential fiber term far past equilibrium (on
+lv-coarse from a one-point P1 start: I4f from 1.59 to 2.3, J down to 0.2,
+the residual from 39 to 1e38 times the reference; a quarter step lowers
+it). Measured on lv-medium P2 (2026-12-24): 1 failed and 12 damped updates
+from the P1 start, 19 s CPU, against 32 updates and 2 cut steps, 42 s,
+loading P2 from zero.
 """
 
 from __future__ import annotations
