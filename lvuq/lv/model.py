@@ -414,7 +414,7 @@ class LVForwardMap:
         the cell centres only; near the apex, where the LDRB frame turns fast,
         it then stretches the fibers at P2's quadrature points far more than
         P2's solution does (Holzapfel-Ogden, lv-medium: I4f up to 1.76 against
-        1.23, a start at 1e4 times the reference residual). On P2's points
+        1.23, a start at 2.6e3 times the reference residual). On P2's points
         the start has I4f at most 1.29 and the P1 solve itself needs fewer
         Newton updates (25 against 27 there; lv-coarse 26 against 36).
         """
