@@ -64,8 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, top=True)
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    def command(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
-        c = sub.add_parser(name, help=help, description=description or help[:1].upper() + help[1:] + ".")
+    def command(name: str, help: str, description: str | None = None, under=sub) -> argparse.ArgumentParser:
+        """A subcommand (of ``lvuq``, or ``under`` another's subparsers) with -v / -q; its description
+        defaults to its help as a sentence."""
+        c = under.add_parser(name, help=help, description=description or help[:1].upper() + help[1:] + ".")
         _common(c)
         return c
 
@@ -83,17 +85,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = command("mesh", "generate the bundled LV meshes or print a mesh's reference QoIs")
     msub = m.add_subparsers(dest="mesh_command", metavar="MESHCOMMAND")
-    g = msub.add_parser("generate", help="write the idealised LV meshes (deterministic)",
-                        description="Write the idealised LV meshes lv-<resolution>.msh (deterministic).")
-    _common(g)
+    g = command("generate", "write the idealised LV meshes (deterministic)",
+                "Write the idealised LV meshes lv-<resolution>.msh (deterministic).", under=msub)
     g.add_argument("--out", required=True, metavar="FOLDER", help="output folder")
     g.add_argument("--resolution", action="append", default=None, choices=RESOLUTIONS,
                    help="resolution (repeatable; default: all)")
     g.add_argument("--layers", type=int, default=None, metavar="N",
                    help="N cell layers through the wall on the resolution's surface mesh: writes lv-<resolution>-lN.msh")
-    i = msub.add_parser("info", help="size, groups and reference QoIs of a mesh (JSON)",
-                        description="Size, groups and reference QoIs of a mesh (JSON).")
-    _common(i)
+    i = command("info", "size, groups and reference QoIs of a mesh (JSON)", under=msub)
     i.add_argument("mesh")
     i.add_argument("--units", choices=["cm", "mm", "m"], default="cm", help="length unit of the mesh file")
     i.add_argument("--group", action="append", metavar="LVNAME=MESHNAME",
@@ -102,18 +101,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     sh = command("shape", "shape modes of a mesh from registered surfaces (for [model.shape])")
     shsub = sh.add_subparsers(dest="shape_command", metavar="SHAPECOMMAND")
-    sm = shsub.add_parser("modes", help="PCA of registered surfaces, extended into the volume: a modes file",
-                          description="PCA of registered surfaces, extended into the volume: a modes file (.npz).")
-    _common(sm)
+    sm = command("modes", "PCA of registered surfaces, extended into the volume: a modes file",
+                 "PCA of registered surfaces, extended into the volume: a modes file (.npz).", under=shsub)
     sm.add_argument("mesh", help="the template mesh (the study's mesh)")
     sm.add_argument("--from", dest="surfaces", nargs="+", required=True, metavar="SURFACE",
                     help="registered surface meshes: the template surface's vertices, in its order")
     sm.add_argument("--out", required=True, metavar="FILE", help="the modes file to write (.npz)")
     sm.add_argument("--modes", type=int, default=None, metavar="K", help="keep the K largest modes (default: all)")
     sm.add_argument("--units", choices=["cm", "mm", "m"], default="cm", help="length unit of the mesh and surfaces")
-    ss = shsub.add_parser("surface", help="write the template surface whose vertex order registered surfaces need",
-                          description="Write the template surface whose vertex order registered surfaces need.")
-    _common(ss)
+    ss = command("surface", "write the template surface whose vertex order registered surfaces need", under=shsub)
     ss.add_argument("mesh")
     ss.add_argument("--out", required=True, metavar="FILE",
                     help="surface file (any meshio format, e.g. .vtk, .vtu, .ply)")
@@ -181,10 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     so = command("store", "manage the studies of a store")
     ssub = so.add_subparsers(dest="store_command", metavar="STORECOMMAND")
-    d = ssub.add_parser("delete", help="delete one study (asks first; refused while a run holds it)",
-                        description="Delete one study from the store, leaving the others as they are. Asks "
-                                    "first unless --yes; refused while a driver runs the study.")
-    _common(d)
+    d = command("delete", "delete one study (asks first; refused while a run holds it)",
+                "Delete one study from the store, leaving the others as they are. Asks first unless --yes; "
+                "refused while a driver runs the study.", under=ssub)
     _store_option(d)
     d.add_argument("--study", required=True, help="the study to delete")
     d.add_argument("--yes", action="store_true", help="do not ask")
@@ -228,9 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = command("cluster", "inspect a cluster file (e.g. the SLURM job script) without starting jobs")
     csub = c.add_subparsers(dest="cluster_command", metavar="CLUSTERCOMMAND")
-    js = csub.add_parser("job-script", help="print the SLURM job script --cluster slurm would submit (submits nothing)",
-                         description="Print the SLURM job script --cluster slurm would submit (submits nothing).")
-    _common(js)
+    js = command("job-script", "print the SLURM job script --cluster slurm would submit (submits nothing)", under=csub)
     js.add_argument("--cluster-config", required=True, metavar="FILE", help="cluster file with a [slurm] table")
     js.add_argument("--dashboard-address", default=None, metavar="HOST:PORT", help="as for lvuq run")
     c.set_defaults(func=cmd_cluster)
