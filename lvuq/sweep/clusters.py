@@ -253,6 +253,10 @@ class PendingCluster:
     :meth:`handle` releases, waits and returns the :class:`ClusterHandle`
     (raising what :func:`connect` raised); :meth:`discard` closes it unused,
     ``then`` not run. ``started`` and ``connected`` are the unix times of the two ends.
+
+    A SLURM cluster is started by :meth:`handle`, in the caller's thread:
+    dask-jobqueue's scheduler sets signal handlers, which only the main
+    thread may.
     """
 
     def __init__(self, then=None, **options):
@@ -273,8 +277,11 @@ class PendingCluster:
             except BaseException as exc:  # noqa: BLE001 - re-raised by handle()
                 self._error = exc
 
-        self._thread = threading.Thread(target=run, name="lvuq-connect", daemon=True)
-        self._thread.start()
+        self._run = run
+        self._thread = None
+        if options.get("cluster") != "slurm":
+            self._thread = threading.Thread(target=run, name="lvuq-connect", daemon=True)
+            self._thread.start()
 
     def release(self) -> None:
         """The caller's checks passed: ``then`` may run as soon as the cluster is there."""
@@ -283,7 +290,13 @@ class PendingCluster:
     def handle(self) -> ClusterHandle:
         """The connected cluster (releases, and waits for it)."""
         self.release()
-        self._thread.join()
+        if self._thread is None:  # started here (SLURM)
+            import time
+
+            self.started = time.time()
+            self._run()
+        else:
+            self._thread.join()
         self._taken = True  # the caller closes it from now on
         if self._error is not None:
             if self._handle is not None:
@@ -294,7 +307,7 @@ class PendingCluster:
     def discard(self) -> None:
         """Close the cluster without using it (a failed check of the study); errors of the start are ignored.
         A no-op once :meth:`handle` gave it to the caller."""
-        if self._taken:
+        if self._taken or self._thread is None:  # given to the caller, or never started
             return
         self._cancelled = True
         self._go.set()

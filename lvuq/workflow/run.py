@@ -194,9 +194,7 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
         summary["spec_hash"] = study.spec_hash()
         return _dry_run(study, store, retry_failed, summary)
     pending = None
-    # the study needs a cluster: it starts while the study is checked; not a SLURM cluster, whose scheduler
-    # (dask-jobqueue) sets signal handlers, which only the main thread may
-    if client is None and analysis and connect_opts.get("cluster") != "slurm":
+    if client is None and analysis:  # the study needs a cluster: it starts while the study is checked
         from lvuq.sweep.clusters import connect_soon
 
         pending = connect_soon(lambda c: _warm_up(c, study, store),
