@@ -1,4 +1,5 @@
-"""lvuq's on-disk caches of per-machine, content-keyed results (PARDISO orderings, passed model checks).
+"""lvuq's on-disk caches of per-machine, content-keyed results (PARDISO orderings, passed model checks,
+nominal solutions).
 
 :func:`cache_dir` is ``$LVUQ_CACHE_DIR/<name>`` when that is set (``off``,
 ``0`` or ``none`` disable every cache), else ``$XDG_CACHE_HOME/lvuq/<name>``
@@ -16,7 +17,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir", "file_sha256"]
+__all__ = ["cache_dir", "file_sha256", "load_array", "save_array"]
 
 
 def file_sha256(path: str | Path) -> str:
@@ -45,3 +46,33 @@ def cache_dir(name: str) -> Path | None:
         if os.access(folder, os.W_OK):
             return folder
     return None
+
+
+def load_array(name: str, key: str | None):
+    """The numpy array kept under ``key`` in cache ``name``, or None (no key, caches off, no entry, or a
+    damaged one, which the next :func:`save_array` replaces). The caller checks shape and dtype."""
+    import numpy as np
+
+    folder = cache_dir(name) if key else None
+    if folder is None or not (folder / f"{key}.npy").is_file():
+        return None
+    try:
+        return np.load(folder / f"{key}.npy", allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+
+
+def save_array(name: str, key: str | None, array) -> None:
+    """Keep ``array`` under ``key`` in cache ``name``: written to a temporary file and renamed (atomic, so
+    workers writing the same entry at once are safe); a failure to write is ignored."""
+    import numpy as np
+
+    folder = cache_dir(name) if key else None
+    if folder is None:
+        return
+    tmp = folder / f".{key}.{os.getpid()}.npy"
+    try:
+        np.save(tmp, np.asarray(array), allow_pickle=False)
+        os.replace(tmp, folder / f"{key}.npy")
+    except OSError:
+        tmp.unlink(missing_ok=True)

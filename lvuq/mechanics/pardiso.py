@@ -127,30 +127,20 @@ def _load_perm(key: str, n: int) -> np.ndarray | None:
     perm = _PERMS.get(key)
     if perm is not None:
         return perm
-    folder = _perm_dir()
-    if folder is None:
-        return None
-    try:
-        perm = np.load(folder / f"{key}.npy", allow_pickle=False)
-    except (OSError, ValueError, EOFError):
-        return None
-    if perm.dtype != np.int32 or perm.shape != (n,) or not np.array_equal(np.sort(perm), np.arange(n)):
+    from lvuq.cachedir import load_array
+
+    perm = load_array("pardiso", key)
+    if perm is None or perm.dtype != np.int32 or perm.shape != (n,) or not np.array_equal(np.sort(perm), np.arange(n)):
         return None  # not this pattern's permutation: recomputed and overwritten
     _PERMS[key] = perm
     return perm
 
 
 def _save_perm(key: str, perm: np.ndarray) -> None:
+    from lvuq.cachedir import save_array
+
     _PERMS[key] = perm
-    folder = _perm_dir()
-    if folder is None:
-        return
-    tmp = folder / f".{key}.{os.getpid()}.npy"
-    try:
-        np.save(tmp, perm)
-        os.replace(tmp, folder / f"{key}.npy")  # atomic: concurrent workers write the same content
-    except OSError:
-        tmp.unlink(missing_ok=True)
+    save_array("pardiso", key, perm)  # atomic: concurrent workers write the same content
 
 
 class Pardiso:

@@ -35,7 +35,6 @@ costs; P2: the P1 start and the P2 load steps saved.
 
 from __future__ import annotations
 
-import os
 from typing import Sequence
 
 import numpy as np
@@ -128,29 +127,16 @@ class WarmStarts:
 
 def stored_solution(key: str | None, shape: int | tuple[int, ...]) -> np.ndarray | None:
     """The array kept under ``key`` (cache ``solutions``) if it has this shape and finite values, else None."""
-    from lvuq.cachedir import cache_dir
+    from lvuq.cachedir import load_array
 
-    folder = cache_dir("solutions") if key else None
-    if folder is None or not (folder / f"{key}.npy").is_file():
-        return None
-    try:
-        u = np.load(folder / f"{key}.npy", allow_pickle=False)
-    except (OSError, ValueError):  # damaged: ignored, replaced by the next store
-        return None
+    u = load_array("solutions", key)
     shape = (int(shape),) if np.isscalar(shape) else tuple(int(n) for n in shape)
-    return u if u.shape == shape and u.dtype == np.float64 and np.all(np.isfinite(u)) else None
+    ok = u is not None and u.shape == shape and u.dtype == np.float64 and np.all(np.isfinite(u))
+    return u if ok else None
 
 
 def store_solution(key: str | None, u: np.ndarray) -> None:
     """Keep the array ``u`` (a solution, its derivatives) under ``key`` (atomic; a failure to write is ignored)."""
-    from lvuq.cachedir import cache_dir
+    from lvuq.cachedir import save_array
 
-    folder = cache_dir("solutions") if key else None
-    if folder is None:
-        return
-    tmp = folder / f".{key}.{os.getpid()}.npy"
-    try:
-        np.save(tmp, np.asarray(u, dtype=np.float64), allow_pickle=False)
-        os.replace(tmp, folder / f"{key}.npy")
-    except OSError:
-        tmp.unlink(missing_ok=True)
+    save_array("solutions", key, np.asarray(u, dtype=np.float64))
