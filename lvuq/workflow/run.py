@@ -31,7 +31,7 @@ from lvuq.sweep.warmup import warm_up
 from lvuq.workflow.analysis import fit_study, store_surrogates
 from lvuq.workflow.design import StudyDesign, design_rows
 from lvuq.workflow.phases import Phases
-from lvuq.workflow.report import write_report
+from lvuq.workflow.report import render_here, write_report
 from lvuq.workflow.study import Study
 from lvuq.workflow.studyfile import load_study
 
@@ -375,7 +375,7 @@ def _render_on(client):
             return client.gather(client.map(render_job, jobs, pure=False)) if jobs else []
         except Exception as exc:  # noqa: BLE001 - e.g. workers without matplotlib: drawn here instead
             log.warning("figures not drawn on the workers (%s: %s); drawing them here", type(exc).__name__, exc)
-            return [render_job(job) for job in jobs]
+            return render_here(jobs)
 
     return render
 
