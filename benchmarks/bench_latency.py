@@ -19,12 +19,20 @@
    time of the 2-worker run's samples against a warm-neighbour solve of
    ``bench_solve.py`` (``--case medium P1``, best of 3, same machine, just
    before).
-3. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
+3. ``--kept``: the 20-sample study on a kept local cluster (``lvuq cluster start``;
+   ``lvuq run`` with no cluster option uses it), as many small studies run:
+   one run fills the workers, then ``--rounds`` runs of neighbouring studies
+   (every input mean moved by 0.25, 0.5, ... of its std, so no point repeats
+   an earlier one). ``kept.start_s``: the ``lvuq cluster start`` command.
+4. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
    (``git archive main lvuq | tar -x -C OLD_SRC``), the two alternating, so both
    see the same machine load.
 
 On-disk caches (numba kernels, PARDISO orderings, model checks) are warm:
-each measured run follows one that filled them. The machine
+each measured run follows one that filled them. The measured trees' modules
+are byte-compiled first (``compileall``, as ``pip install`` does), so that
+``PYTHONDONTWRITEBYTECODE`` in the environment does not add their compilation
+to every start. The machine
 (:func:`machine.machine_info`) and the load average are in the output.
 """
 
@@ -51,11 +59,12 @@ from machine import machine_info  # noqa: E402
 _MARKERS = {"samples to run": "submitted", "measured": "first_result", "report written": "report_written"}
 
 
-def study_file(folder: Path, mesh: Path, n: int, name: str) -> Path:
-    """Model A (its 9 inputs) with ``n`` collocation samples of a PCE of order 1, no validation or QMC."""
+def study_file(folder: Path, mesh: Path, n: int, name: str, shift: float = 0.0) -> Path:
+    """Model A (its 9 inputs) with ``n`` collocation samples of a PCE of order 1, no validation or QMC;
+    ``shift``: every mean moved by that many stds."""
     from bench_scaling import study_file as model_a
 
-    return model_a(folder, mesh, n, name=name)
+    return model_a(folder, mesh, n, name=name, shift=shift)
 
 
 def _cpu_children() -> float:
@@ -63,11 +72,16 @@ def _cpu_children() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT) -> dict:
-    """``lvuq -v run`` in a subprocess: end to end wall and CPU time, stamped stderr lines, exit code."""
-    env = dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "lvuq.cli", "-v", "run", str(study), "--store", str(store), "--workers", str(workers),
-           "--report-dir", str(store.parent / f"report-{store.stem}")]
+def _env(src: Path = ROOT) -> dict:
+    return dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+
+
+def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool = False) -> dict:
+    """``lvuq -v run`` in a subprocess: end to end wall and CPU time, stamped stderr lines, exit code.
+    ``kept``: no cluster option, so that the kept cluster runs it."""
+    env = _env(src)
+    cmd = [sys.executable, "-m", "lvuq.cli", "-v", "run", str(study), "--store", str(store),
+           "--report-dir", str(store.parent / f"report-{store.stem}")] + ([] if kept else ["--workers", str(workers)])
     cpu0 = _cpu_children()
     t0 = time.time()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=store.parent)
@@ -85,7 +99,7 @@ def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT) -> dict:
     return {"workers": workers, "exit": rc, "wall_s": round(wall, 3), "cpu_s": round(_cpu_children() - cpu0, 3),
             "log_events": events, "stderr_tail": [ln for _, ln in lines[-3:]] if rc else [],
             "report": next((ln.split("report: ", 1)[1] for ln in stdout.splitlines() if ln.startswith("report: ")), None),
-            "t0": t0}
+            "t0": t0, "lines": [ln for _, ln in lines]}
 
 
 def store_facts(store: Path, study: str, workers: int) -> dict:
@@ -109,11 +123,16 @@ def store_facts(store: Path, study: str, workers: int) -> dict:
             "finished_at": np.asarray(a["finished_at"], dtype=float)[ok]}
 
 
-def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = ROOT) -> dict:
+def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = ROOT, kept: bool = False,
+        shift: float = 0.0) -> dict:
     """One measured run of the n-sample study (into a new store) and what its store says."""
-    study = study_file(folder, mesh, n, name=f"lat{n}")
+    study = study_file(folder, mesh, n, name=f"lat{n}", shift=shift)
     store = folder / f"{tag}.zarr"
-    out = run_cli(study, store, workers, src)
+    out = run_cli(study, store, workers, src, kept=kept)
+    lines = out.pop("lines", [])
+    if kept and not any("on the kept local cluster" in line for line in lines):
+        out["exit"] = out["exit"] or -1
+        out["error"] = "the run did not use the kept cluster"
     if out["exit"] != 0:
         return out
     facts = store_facts(store, f"lat{n}", workers)
@@ -143,6 +162,27 @@ def warm_neighbour(mesh: str = "medium") -> dict:
             "warm_newton": case["warm"]["total_newton_iterations"], "cold_wall_s": case["cold"]["wall_time"]}
 
 
+def kept_runs(folder: Path, mesh: Path, n: int, rounds: int) -> dict:
+    """The n-sample study on a kept cluster: its start, a first run, then ``rounds`` neighbouring studies."""
+    env = dict(_env(), LVUQ_CLUSTER_DIR=str(folder / "kept-cluster"))
+    os.environ["LVUQ_CLUSTER_DIR"] = env["LVUQ_CLUSTER_DIR"]  # run_cli's subprocesses inherit it
+    t0 = time.time()
+    subprocess.run([sys.executable, "-m", "lvuq.cli", "-q", "cluster", "start"], env=env, check=True,
+                   capture_output=True)
+    start_s = time.time() - t0
+    try:
+        first = one(folder, mesh, n, 2, "kept-first", kept=True)
+        runs = [one(folder, mesh, n, 2, f"kept{k}", kept=True, shift=0.25 * (k + 1)) for k in range(rounds)]
+    finally:
+        subprocess.run([sys.executable, "-m", "lvuq.cli", "-q", "cluster", "stop"], env=env, check=False)
+        os.environ.pop("LVUQ_CLUSTER_DIR")
+    ok = [r for r in runs if r["exit"] == 0]
+    best = min(ok, key=lambda r: r["ratio_to_ideal"], default=runs[0])
+    return {"start_s": round(start_s, 3), "first": first, "runs": runs, "best": best,
+            "median_ratio_to_ideal": statistics.median(r["ratio_to_ideal"] for r in ok) if ok else None,
+            "targets": {"ratio_to_ideal": 2.0, "startup_to_running_cluster_s": 1.5, "analysis_and_report_s": 1.0}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "lv-medium.msh"))
@@ -151,8 +191,13 @@ def main() -> None:
     ap.add_argument("--no-scaling", action="store_true", help="only the small study")
     ap.add_argument("--against", type=Path, default=None, help="source tree of an older lvuq (its lvuq/ inside)")
     ap.add_argument("--rounds", type=int, default=1, help="measured runs of the small study (the best is summarised)")
+    ap.add_argument("--kept", action="store_true", help="also the small study on a kept cluster (lvuq cluster start)")
     args = ap.parse_args()
     mesh = Path(args.mesh).resolve()
+    import compileall
+
+    for src in [ROOT] + ([args.against.resolve()] if args.against else []):
+        compileall.compile_dir(str(src / "lvuq"), quiet=1)
     out = {"machine": machine_info(), "load_average_before": os.getloadavg(), "mesh": str(mesh)}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -171,6 +216,8 @@ def main() -> None:
         if old:
             out["against"] = {"src": str(args.against), "runs": old,
                               "best_wall_s": min(r["wall_s"] for r in old if r["exit"] == 0)}
+        if args.kept:
+            out["kept"] = kept_runs(folder, mesh, args.samples, max(args.rounds, 2))
         if not args.no_scaling:
             ref = warm_neighbour()
             by = {w: one(folder, mesh, args.scaling_samples, w, f"scale{w}") for w in (1, 2)}

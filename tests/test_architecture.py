@@ -13,7 +13,7 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "lvuq"
 
-#: layer -> the layers it may import (itself included). "base" = lvuq, cachedir, errors, jsonsafe, stophook, tomlcheck.
+#: layer -> the layers it may import (itself included). "base" = lvuq, cachedir, errors, hooks, jsonsafe, lazy, stophook, tomlcheck.
 ALLOWED = {
     "base": {"base"},
     "fem": {"base", "fem"},
@@ -27,7 +27,7 @@ ALLOWED = {
     "workflow": {"base", "fem", "mechanics", "fibers", "lv", "models", "sweep", "uq", "workflow"},
     "cli": {"base", "fem", "mechanics", "fibers", "lv", "models", "problemfile", "sweep", "uq", "workflow", "cli"},
 }
-BASE = {"lvuq", "lvuq.cachedir", "lvuq.errors", "lvuq.hooks", "lvuq.jsonsafe", "lvuq.stophook", "lvuq.tomlcheck"}
+BASE = {"lvuq", "lvuq.cachedir", "lvuq.errors", "lvuq.hooks", "lvuq.jsonsafe", "lvuq.lazy", "lvuq.stophook", "lvuq.tomlcheck"}
 
 
 def modules() -> dict[str, Path]:

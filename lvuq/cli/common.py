@@ -91,6 +91,29 @@ def run_progress(args):
     return progress
 
 
+#: The options that name where a command's tasks run (any of them given: no kept cluster is used).
+CLUSTER_OPTIONS = ("workers", "threads_per_worker", "scheduler", "scheduler_file", "cluster", "cluster_config",
+                   "dashboard_address")
+
+
+def cluster_options(args, progress=None) -> dict:
+    """The cluster options of ``lvuq run`` / ``lvuq calibrate``: those given, with the defaults; when none is
+    given and a kept local cluster runs (``lvuq cluster start``), that cluster (named through ``progress``)."""
+    given = {k: getattr(args, k) for k in CLUSTER_OPTIONS if getattr(args, k, None) is not None}
+    if not given and not getattr(args, "dry_run", False):
+        from lvuq.workflow.keptcluster import running
+
+        kept = running()
+        if kept is not None:
+            if progress is not None:
+                progress(f"on the kept local cluster: {kept.workers} workers at {kept.address} "
+                         "(lvuq cluster stop ends it; --cluster local starts a new one)")
+            return dict(scheduler_file=kept.scheduler_file, cluster_config=kept.cluster_config, workers=2,
+                        threads_per_worker=1, scheduler=None, cluster="local", dashboard_address=None)
+    return dict(workers=2, threads_per_worker=1, scheduler=None, scheduler_file=None, cluster="local",
+                cluster_config=None, dashboard_address=None) | given
+
+
 def take_over(args):
     """``--take-over``: False, True (``--yes``) or a function that asks on stderr and reads the answer on stdin."""
     if not getattr(args, "take_over", False):

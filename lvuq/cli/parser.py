@@ -56,6 +56,22 @@ def _take_over_options(p) -> None:
     p.add_argument("--yes", action="store_true", help="with --take-over: do not ask")
 
 
+def _cluster_options(p, what: str) -> None:
+    """Where a command's tasks run. None of them given: the kept local cluster (``lvuq cluster start``) when
+    one runs, else a new local one (the defaults in the help texts)."""
+    p.add_argument("--workers", type=int, default=None, help=f"local cluster worker processes{what} (default 2)")
+    p.add_argument("--threads-per-worker", type=int, default=None, help="threads per local worker (default 1)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="address of an existing Dask scheduler")
+    p.add_argument("--scheduler-file", default=None, metavar="FILE", help="scheduler file of an existing Dask cluster")
+    p.add_argument("--cluster", default=None, choices=CLUSTERS,
+                   help="the cluster lvuq starts (default: the kept local cluster if one runs, else a new local one)")
+    p.add_argument("--cluster-config", default=None, metavar="FILE",
+                   help="TOML with cluster options: [slurm], [security] (TLS credentials), [dashboard], [local]")
+    p.add_argument("--dashboard-address", default=None, metavar="HOST:PORT",
+                   help="expose the dashboard of a cluster lvuq starts here, e.g. 0.0.0.0:8787 "
+                        "(default: loopback, any free port)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``lvuq`` argument parser (the CLI reference of the docs is generated from it)."""
     p = argparse.ArgumentParser(prog="lvuq", description=DESCRIPTION, epilog=_epilog(),
@@ -118,16 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = command("run", "run or resume a study (Dask, Zarr store); prints statistics and Sobol tables")
     r.add_argument("study", help="study file (TOML), scan file ([scan] table) or folder of study files")
     _store_option(r)
-    r.add_argument("--workers", type=int, default=2, help="local cluster worker processes (default 2)")
-    r.add_argument("--threads-per-worker", type=int, default=1, help="threads per local worker (default 1)")
-    r.add_argument("--scheduler", default=None, metavar="ADDRESS", help="address of an existing Dask scheduler")
-    r.add_argument("--scheduler-file", default=None, metavar="FILE", help="scheduler file of an existing Dask cluster")
-    r.add_argument("--cluster", default="local", choices=CLUSTERS, help="the cluster lvuq starts (default local)")
-    r.add_argument("--cluster-config", default=None, metavar="FILE",
-                   help="TOML with cluster options: [slurm], [security] (TLS credentials), [dashboard], [local]")
-    r.add_argument("--dashboard-address", default=None, metavar="HOST:PORT",
-                   help="expose the dashboard of a cluster lvuq starts here, e.g. 0.0.0.0:8787 "
-                        "(default: loopback, any free port)")
+    _cluster_options(r, "")
     r.add_argument("--retry-failed", action="store_true", help="rerun samples recorded as failed")
     r.add_argument("--no-analysis", action="store_true", help="skip the analysis and report after the samples")
     r.add_argument("--dry-run", action="store_true", help="list the samples that would run and write nothing; "
@@ -191,13 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     cb.add_argument("--out", default=None, metavar="FOLDER",
                     help="the report's folder (default: calibration-<name> beside the store)")
     cb.add_argument("--report-dir", dest="out", help=argparse.SUPPRESS)
-    cb.add_argument("--workers", type=int, default=2, help="local cluster worker processes of the posterior check")
-    cb.add_argument("--threads-per-worker", type=int, default=1, help="threads per local worker (default 1)")
-    cb.add_argument("--scheduler", default=None, metavar="ADDRESS", help="address of an existing Dask scheduler")
-    cb.add_argument("--scheduler-file", default=None, metavar="FILE", help="scheduler file of an existing Dask cluster")
-    cb.add_argument("--cluster", default="local", choices=CLUSTERS, help="the cluster lvuq starts (default local)")
-    cb.add_argument("--cluster-config", default=None, metavar="FILE", help="TOML with cluster options, as for lvuq run")
-    cb.add_argument("--dashboard-address", default=None, metavar="HOST:PORT", help="as for lvuq run")
+    _cluster_options(cb, " of the posterior check")
     cb.set_defaults(func=cmd_calibrate)
 
     fd = command("findings", "docs/findings.md from the store: lvuq's results against the original study")
@@ -221,8 +222,22 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--seed", type=int, default=0)
     k.set_defaults(func=cmd_kl)
 
-    c = command("cluster", "inspect a cluster file (e.g. the SLURM job script) without starting jobs")
+    c = command("cluster", "a local cluster kept running between commands; the SLURM job script of a cluster file")
     csub = c.add_subparsers(dest="cluster_command", metavar="CLUSTERCOMMAND")
+    ks = command("start", "start a local cluster that later commands use until it stops (in the background)",
+                 "Start a local Dask cluster in the background, kept running between commands: lvuq run and "
+                 "lvuq calibrate use it when they name no cluster themselves, and its workers keep what they "
+                 "prepared (mesh, kernels, solver set-up) from one study to the next.", under=csub)
+    ks.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    ks.add_argument("--threads-per-worker", type=int, default=1, help="threads per worker (default 1)")
+    ks.add_argument("--idle-timeout", default="1h", metavar="DURATION",
+                    help="stop after this long without a task or a client, e.g. 30min, 8h, never (default 1h)")
+    ks.add_argument("--cluster-config", default=None, metavar="FILE",
+                    help="TOML with [local] security = true (TLS) and [dashboard] address")
+    ks.add_argument("--dashboard-address", default=None, metavar="HOST:PORT",
+                    help="expose its dashboard here, e.g. 0.0.0.0:8787 (default: loopback, any free port)")
+    command("status", "whether a kept local cluster runs: its address, workers, pid and log (JSON)", under=csub)
+    command("stop", "stop the kept local cluster and its workers", under=csub)
     js = command("job-script", "print the SLURM job script --cluster slurm would submit (submits nothing)", under=csub)
     js.add_argument("--cluster-config", required=True, metavar="FILE", help="cluster file with a [slurm] table")
     js.add_argument("--dashboard-address", default=None, metavar="HOST:PORT", help="as for lvuq run")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lvuq.cli.common import print_json, quiet_distributed, run_progress, say, store_of, take_over
+from lvuq.cli.common import cluster_options, print_json, quiet_distributed, run_progress, say, store_of, take_over
 from lvuq.errors import InputError
 
 def cmd_run(args) -> int:
@@ -42,11 +42,9 @@ def cmd_run(args) -> int:
 
 
 def _run_options(args, progress) -> dict:
-    return dict(store=store_of(args, announce=False), workers=args.workers, threads_per_worker=args.threads_per_worker,
-                scheduler=args.scheduler, scheduler_file=args.scheduler_file, cluster=args.cluster,
-                cluster_config=args.cluster_config, retry_failed=args.retry_failed,
-                analysis=not args.no_analysis, report_dir=args.out, dry_run=args.dry_run,
-                dashboard_address=args.dashboard_address, progress=progress, take_over=take_over(args))
+    return dict(store=store_of(args, announce=False), **cluster_options(args, progress), retry_failed=args.retry_failed,
+                analysis=not args.no_analysis, report_dir=args.out, dry_run=args.dry_run, progress=progress,
+                take_over=take_over(args))
 
 
 def _run_collection(args) -> int:
@@ -84,10 +82,7 @@ def cmd_calibrate(args) -> int:
     def progress(line: str) -> None:
         say(args, f"[lvuq calibrate] {line}")
 
-    doc = run_calibration(args.calibration, report_dir=args.out, progress=progress, workers=args.workers,
-                          threads_per_worker=args.threads_per_worker, scheduler=args.scheduler,
-                          scheduler_file=args.scheduler_file, cluster=args.cluster,
-                          cluster_config=args.cluster_config, dashboard_address=args.dashboard_address)
+    doc = run_calibration(args.calibration, report_dir=args.out, progress=progress, **cluster_options(args))
     if args.format == "json":
         print_json(doc)
         return 0

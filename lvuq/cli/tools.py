@@ -90,13 +90,42 @@ def cmd_kl(args) -> int:
 
 
 def cmd_cluster(args) -> int:
-    from lvuq.sweep.clusters import job_script
-
     if args.cluster_command == "job-script":
+        from lvuq.sweep.clusters import job_script
+
         if not args.verbose:  # the scheduler built for the script is chatty at INFO
             import distributed  # noqa: F401 - configures its loggers on import
 
             logging.getLogger("distributed").setLevel(logging.WARNING)
         sys.stdout.write(job_script(args.cluster_config, dashboard_address=args.dashboard_address).rstrip("\n") + "\n")
         return 0
-    raise InputError("lvuq cluster: give a subcommand: job-script")
+    if args.cluster_command in ("start", "status", "stop"):
+        return _kept_cluster(args)
+    raise InputError("lvuq cluster: give a subcommand: start, status, stop or job-script")
+
+
+def _kept_cluster(args) -> int:
+    """``lvuq cluster start`` / ``status`` / ``stop`` (:mod:`lvuq.workflow.keptcluster`)."""
+    from lvuq.cli.common import say
+    from lvuq.workflow import keptcluster
+
+    if args.cluster_command == "status":
+        print_json(keptcluster.status())
+        return 0
+    if args.cluster_command == "stop":
+        gone = keptcluster.stop()
+        say(args, f"lvuq cluster: stopped the kept cluster at {gone.address} (pid {gone.pid})" if gone
+            else "lvuq cluster: no kept cluster is running")
+        return 0
+    from lvuq.sweep.clusters import check_options
+
+    idle = keptcluster.parse_idle_timeout(args.idle_timeout)
+    cfg = check_options(workers=args.workers, threads_per_worker=args.threads_per_worker,
+                        cluster_config=args.cluster_config, dashboard_address=args.dashboard_address)
+    state = keptcluster.start(workers=args.workers, threads_per_worker=args.threads_per_worker, idle_timeout=idle,
+                              dashboard_address=args.dashboard_address or (cfg.dashboard if cfg else None),
+                              local_security=bool(cfg and cfg.local_security))
+    say(args, f"lvuq cluster: {state.workers} workers at {state.address}, kept running "
+        + (f"until idle for {idle:.0f} s" if idle else "until lvuq cluster stop") + f"; log {state.log}")
+    print_json(state.as_dict())
+    return 0

@@ -8,7 +8,7 @@ not import scipy.sparse and scipy.spatial (0.5 s of CPU for a study's driver).
 
 from __future__ import annotations
 
-import importlib
+from lvuq.lazy import lazy_names
 
 __all__ = [
     "Mesh",
@@ -43,16 +43,4 @@ _HOME = {
 }
 
 
-def __getattr__(name: str):
-    if name in _HOME:
-        value = getattr(importlib.import_module(f"lvuq.fem.{_HOME[name]}"), name)
-        globals()[name] = value
-        return value
-    try:  # a submodule, as ``import lvuq.fem`` made it an attribute before
-        return importlib.import_module(f"lvuq.fem.{name}")
-    except ModuleNotFoundError:
-        raise AttributeError(f"module 'lvuq.fem' has no attribute {name!r}") from None
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _HOME, __all__)

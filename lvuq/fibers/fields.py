@@ -15,7 +15,11 @@ import numpy as np
 from lvuq.errors import InputError
 from lvuq.fem.mesh import Mesh, read_meshio
 
-__all__ = ["FiberField", "orthonormal_frames", "constant_field", "read_field", "write_field_vtu"]
+__all__ = ["DEFAULT_ANGLES", "FiberField", "orthonormal_frames", "constant_field", "read_field", "write_field_vtu"]
+
+#: Helix and sheet angles (degrees, Bayer et al.'s signs): the Model A means of the original study, the one
+#: home of these numbers (the LV model's inputs, problem files and pictures take them from here).
+DEFAULT_ANGLES = {"alpha_endo": 50.0, "alpha_epi": -40.0, "beta_endo": -65.0, "beta_epi": 25.0}
 
 log = logging.getLogger(__name__)
 

@@ -70,7 +70,7 @@ import scipy.sparse as sp
 from lvuq.errors import InputError, MeshError
 from lvuq.fem.mesh import Mesh, facet_plane, orient_facets
 from lvuq.fem.scalar import p1_gradients, p1_stiffness
-from lvuq.fibers.fields import FiberField
+from lvuq.fibers.fields import DEFAULT_ANGLES, FiberField
 
 __all__ = ["DEFAULT_ANGLES", "ldrb", "with_angles", "laplace_dirichlet", "vertex_gradients", "frames_from",
            "DEGENERATE_SIN"]
@@ -164,9 +164,6 @@ def frames_from(points: np.ndarray, cells: np.ndarray, phi: np.ndarray, psi: np.
                    axis)
 
 
-#: Helix and sheet angles (degrees, Bayer et al.'s signs): the Model A means of the original study, the one
-#: home of these numbers (the LV model's inputs, problem files and pictures take them from here).
-DEFAULT_ANGLES = {"alpha_endo": 50.0, "alpha_epi": -40.0, "beta_endo": -65.0, "beta_epi": 25.0}
 
 
 def ldrb(mesh: Mesh, alpha_endo: float = DEFAULT_ANGLES["alpha_endo"],

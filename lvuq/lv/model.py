@@ -37,7 +37,7 @@ import numpy as np
 
 from lvuq.errors import InputError, MeshError, did_you_mean
 from lvuq.fem.elements import ELEMENTS
-from lvuq.fibers.ldrb import DEFAULT_ANGLES
+from lvuq.fibers.fields import DEFAULT_ANGLES
 from lvuq.lv.qoi import QOI_NAMES
 
 __all__ = ["LV_INPUTS", "LV_QOIS", "MODEL_A", "ForwardResult", "LVForwardMap", "best_start", "check_lv_mesh", "material_inputs",

@@ -3,18 +3,14 @@
 Imports only numpy and scipy (pyamg / pymetis lazily, when chosen / installed;
 numba on the first assembly with the compiled kernels; MKL's libmkl_rt
 through ctypes when a PARDISO solver is chosen or "auto" looks for it).
+
+The names below are loaded on first use (PEP 562): a study's driver that
+needs only the law registry does not import the solvers (scipy.sparse).
 """
 
-from lvuq.mechanics.guccione import Guccione
-from lvuq.mechanics.holzapfel_ogden import HolzapfelOgden
-from lvuq.mechanics.laws import DEFAULT_LAW, LAWS, law_class, make_law
-from lvuq.mechanics.material import MaterialLaw, first_piola, second_piola, strain_energy, tangent
-from lvuq.mechanics.neo_hookean import NeoHookean
-from lvuq.mechanics.linsolve import AMGKrylov, DirectLU, LinearSolver, ReusedLU, choose_linear_solver, make_linear_solver
-from lvuq.mechanics.loadstep import StepControl, load_stepping
-from lvuq.mechanics.newton import NewtonHistory, NewtonOptions, newton
-from lvuq.mechanics.solution import Solution, solve
-from lvuq.mechanics.problem import Dirichlet, MechanicsProblem, Pressure, Robin
+from __future__ import annotations
+
+from lvuq.lazy import lazy_names
 
 __all__ = [
     "MaterialLaw",
@@ -47,3 +43,38 @@ __all__ = [
     "make_linear_solver",
     "choose_linear_solver",
 ]
+
+#: public name -> the module of this package that defines it
+_HOME = {
+    "Guccione": "guccione",
+    "HolzapfelOgden": "holzapfel_ogden",
+    "DEFAULT_LAW": "laws",
+    "LAWS": "laws",
+    "law_class": "laws",
+    "make_law": "laws",
+    "MaterialLaw": "material",
+    "first_piola": "material",
+    "second_piola": "material",
+    "strain_energy": "material",
+    "tangent": "material",
+    "NeoHookean": "neo_hookean",
+    "AMGKrylov": "linsolve",
+    "DirectLU": "linsolve",
+    "LinearSolver": "linsolve",
+    "ReusedLU": "linsolve",
+    "choose_linear_solver": "linsolve",
+    "make_linear_solver": "linsolve",
+    "StepControl": "loadstep",
+    "load_stepping": "loadstep",
+    "NewtonHistory": "newton",
+    "NewtonOptions": "newton",
+    "newton": "newton",
+    "Solution": "solution",
+    "solve": "solution",
+    "Dirichlet": "problem",
+    "MechanicsProblem": "problem",
+    "Pressure": "problem",
+    "Robin": "problem",
+}
+
+__getattr__, __dir__ = lazy_names(__name__, _HOME, __all__)

@@ -1,0 +1,397 @@
+"""A local cluster kept running between commands: ``lvuq cluster start`` / ``status`` / ``stop``.
+
+A local cluster started by each ``lvuq run`` costs its start (0.7-0.8 s on
+2 cores) and each worker's preparation of the model (mesh, FE space, fibers,
+compiled kernels, linear-solver set-up) before the first sample, every time.
+Many small studies (a scan, an adaptive design, a session of trials) pay it
+once with a cluster kept running:
+
+    lvuq cluster start            # 2 workers in the background, like lvuq run's own
+    lvuq run study.toml           # uses it: the command names no other cluster
+    lvuq cluster status           # JSON: address, workers, pid, log
+    lvuq cluster stop
+
+:func:`start` launches ``python -m lvuq.workflow.keptcluster`` as a process of
+its own session, which runs a :class:`distributed.LocalCluster` with the same
+settings as ``lvuq run``'s (worker processes with one BLAS thread, sockets on
+loopback, the dashboard on loopback unless exposed, TLS with ``[local]
+security = true``). Its workers keep what they prepared between studies
+(:func:`lvuq.models.prepared`), so a second study of the same mesh starts at
+its first sample. The process writes, in :func:`state_dir` (mode 0700): the
+Dask scheduler file (``scheduler.json``, also usable as ``--scheduler-file``),
+its state (``kept.json``, the mark that it is ready), its log (``cluster.log``)
+and with TLS the client's credentials and a cluster file naming them
+(``client.toml``, usable as ``--cluster-config``).
+
+The cluster ends on :func:`stop` (SIGTERM), or by itself after
+``idle_timeout`` seconds without a task or a client (default one hour), or
+when its process is killed; a state left by a killed process is recognised
+(its pid is gone) and removed.
+
+``lvuq run`` (and ``lvuq calibrate``'s posterior check) use a running kept
+cluster when the command names no cluster itself (none of ``--cluster``,
+``--workers``, ``--threads-per-worker``, ``--scheduler``, ``--scheduler-file``,
+``--cluster-config``, ``--dashboard-address``); ``--cluster local`` starts a
+new cluster of its own as before.
+
+Importing this module is cheap (no Dask): the CLI looks for a kept cluster
+before anything heavy is imported.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from lvuq.errors import InputError, LvuqError
+
+__all__ = ["KeptCluster", "parse_idle_timeout", "running", "start", "state_dir", "status", "stop"]
+
+#: The environment variable naming the state folder (tests, or several kept clusters of one user).
+DIR_ENV = "LVUQ_CLUSTER_DIR"
+STATE, SCHEDULER, LOG, CLIENT_CONFIG = "kept.json", "scheduler.json", "cluster.log", "client.toml"
+DEFAULT_IDLE_TIMEOUT = 3600.0
+_MODULE = "lvuq.workflow.keptcluster"
+
+
+@dataclass
+class KeptCluster:
+    """What ``kept.json`` records of a running kept cluster."""
+
+    pid: int
+    address: str
+    workers: int
+    threads_per_worker: int
+    idle_timeout: float | None
+    started: float
+    dashboard: str
+    lvuq: str
+    folder: str
+    tls: bool = False
+
+    @property
+    def scheduler_file(self) -> str:
+        return str(Path(self.folder) / SCHEDULER)
+
+    @property
+    def cluster_config(self) -> str | None:
+        """The cluster file with the client's TLS credentials (None without TLS)."""
+        return str(Path(self.folder) / CLIENT_CONFIG) if self.tls else None
+
+    @property
+    def log(self) -> str:
+        return str(Path(self.folder) / LOG)
+
+    def as_dict(self) -> dict:
+        return {"running": True, **asdict(self), "scheduler_file": self.scheduler_file,
+                "cluster_config": self.cluster_config, "log": self.log}
+
+
+def state_dir(create: bool = True) -> Path:
+    """``$LVUQ_CLUSTER_DIR``, else ``$XDG_RUNTIME_DIR/lvuq-cluster``, else ``<tmp>/lvuq-cluster-<uid>``.
+
+    Created with mode 0700; a folder that another user owns or others may write is refused
+    (its files say where to connect and, with TLS, hold the credentials).
+    """
+    env = os.environ.get(DIR_ENV)
+    if env:
+        folder = Path(env)
+    elif os.environ.get("XDG_RUNTIME_DIR"):
+        folder = Path(os.environ["XDG_RUNTIME_DIR"]) / "lvuq-cluster"
+    else:
+        folder = Path(tempfile.gettempdir()) / f"lvuq-cluster-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
+    if create:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    if folder.is_dir() and hasattr(os, "getuid"):
+        st = folder.stat()
+        if st.st_uid != os.getuid() or st.st_mode & 0o022:
+            raise LvuqError(f"{folder}: the kept cluster's folder must be yours and not writable by others "
+                            f"(owner uid {st.st_uid}, mode {oct(st.st_mode & 0o777)}); set {DIR_ENV} to another")
+    return folder
+
+
+def parse_idle_timeout(text: str | float | None) -> float | None:
+    """``"1h"``, ``"30min"``, ``"90s"``, a number of seconds; ``"0"`` / ``"none"`` / ``"never"``: no timeout."""
+    if text is None:
+        return DEFAULT_IDLE_TIMEOUT
+    if isinstance(text, str) and text.strip().lower() in ("0", "none", "never", "off"):
+        return None
+    from dask.utils import parse_timedelta
+
+    try:
+        seconds = float(parse_timedelta(text, default="s"))
+    except (ValueError, KeyError, TypeError):
+        raise InputError(f"--idle-timeout = {text!r}: give a duration such as 30min, 1h or 600 "
+                         "(seconds), or never") from None
+    if not seconds > 0:
+        return None
+    return seconds
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is a kept cluster's (its command line names this module)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process reusing the pid
+        return False
+    cmdline = Path(f"/proc/{pid}/cmdline")
+    if cmdline.is_file():
+        try:
+            return _MODULE.encode() in cmdline.read_bytes()
+        except OSError:
+            return False
+    return True
+
+
+def _read_state(folder: Path) -> KeptCluster | None:
+    try:
+        doc = json.loads((folder / STATE).read_text())
+        return KeptCluster(**{k: doc[k] for k in KeptCluster.__dataclass_fields__ if k in doc})
+    except (OSError, ValueError, TypeError):
+        return None
+
+
+def _remove_state(folder: Path) -> None:
+    for name in (STATE, SCHEDULER, CLIENT_CONFIG, "ca.pem", "client-cert.pem", "client-key.pem"):
+        try:
+            (folder / name).unlink()
+        except FileNotFoundError:
+            pass
+
+
+def running(folder: Path | None = None) -> KeptCluster | None:
+    """The kept cluster running for this user (its state), or None; a state whose process is gone is removed."""
+    try:
+        folder = folder or state_dir(create=False)
+    except LvuqError:
+        return None
+    state = _read_state(folder) if (folder / STATE).is_file() else None
+    if state is None:
+        return None
+    if not _alive(state.pid):
+        _remove_state(folder)
+        return None
+    return state
+
+
+def status(folder: Path | None = None) -> dict:
+    """``{"running": False}``, or the state of the running kept cluster with its workers counted now."""
+    state = running(folder)
+    if state is None:
+        return {"running": False, "folder": str(folder or state_dir(create=False))}
+    doc = state.as_dict()
+    try:
+        from distributed import Client
+
+        from lvuq.sweep.clusterfile import load_cluster_file
+
+        cfg = load_cluster_file(Path(state.cluster_config)) if state.cluster_config else None
+        with Client(scheduler_file=state.scheduler_file, timeout="5s",
+                    security=cfg.security.to_dask() if cfg and cfg.security else None) as client:
+            doc["workers_connected"] = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+    except Exception as exc:  # noqa: BLE001 - status reports, never fails
+        doc["workers_connected"] = None
+        doc["error"] = f"{type(exc).__name__}: {exc}"
+    return doc
+
+
+def start(workers: int = 2, threads_per_worker: int = 1, idle_timeout: float | None = DEFAULT_IDLE_TIMEOUT,
+          dashboard_address: str | None = None, local_security: bool = False, timeout: float = 120.0,
+          folder: Path | None = None) -> KeptCluster:
+    """Start a kept cluster in a process of its own session; returns its state once its workers are up.
+
+    Refuses (InputError) when one is running already: stop it first, or use it.
+    """
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    if threads_per_worker < 1:
+        raise InputError(f"--threads-per-worker must be >= 1, got {threads_per_worker}")
+    folder = folder or state_dir()
+    have = running(folder)
+    if have is not None:
+        raise InputError(f"a kept cluster is running already ({have.workers} workers at {have.address}, pid "
+                         f"{have.pid}): use it, or lvuq cluster stop first")
+    _remove_state(folder)
+    cmd = [sys.executable, "-m", _MODULE, "--dir", str(folder), "--workers", str(workers),
+           "--threads-per-worker", str(threads_per_worker), "--idle-timeout", str(idle_timeout or 0)]
+    if dashboard_address:
+        cmd += ["--dashboard-address", dashboard_address]
+    if local_security:
+        cmd.append("--tls")
+    from lvuq.models.workerenv import BLAS_ENV
+
+    env = dict(os.environ, **BLAS_ENV)
+    env.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
+    with open(folder / LOG, "wb") as log:
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True, cwd="/")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        state = _read_state(folder) if (folder / STATE).is_file() else None
+        if state is not None and state.pid == proc.pid:
+            return state
+        if proc.poll() is not None:
+            raise LvuqError(f"the kept cluster did not start (exit {proc.returncode}): {_last_line(folder / LOG)}; "
+                            f"log {folder / LOG}")
+        time.sleep(0.05)
+    _terminate(proc.pid, 10.0)
+    raise LvuqError(f"the kept cluster did not start within {timeout:.0f} s; log {folder / LOG}")
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return "no log"
+    return lines[-1].strip() if lines else "no output"
+
+
+def _terminate(pid: int, timeout: float) -> bool:
+    """SIGTERM, wait up to ``timeout`` s, then SIGKILL its session's processes; True if it ended in time."""
+    try:
+        os.kill(pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return True
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not _alive(pid):
+            return True
+        time.sleep(0.05)
+    try:
+        os.killpg(pid, signal.SIGKILL)  # the process leads its own session: its workers go too
+    except (ProcessLookupError, PermissionError):
+        pass
+    return False
+
+
+def stop(folder: Path | None = None, timeout: float = 30.0) -> KeptCluster | None:
+    """Stop the kept cluster (its workers end with it); returns what was stopped, None if none ran."""
+    folder = folder or state_dir(create=False)
+    state = running(folder)
+    if state is None:
+        return None
+    _terminate(state.pid, timeout)
+    _remove_state(folder)
+    return state
+
+
+# ---- the kept cluster's own process ------------------------------------------------------------------------
+
+
+def _write_atomic(path: Path, text: str, mode: int = 0o600) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _write_credentials(folder: Path, security) -> None:
+    """The client's side of the cluster's temporary TLS credentials, and a cluster file naming them."""
+    files = {"ca.pem": security.tls_ca_file, "client-cert.pem": security.tls_client_cert,
+             "client-key.pem": security.tls_client_key}
+    for name, pem in files.items():
+        _write_atomic(folder / name, pem)
+    _write_atomic(folder / CLIENT_CONFIG,
+                  "# the kept cluster's client credentials (written by lvuq cluster start; removed when it stops)\n"
+                  f"[security]\ntls_ca_file = {json.dumps(str(folder / 'ca.pem'))}\n"
+                  f"tls_client_cert = {json.dumps(str(folder / 'client-cert.pem'))}\n"
+                  f"tls_client_key = {json.dumps(str(folder / 'client-key.pem'))}\n")
+
+
+def _prime() -> str:
+    """First task on each worker: import the LV model's and the analysis's modules, draw a first figure."""
+    import lvuq.models.lv  # noqa: F401
+    from lvuq.workflow.run import prefetch_analysis
+
+    prefetch_analysis()
+    return "primed"
+
+
+def serve(argv: list[str] | None = None) -> int:
+    """The kept cluster's process: start it, write its state, run until SIGTERM or idle, clean up."""
+    import argparse
+    import threading
+
+    ap = argparse.ArgumentParser(prog=f"python -m {_MODULE}")
+    ap.add_argument("--dir", required=True)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--threads-per-worker", type=int, default=1)
+    ap.add_argument("--idle-timeout", type=float, default=DEFAULT_IDLE_TIMEOUT)
+    ap.add_argument("--dashboard-address", default=None)
+    ap.add_argument("--tls", action="store_true")
+    args = ap.parse_args(argv)
+    folder = Path(args.dir)
+    stopping = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, lambda *_: stopping.set())
+
+    import lvuq
+    from distributed import Client
+    from distributed.security import Security
+
+    from lvuq.models.workerenv import BLAS_ENV
+    from lvuq.sweep.clusters import _local_cluster_class
+    from lvuq.sweep.security import DEFAULT_DASHBOARD, LOOPBACK
+    from lvuq.sweep.slurm import close_cluster
+
+    os.environ.update(BLAS_ENV)
+    security = Security.temporary() if args.tls else None
+    lc = _local_cluster_class()(n_workers=args.workers, threads_per_worker=args.threads_per_worker, processes=True,
+                                host=LOOPBACK, dashboard_address=args.dashboard_address or DEFAULT_DASHBOARD,
+                                env=dict(BLAS_ENV), preload=["lvuq.sweep.workerstart"],
+                                **({"security": security} if security else {}))
+    try:
+        client = Client(lc)
+        client.wait_for_workers(args.workers, timeout=120)
+        try:
+            client.run(_prime)
+        except Exception as exc:  # noqa: BLE001 - priming is an optimisation; the samples report real errors
+            print(f"workers not primed: {type(exc).__name__}: {exc}", flush=True)
+        if security is not None:
+            _write_credentials(folder, security)
+        client.write_scheduler_file(str(folder / SCHEDULER))
+        os.chmod(folder / SCHEDULER, 0o600)
+        baseline = len(lc.scheduler.clients)
+        client.close()  # the daemon holds no client: a user's client is what makes the cluster busy
+        state = KeptCluster(pid=os.getpid(), address=lc.scheduler_address, workers=args.workers,
+                            threads_per_worker=args.threads_per_worker,
+                            idle_timeout=args.idle_timeout if args.idle_timeout > 0 else None, started=time.time(),
+                            dashboard=str(lc.dashboard_link or ""), lvuq=lvuq.__version__, folder=str(folder),
+                            tls=security is not None)
+        _write_atomic(folder / STATE, json.dumps(asdict(state), indent=1) + "\n")
+        print(f"kept cluster ready: {state.workers} workers at {state.address}", flush=True)
+        _wait(lc.scheduler, stopping, state.idle_timeout, baseline - 1)
+        reason = "stopped" if stopping.is_set() else f"idle for {state.idle_timeout:.0f} s"
+        print(f"kept cluster ending: {reason}", flush=True)
+    finally:
+        _remove_state(folder)
+        close_cluster(lc)
+    return 0
+
+
+def _wait(scheduler, stopping, idle_timeout: float | None, own_clients: int) -> None:
+    """Until ``stopping`` is set, the scheduler closes, or nothing happened for ``idle_timeout`` s: no task
+    transition and no client connected (other than ``own_clients``)."""
+    last, since = None, time.monotonic()
+    while not stopping.wait(1.0):
+        if str(getattr(scheduler, "status", "")).endswith("closed"):
+            return
+        mark = (scheduler.transition_counter, len(scheduler.clients) - own_clients)
+        if mark != last or mark[1] > 0:
+            last, since = mark, time.monotonic()
+        elif idle_timeout is not None and time.monotonic() - since > idle_timeout:
+            return
+
+
+if __name__ == "__main__":
+    sys.exit(serve())
