@@ -4,6 +4,8 @@ what its other modules need (scipy.sparse for the solvers, say, on a study's dri
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 from typing import Callable, Mapping
 
 __all__ = ["lazy_names"]
@@ -11,8 +13,25 @@ __all__ = ["lazy_names"]
 
 def lazy_names(package: str, homes: Mapping[str, str], names: list[str]) -> tuple[Callable, Callable]:
     """The ``__getattr__`` and ``__dir__`` of ``package`` whose public ``name`` lives in submodule
-    ``homes[name]``; another attribute is looked up as a submodule (as an eager ``__init__`` made them)."""
-    namespace = importlib.import_module(package).__dict__
+    ``homes[name]``; another attribute is looked up as a submodule (as an eager ``__init__`` made them).
+
+    A public name that is also its submodule's name (``lvuq.fibers.ldrb``, the function of module
+    ``ldrb``) stays the function when that submodule is imported: the import system then binds the
+    module to the package, and the package keeps the function instead, as an eager ``from .ldrb import
+    ldrb`` did.
+    """
+    module = sys.modules[package]
+    namespace = module.__dict__
+    shadowed = {name for name, home in homes.items() if name == home}
+    if shadowed:
+        class _Package(types.ModuleType):
+            def __setattr__(self, name, value):
+                if (name in shadowed and isinstance(value, types.ModuleType)
+                        and value.__name__ == f"{package}.{name}" and hasattr(value, name)):
+                    value = getattr(value, name)
+                super().__setattr__(name, value)
+
+        module.__class__ = _Package
 
     def __getattr__(name: str):
         if name in homes:

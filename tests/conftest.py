@@ -10,10 +10,17 @@ break a cluster (kill workers) start their own.
 
 from __future__ import annotations
 
+import os
+import tempfile
+
 import pytest
 
 from helpers import ENV1
 from slurmcluster import slurm, slurm_ishigami, slurm_session  # noqa: F401 - a real SLURM cluster (tests/slurmcluster.py)
+
+# A kept local cluster (lvuq cluster start) of whoever runs the suite is never used by its commands: the
+# suite looks for one in a folder of its own (tests/test_kept_cluster.py starts its own there).
+os.environ["LVUQ_CLUSTER_DIR"] = tempfile.mkdtemp(prefix="lvuq-test-cluster-")
 
 
 @pytest.fixture(scope="session")

@@ -255,10 +255,11 @@ def _run_held(study, store, client, connect_opts, retry_failed, analysis, report
         summary.update(spec_hash=st.read_attrs(store, study.name)["spec_hash"], submitted=0, lost=[], failed={},
                        n_samples=int(st.read_status(store, study.name).size))
     else:
+        ready = _prepare_run(study, store, retry_failed, summary, report, phases)  # while the cluster starts
         with cluster_client(client=client, pending=pending, **connect_opts) as cl:
-            warming = connected(cl)  # the warm-up overlaps the KL basis and the store preparation
+            warming = connected(cl)  # the workers' warm-up began as soon as the cluster was there
             ahead: list = []  # the analysis imported on idle workers at the end of the samples
-            _run(cl, study, store, retry_failed, summary, report, phases,
+            _run(cl, ready, study, store, summary, report, phases,
                  on_idle=(lambda: ahead.extend(_prefetch(cl))) if analysis else None)
             del warming
             if analysis:
@@ -302,9 +303,9 @@ def _warm_up(client, study: Study, store: Path) -> list:
                           key=f"lvuq-warmup-{study.name}-{k}-{time.time_ns()}") for k, w in enumerate(workers)]
 
 
-def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, report, phases: Phases,
-         on_idle=None) -> None:
-    """KL basis, store, then every sample not done (the cluster is already warming up)."""
+def _prepare_run(study: Study, store: Path, retry_failed: bool, summary: dict, report, phases: Phases) -> dict:
+    """KL basis, store, the samples to run: what :func:`_run` needs, done while the cluster starts (a cluster
+    that then fails to start leaves a prepared study, which the next run resumes)."""
     t_prepare = time.time()
     study, basis = _with_kl(study, store)
     spec_hash = study.spec_hash()
@@ -317,6 +318,13 @@ def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, r
         report(f"{n_running} samples left 'running' by an interrupted run: submitting them again")
     summary.update(spec_hash=spec_hash, n_samples=n, submitted=int(todo.size), lost=[], failed={})
     phases.add("prepare", t_prepare)
+    return {"study": study, "spec_hash": spec_hash, "n": n, "x": arrays["x"], "todo": todo}
+
+
+def _run(client, ready: dict, study: Study, store: Path, summary: dict, report, phases: Phases,
+         on_idle=None) -> None:
+    """Every sample not done of a prepared study (:func:`_prepare_run`; the cluster is already warming up)."""
+    study, n, todo = ready["study"], ready["n"], ready["todo"]
     if not todo.size:
         report(f"study {study.name!r}: all {n} samples already recorded; nothing to run")
         _finish_compaction(store, study.name, summary)
@@ -325,7 +333,7 @@ def _run(client, study: Study, store: Path, retry_failed: bool, summary: dict, r
     report(f"study {study.name!r}: {todo.size} of {n} samples to run; dashboard {client.dashboard_link}")
     t0 = time.perf_counter()
     with phases.phase("sampling"):
-        run_samples(client, study, spec_hash, task_spec(study, store, n), todo, arrays["x"], summary, report,
+        run_samples(client, study, ready["spec_hash"], task_spec(study, store, n), todo, ready["x"], summary, report,
                     on_idle=on_idle)
     summary["sample_time"] = time.perf_counter() - t0
 
