@@ -167,3 +167,28 @@ def test_end_to_end_ishigami_study_through_the_runner(tmp_path, capsys):
     y = data.y[val, 0]
     err = np.mean((y - s.evaluate(data.x[val])) ** 2) / np.var(y, ddof=1)
     assert err == pytest.approx(e["validation_error"], rel=1e-10)
+
+
+def test_analysis_split_by_qoi_equals_the_whole(tmp_path):
+    """The analysis split into tasks of every n-th QoI (as lvuq run spreads it over its workers) joins
+    into exactly the analysis of one task: entries, their order, the inert inputs, the surrogates."""
+    from lvuq.workflow.analysis import fit_study, merge_parts
+
+    inputs = [{"name": "a", "distribution": "normal", "mean": 1.0, "std": 0.2},
+              {"name": "b", "distribution": "uniform", "lower": 0.0, "upper": 1.0},
+              {"name": "c", "distribution": "lognormal", "mean": 2.0, "std": 0.3}]
+
+    def model(x):  # c is inert for every QoI; "v" has a component the others do not share
+        return np.column_stack([x[:, 0] + x[:, 1] ** 2, np.sin(x[:, 1]) * x[:, 0], x[:, 1], 3 * x[:, 0] - x[:, 1],
+                                np.exp(0.1 * x[:, 0])])
+
+    path = make_store(tmp_path / "s.zarr", "five", inputs, model, qois=("p", "q", "v[0]", "v[1]", "r"),
+                      orders=(1, 2, 3), oversampling=(2,), validation=10, qmc=20, failed=[2], pending=[5])
+    whole, whole_s = fit_study(path, "five")
+    assert whole["_inputs"]["inert_inputs"] == ["c"]
+    for n in (2, 3, 5):
+        doc, sur = merge_parts([fit_study(path, "five", part=(k, n)) for k in range(n)])
+        assert json.dumps(doc) == json.dumps(whole)  # same keys in the same order, same numbers
+        assert list(sur) == list(whole_s)
+        for q in whole_s:
+            np.testing.assert_array_equal(sur[q].coefficients, whole_s[q].coefficients)

@@ -40,18 +40,19 @@ def test_phases_are_recorded_in_order_in_the_run_record(tmp_path, cluster_addres
     with caplog.at_level(logging.INFO, logger="lvuq.workflow.phases"):
         out = run_study(write_study(tmp_path / "a", name="p", design=DESIGN), store=store, scheduler=cluster_address,
                         phases=phases, report_dir=tmp_path / "rep")
-    names = ["start-up", "checks", "cluster", "prepare", "sampling", "analysis", "report", "shutdown"]
-    assert list(out["phases"]) == names
+    names = ["start-up", "checks", "prepare", "cluster", "sampling", "analysis", "report", "shutdown"]
+    assert list(out["phases"]) == names  # in the order they ended
     lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("phase ")]
     assert [ln.split()[1] for ln in lines] == names[1:], lines  # one line per phase, as `lvuq -v run` prints them
     rec = st.read_attrs(store, "p")["runs"][out["run"]]
     assert rec["phases"] == out["phases"] and abs(rec["process_start"] - phases.origin) < 1e-6
     ph = rec["phases"]
     assert all(ph[a]["start"] <= ph[a]["end"] for a in names)
-    # the cluster starts while the study is checked; the other phases follow one another
+    # the cluster starts while the study is checked and its store prepared; the other phases follow one another
     assert ph["start-up"]["end"] <= ph["checks"]["start"] + 1e-3 <= ph["cluster"]["start"] + 2e-3
-    assert max(ph["checks"]["end"], ph["cluster"]["end"]) <= ph["prepare"]["start"] + 1e-3
-    for a, b in zip(names[3:], names[4:]):
+    assert ph["checks"]["end"] <= ph["prepare"]["start"] + 1e-3
+    assert max(ph["prepare"]["end"], ph["cluster"]["end"]) <= ph["sampling"]["start"] + 1e-3
+    for a, b in zip(names[4:], names[5:]):
         assert ph[a]["end"] <= ph[b]["start"] + 1e-3
     assert ph["start-up"]["start"] == 0.0
     # the samples were recorded during the sampling phase

@@ -62,3 +62,24 @@ def test_the_nearest_earlier_solution_starts_the_next_sample(lv_task):
     assert near.converged and far.converged
     assert near.newton_iterations < far.newton_iterations
     assert near.y == pytest.approx(far.y, rel=1e-8)
+
+
+def test_a_worker_keeps_the_prepared_states_used_last():
+    """A worker of a kept cluster sees many studies: it keeps KEEP_PREPARED states, the least recently
+    used dropped first."""
+    from lvuq.models import clear_prepared, prepared
+    from lvuq.models.registry import KEEP_PREPARED
+
+    clear_prepared()
+    tasks = [{"model": "ishigami", "options": {"a": 7.0 + k}} for k in range(KEEP_PREPARED + 2)]
+    try:
+        for t in tasks[:KEEP_PREPARED]:
+            prepared(t)
+        first = prepared(tasks[0])[1]  # used again: now the most recent
+        prepared(tasks[KEEP_PREPARED])  # one too many: tasks[1] goes
+        keys = list(prepared_states())
+        assert len(keys) == KEEP_PREPARED
+        assert ("ishigami", repr(sorted(tasks[1]["options"].items()))) not in keys
+        assert prepared(tasks[0])[1] is first  # kept, not rebuilt
+    finally:
+        clear_prepared()

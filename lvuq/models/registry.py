@@ -6,11 +6,14 @@ A new kind is a :class:`~lvuq.models.base.ModelKind` subclass added to
 :data:`MODELS`; nothing else branches on a model's name.
 
 A worker prepares each kind's state once (:func:`prepared`: the LV forward map,
-an imported function) and keeps it for the worker's life.
+an imported function) and keeps it for the studies that follow, the
+:data:`KEEP_PREPARED` used last (a worker of a cluster kept running between
+studies, ``lvuq cluster start``, would otherwise keep every mesh it ever saw).
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Any, Mapping
 
 from lvuq.errors import did_you_mean
@@ -29,7 +32,10 @@ MODELS: dict[str, ModelKind] = {k.name: k for k in (LVKind(), IshigamiKind(), So
 for _kind in MODELS.values():
     declare("study", "model", _kind.keys, applies=_kind.name)
 
-_PREPARED: dict[tuple, Any] = {}
+#: Prepared states a worker keeps (the least recently used goes first).
+KEEP_PREPARED = 4
+
+_PREPARED: OrderedDict[tuple, Any] = OrderedDict()
 
 
 def get_kind(name: str) -> ModelKind:
@@ -49,6 +55,9 @@ def prepared(task: Mapping) -> tuple[ModelKind, Any]:
     if key not in _PREPARED:
         add_import_dirs(kind.import_dirs(task["options"]))
         _PREPARED[key] = kind.prepare(task)
+        while len(_PREPARED) > KEEP_PREPARED:
+            _PREPARED.popitem(last=False)
+    _PREPARED.move_to_end(key)
     return kind, _PREPARED[key]
 
 

@@ -208,6 +208,20 @@ def _batches(todo: np.ndarray, block: int, size: int) -> list[np.ndarray]:
     return out
 
 
+def _tail_split(batches: list[np.ndarray], block: int, workers: int) -> list[np.ndarray]:
+    """The last ``workers`` batches cut into one block each, so that the workers finish together (the
+    last tasks are the smallest) instead of one waiting out another's last batch.
+
+    >>> [b.tolist() for b in _tail_split([np.arange(0, 4), np.arange(4, 8), np.arange(8, 12)], 1, 2)]
+    [[0, 1, 2, 3], [4], [5], [6], [7], [8], [9], [10], [11]]
+    """
+    head, tail = batches[:-workers], batches[-workers:]
+    out = list(head)
+    for b in tail:
+        out += _batches(b, block, 1)
+    return out
+
+
 def _n_workers(client) -> int:
     try:
         return max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
@@ -325,7 +339,7 @@ def _run_phase(client, todo: np.ndarray, block: int, size: int | None, workers: 
                 rest = np.concatenate(rest) if rest else np.empty(0, np.int64)
                 size = batch_size(cost, int(rest.size), workers, block)
                 log.info("measured %.3g s per sample: %d samples per task", cost, size)
-                more = _batches(rest, block, size)
+                more = _tail_split(_batches(rest, block, size), block, workers)
                 new = submit(more)
                 members.update({f.key: b for f, b in zip(new, more)})
                 live.update({f.key: f for f in new})

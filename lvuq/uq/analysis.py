@@ -119,7 +119,8 @@ def describe_surrogate(s, names, n_samples: int, rng) -> tuple[dict, dict, dict]
 
 
 def analyze_data(data: StudyData, sparse: str = "none", rng=0,
-                 n_surrogate_samples: int = 100_000, low: tuple | None = None) -> tuple[dict, dict]:
+                 n_surrogate_samples: int = 100_000, low: tuple | None = None,
+                 part: tuple[int, int] | None = None) -> tuple[dict, dict]:
     """The analysis entries (one per QoI, plus ``_inputs``) and the chosen surrogates (PCE or GP).
 
     Parameters
@@ -139,6 +140,11 @@ def analyze_data(data: StudyData, sparse: str = "none", rng=0,
         the design's candidates for the discrepancy ``y - y_lo``; their
         validation error is against ``y`` itself; a Gaussian-process emulator is then not a
         candidate (the sum needs two PCEs).
+    part
+        ``(k, n)``: only the QoIs ``data.qois[k::n]`` (the surrogates are still chosen for all, and
+        each QoI keeps its own random stream): the analysis split into ``n`` tasks, whose results
+        :func:`lvuq.workflow.analysis.merge_parts` joins into the whole analysis, equal to it. The
+        ``_inputs`` entry then names the inputs inert for these QoIs.
     """
     if low is not None and "gp" in data.surrogates:
         log.warning("study %s: a multi-fidelity correction sums two PCEs; the Gaussian-process emulator is "
@@ -153,7 +159,10 @@ def analyze_data(data: StudyData, sparse: str = "none", rng=0,
     qmc_rows = data.qmc & data.usable
     out: dict = {}
     surrogates: dict = {}
+    mine = set(data.qois[part[0]::part[1]]) if part is not None else set(data.qois)
     for k, name in enumerate(data.qois):
+        if name not in mine:
+            continue
         sel = selected[name]
         s: Surrogate = sel["surrogate"]
         if low is not None:  # the cheap model's surrogate plus the discrepancy's

@@ -27,8 +27,8 @@ from lvuq.uq.gp import GPSurrogate
 from lvuq.uq.pce import Surrogate
 from lvuq.uq.selection import StudyData
 
-__all__ = ["analyze_study", "fit_study", "load_study_data", "load_surrogate", "low_fidelity", "sample_summary",
-           "store_surrogates", "write_surrogates"]
+__all__ = ["analyze_study", "fit_study", "load_study_data", "load_surrogate", "low_fidelity", "merge_parts",
+           "sample_summary", "store_surrogates", "write_surrogates"]
 
 log = logging.getLogger(__name__)
 
@@ -71,11 +71,14 @@ def sample_summary(arr: dict, top: int = 5) -> dict:
             "failure_reasons": dict(collections.Counter(msgs).most_common(top))}
 
 
-def fit_study(store_path: str | Path, study: str, sparse: str = "none", rng=0) -> tuple[dict, dict]:
+def fit_study(store_path: str | Path, study: str, sparse: str = "none", rng=0,
+              part: tuple[int, int] | None = None) -> tuple[dict, dict]:
     """The analysis document and the chosen surrogates of a study; writes nothing.
 
     Safe to run as a Dask task: the driver then writes the surrogates with
     :func:`store_surrogates` (only the driver changes the store's metadata).
+    ``part`` ``(k, n)``: only every n-th QoI from the k-th (:func:`lvuq.uq.analysis.analyze_data`);
+    :func:`merge_parts` joins the n parts.
     """
     data, attrs, arr = load_study_data(store_path, study)
     summary = sample_summary(arr)
@@ -85,12 +88,26 @@ def fit_study(store_path: str | Path, study: str, sparse: str = "none", rng=0) -
         log.warning("study %s: %d samples are not done yet; analysing the rest", study, summary["not_done"])
     correction = (attrs.get("spec") or {}).get("correction")
     low = low_fidelity(store_path, study, data, correction["low_fidelity"], sparse) if correction else None
-    out, surrogates = analyze_data(data, sparse=sparse, rng=rng, low=low)
+    out, surrogates = analyze_data(data, sparse=sparse, rng=rng, low=low, part=part)
     out["_study"] = to_json({"name": study, "model": attrs.get("model"), "inputs": data.input_names,
                              "qois": list(data.qois), "sparse": sparse, **summary})
     if attrs.get("adaptive"):  # the error history of an adaptive design (lvuq.workflow.adaptive)
         out["_adaptive"] = to_json(attrs["adaptive"])
     return out, surrogates
+
+
+def merge_parts(parts: list[tuple[dict, dict]]) -> tuple[dict, dict]:
+    """The analysis and surrogates of a study from those of its parts (:func:`fit_study` with
+    ``part = (k, n)`` for k = 0..n-1): the QoIs in the study's order, the inputs inert for all of them."""
+    first = parts[0][0]
+    entries = {k: v for doc, _ in parts for k, v in doc.items() if not k.startswith("_")}
+    surrogates = {k: v for _, sur in parts for k, v in sur.items()}
+    qois = first["_study"]["qois"]
+    out = {q: entries[q] for q in qois}
+    inert = [i for i in first["_inputs"]["inert_inputs"] if all(i in doc["_inputs"]["inert_inputs"] for doc, _ in parts)]
+    out["_inputs"] = dict(first["_inputs"], inert_inputs=inert)
+    out.update({k: v for k, v in first.items() if k.startswith("_") and k != "_inputs"})
+    return out, {q: surrogates[q] for q in qois}
 
 
 def low_fidelity(store_path: str | Path, study: str, data: StudyData, low: str, sparse: str = "none") -> tuple:

@@ -374,7 +374,9 @@ def serve(argv: list[str] | None = None) -> int:
         reason = "stopped" if stopping.is_set() else f"idle for {state.idle_timeout:.0f} s"
         print(f"kept cluster ending: {reason}", flush=True)
     finally:
-        _remove_state(folder)
+        mine = _read_state(folder)
+        if mine is None or mine.pid == os.getpid():  # never the files of a newer kept cluster in the folder
+            _remove_state(folder)
         close_cluster(lc)
     return 0
 

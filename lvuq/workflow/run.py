@@ -28,7 +28,7 @@ from lvuq.sweep.prepare import prepare_study, refuse_changed
 from lvuq.sweep.runner import cluster_client, run_samples, todo_samples
 from lvuq.sweep.samples import ROLES
 from lvuq.sweep.warmup import warm_up
-from lvuq.workflow.analysis import fit_study, store_surrogates
+from lvuq.workflow.analysis import fit_study, merge_parts, store_surrogates
 from lvuq.workflow.design import StudyDesign, design_rows
 from lvuq.workflow.phases import Phases
 from lvuq.workflow.report import render_here, write_report
@@ -388,13 +388,27 @@ def _render_on(client):
     return render
 
 
-def analysis_task(store_path: str, study_name: str) -> tuple[dict, dict]:
-    """The analysis as a Dask task: ``(analysis dict, surrogates)``; writes nothing.
+def analysis_task(store_path: str, study_name: str, part: tuple[int, int] | None = None) -> tuple[dict, dict]:
+    """The analysis as a Dask task: ``(analysis dict, surrogates)``; writes nothing. ``part`` ``(k, n)``:
+    every n-th QoI from the k-th (:func:`lvuq.workflow.analysis.fit_study`).
 
     The surrogates are written by the driver (:func:`_analysis`), which keeps
     the rule that only the driver changes the store's metadata.
     """
-    return fit_study(store_path, study_name)
+    return fit_study(store_path, study_name, part=part)
+
+
+def _analysis_parts(client, study: Study) -> int:
+    """Into how many tasks the analysis is split: one per worker, at most one per QoI column, for a study
+    whose surrogates are PCEs chosen on its own samples (a correction or an emulator: one task, which
+    fits the cheaper study or the Gaussian processes once)."""
+    if study.correction or tuple(study.design.surrogates) != ("pce",):
+        return 1
+    try:
+        workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+    except Exception:  # noqa: BLE001 - one task is always right
+        return 1
+    return max(1, min(workers, len(study.qois)))
 
 
 def _analysis(client, study, store, report_dir, summary, report, phases: Phases) -> None:
@@ -404,11 +418,19 @@ def _analysis(client, study, store, report_dir, summary, report, phases: Phases)
         report(f"analysis skipped: {pending} samples are not done yet")
         return
     t0 = time.perf_counter()
+    from concurrent.futures import ThreadPoolExecutor
+
     with phases.phase("analysis"):
-        out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
-        store_surrogates(store, study.name, out, surrogates)
+        n = _analysis_parts(client, study)
+        if n == 1:
+            out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
+        else:  # the QoIs split over the workers; equal to the analysis in one task
+            out, surrogates = merge_parts(client.gather(
+                [client.submit(analysis_task, str(store), study.name, (k, n), pure=False) for k in range(n)]))
     summary["analysis"] = out
     dest = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
-    with phases.phase("report"):
+    with phases.phase("report"), ThreadPoolExecutor(1) as pool:
+        stored = pool.submit(store_surrogates, store, study.name, out, surrogates)  # while the workers draw
         summary["report"] = str(write_report(str(store), study.name, dest, analysis=out, render=_render_on(client)))
+        stored.result()
     report(f"analysis and report in {time.perf_counter() - t0:.1f} s: {summary['report']}")
