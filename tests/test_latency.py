@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 
 from helpers import write_study
@@ -258,3 +259,29 @@ def test_lv_study_with_predicted_warm_starts_equals_cold_solves(tmp_path, cluste
         y[warm] = a
     np.testing.assert_allclose(y["true"]["y"], y["false"]["y"], rtol=1e-8)
     assert y["true"]["newton_iterations"].sum() < y["false"]["newton_iterations"].sum()
+
+
+def test_split_analysis_and_its_figures_equal_the_report_drawn_here(tmp_path, cluster_address):
+    """lvuq run's analysis on 2 workers (the QoIs split over them, the figures drawn there) gives the
+    analysis of one task in this process and the report's figures byte for byte."""
+    from lvuq.workflow.analysis import fit_study
+    from lvuq.workflow.report import write_report
+
+    (tmp_path / "three.py").write_text("import math\n\ndef f(x1, x2):\n"
+                                       "    return {'a': x1 + x2 ** 2, 'b': math.sin(x2) * x1, 'c': x1 * x2,"
+                                       " 'v': [x1, x1 - x2]}\n")
+    study = tmp_path / "three.toml"
+    study.write_text('[study]\nname = "three"\nmodel = "python"\n[model]\nfunction = "three:f"\n'
+                     'qois = ["a", "b", "c", {name = "v", size = 2}]\n'
+                     '[inputs.x1]\ndistribution = "normal"\nmean = 1.0\nstd = 0.3\n'
+                     '[inputs.x2]\ndistribution = "uniform"\nlower = 0.0\nupper = 2.0\n'
+                     "[design]\norders = [2]\noversampling = [2]\nvalidation = 4\nqmc = 8\n")
+    store = tmp_path / "s.zarr"
+    out = run_study(study, store=store, scheduler=cluster_address, report_dir=tmp_path / "rep")
+    whole, _ = fit_study(store, "three")
+    assert json.dumps(out["analysis"]) == json.dumps(whole)
+    here = write_report(store, "three", tmp_path / "here", analysis=whole)  # every figure drawn in this process
+    pngs = sorted(p.name for p in (tmp_path / "rep").glob("*.png"))
+    assert pngs == ["a.png", "b.png", "c.png", "vector-v.png"]
+    for name in pngs:
+        assert (tmp_path / "rep" / name).read_bytes() == (here.parent / name).read_bytes(), name
