@@ -163,3 +163,113 @@ def test_folder_others_may_write_is_refused(kept_dir):
     p = run_cli("cluster", "start")
     assert p.returncode != 0 and "not writable by others" in p.stderr and str(kept_dir) in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+# ---- drivers forked by the kept cluster's fork server ------------------------------------------------------
+
+
+def _slow_study(folder: Path, n_order: int = 4, seconds: float = 0.2) -> Path:
+    """A python model that takes ``seconds`` per sample: y = x1 + 2 x2 (exact mean 1.0 + 1.0)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "slow.py").write_text(f"import time\n\ndef f(x1, x2):\n    time.sleep({seconds})\n"
+                                    "    return {'y': x1 + 2 * x2}\n")
+    study = folder / "slow.toml"
+    study.write_text('[study]\nname = "slow"\nmodel = "python"\n[model]\nfunction = "slow:f"\nqois = ["y"]\n'
+                     '[inputs.x1]\ndistribution = "normal"\nmean = 1.0\nstd = 0.2\n'
+                     '[inputs.x2]\ndistribution = "uniform"\nlower = 0.0\nupper = 1.0\n'
+                     f"[design]\norders = [{n_order}]\noversampling = [2]\nvalidation = 0\nqmc = 0\n")
+    return study
+
+
+def _popen(*args: str, env: dict | None = None):
+    import subprocess
+    import sys
+
+    from helpers import cli_env
+
+    return subprocess.Popen([sys.executable, "-m", "lvuq.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(cli_env(), **(env or {})))
+
+
+def _last_run(store: Path, study: str) -> dict:
+    from lvuq.sweep.store import read_attrs
+
+    return read_attrs(store, study)["runs"][-1]
+
+
+def test_run_is_forked_by_the_kept_cluster(kept_dir, tmp_path):
+    """``lvuq run`` on a kept cluster runs in a driver forked by its fork server: the same output and exit
+    code, the run record of another process, its timeline from the command's start."""
+    _start("--workers", "2")
+    assert (kept_dir / "driver.sock").exists()
+    assert stat.S_IMODE((kept_dir / "driver.sock").stat().st_mode) == 0o600
+    study = _slow_study(tmp_path / "a", n_order=2, seconds=0.0)
+    store = tmp_path / "s.zarr"
+    t0 = time.time()
+    p = _popen("run", str(study), "--store", str(store))
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert "| Quantity | mean |" in out and "report: " in out and "on the kept local cluster" in err
+    rec = _last_run(store, "slow")
+    assert rec["pid"] != p.pid  # the forked driver's
+    assert t0 - 0.5 <= rec["process_start"] <= t0 + 1.0  # the command's start, not the fork's
+    a = json.loads(run_cli("analyze", "--store", str(store), "--study", "slow", "--format", "json").stdout)
+    assert a["y"]["mean"] == pytest.approx(2.0, abs=1e-10)
+
+    # errors keep their exit code and one line
+    bad = tmp_path / "bad.toml"
+    bad.write_text(study.read_text().replace("orders = [2]", "orders = [two]"))
+    p = _popen("run", str(bad), "--store", str(tmp_path / "b.zarr"))
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 2 and str(bad) in err and err.strip().splitlines()[-1].startswith("lvuq: error:")
+    assert not (tmp_path / "b.zarr").exists()
+
+    # LVUQ_NO_FORK_SERVER=1: the command is the driver itself (still on the kept cluster)
+    p = _popen("run", str(_slow_study(tmp_path / "c", 1, 0.0)), "--store", str(tmp_path / "c.zarr"),
+               "--no-analysis", env={"LVUQ_NO_FORK_SERVER": "1"})
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert _last_run(tmp_path / "c.zarr", "slow")["pid"] == p.pid and "on the kept local cluster" in err
+
+
+def _wait_for_running_driver(store: Path, timeout: float = 120.0) -> int:
+    """The pid of the driver of the store's study once some of its samples are done."""
+    from lvuq.sweep.store import read_status
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if (read_status(store, "slow") == 2).sum() >= 2:
+                return int(_last_run(store, "slow")["pid"])
+        except Exception:  # noqa: BLE001 - the store is being made
+            pass
+        time.sleep(0.1)
+    raise AssertionError("the study did not start")
+
+
+def test_ctrl_c_and_kill_reach_the_forked_driver(kept_dir, tmp_path):
+    """SIGINT to the command stops its forked driver as it would stop the command itself (exit 130, then
+    the same command resumes); SIGKILL of the command kills the forked driver too."""
+    _start("--workers", "2")
+    study = _slow_study(tmp_path / "a", n_order=6, seconds=0.25)  # 56 samples, about 7 s on 2 workers
+    store = tmp_path / "s.zarr"
+    p = _popen("run", str(study), "--store", str(store), "--no-analysis")
+    driver = _wait_for_running_driver(store)
+    assert driver != p.pid
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "interrupted" in err, err
+    assert _gone(driver)
+
+    p = _popen("run", str(study), "--store", str(store), "--no-analysis")
+    driver = _wait_for_running_driver(store)
+    p.kill()
+    p.wait(timeout=30)
+    assert _gone(driver, timeout=20)  # the command killed: its driver too
+
+    p = _popen("run", str(study), "--store", str(store))
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    r = store_rows(store, "slow")
+    assert np.all(r["status"] == 2)
+    np.testing.assert_allclose(r["y"][:, 0], r["x"][:, 0] + 2 * r["x"][:, 1], rtol=1e-14)

@@ -60,6 +60,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run() -> None:
     """Console-script entry point; the process ends without Python's module teardown (0.3 s of CPU with
     dask, zarr and scipy loaded), its output flushed (:func:`lvuq.sweep.workerstart.exit_at_once`)."""
+    from lvuq.cli.forkserver import delegate
     from lvuq.sweep.workerstart import exit_at_once
 
-    exit_at_once(main())
+    code = delegate(sys.argv[1:])  # ``lvuq run`` on a kept cluster: a driver forked there, already imported
+    exit_at_once(main() if code is None else code)

@@ -161,7 +161,7 @@ def _read_state(folder: Path) -> KeptCluster | None:
 
 
 def _remove_state(folder: Path) -> None:
-    for name in (STATE, SCHEDULER, CLIENT_CONFIG, "ca.pem", "client-cert.pem", "client-key.pem"):
+    for name in (STATE, SCHEDULER, CLIENT_CONFIG, "ca.pem", "client-cert.pem", "client-key.pem", "driver.sock"):
         try:
             (folder / name).unlink()
         except FileNotFoundError:
@@ -345,6 +345,7 @@ def serve(argv: list[str] | None = None) -> int:
     from lvuq.sweep.slurm import close_cluster
 
     os.environ.update(BLAS_ENV)
+    forks = _start_fork_server(folder)  # its imports overlap the cluster's start
     security = Security.temporary() if args.tls else None
     lc = _local_cluster_class()(n_workers=args.workers, threads_per_worker=args.threads_per_worker, processes=True,
                                 host=LOOPBACK, dashboard_address=args.dashboard_address or DEFAULT_DASHBOARD,
@@ -359,6 +360,7 @@ def serve(argv: list[str] | None = None) -> int:
             print(f"workers not primed: {type(exc).__name__}: {exc}", flush=True)
         if security is not None:
             _write_credentials(folder, security)
+        _wait_for_fork_server(folder, forks)
         client.write_scheduler_file(str(folder / SCHEDULER))
         os.chmod(folder / SCHEDULER, 0o600)
         baseline = len(lc.scheduler.clients)
@@ -377,8 +379,26 @@ def serve(argv: list[str] | None = None) -> int:
         mine = _read_state(folder)
         if mine is None or mine.pid == os.getpid():  # never the files of a newer kept cluster in the folder
             _remove_state(folder)
+        if forks.poll() is None:
+            forks.terminate()
         close_cluster(lc)
     return 0
+
+
+def _start_fork_server(folder: Path) -> subprocess.Popen:
+    """The fork server of ``lvuq run``'s drivers (:mod:`lvuq.cli.forkserver`), a child of this process that
+    ends with it; its output goes to the cluster's log."""
+    env = dict(os.environ, DASK_LOGGING__DISTRIBUTED="warning")
+    return subprocess.Popen([sys.executable, "-m", "lvuq.cli.forkserver", "--dir", str(folder), "--parent",
+                             str(os.getpid())], stdin=subprocess.DEVNULL, stdout=sys.stdout, stderr=sys.stderr,
+                            env=env, cwd="/")
+
+
+def _wait_for_fork_server(folder: Path, forks: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Until the fork server listens (its socket exists) or has ended; ``lvuq run`` works either way."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and forks.poll() is None and not (folder / "driver.sock").exists():
+        time.sleep(0.02)
 
 
 def _wait(scheduler, stopping, idle_timeout: float | None, own_clients: int) -> None:

@@ -22,7 +22,14 @@ log = logging.getLogger(__name__)
 
 
 def process_start() -> float:
-    """Unix time at which this process started (Linux ``/proc``, to a clock tick; else psutil; else now)."""
+    """Unix time at which this process started (Linux ``/proc``, to a clock tick; else psutil; else now);
+    for a driver forked by the kept cluster's fork server, when its command started (``LVUQ_COMMAND_START``)."""
+    forked = os.environ.get("LVUQ_COMMAND_START")
+    if forked:
+        try:
+            return float(forked)
+        except ValueError:
+            pass
     try:
         with open("/proc/self/stat") as f:
             ticks = int(f.read().rsplit(")", 1)[1].split()[19])  # field 22, starttime, in clock ticks since boot
