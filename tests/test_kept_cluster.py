@@ -79,6 +79,7 @@ def test_start_run_status_stop(kept_dir, tmp_path):
     p = run_cli("run", str(study), "--store", str(tmp_path / "s.zarr"), timeout=300)
     assert p.returncode == 0, p.stderr
     assert "on the kept local cluster: 2 workers at " + state["address"] in p.stderr
+    assert "hint:" not in p.stderr
     r = store_rows(tmp_path / "s.zarr", "ish")
     assert np.all(r["status"] == 2)
     np.testing.assert_allclose(r["y"][:, 0], ishigami_y(r["x"]), rtol=1e-12, atol=1e-12)
@@ -103,10 +104,11 @@ def test_start_run_status_stop(kept_dir, tmp_path):
     assert _status()["running"] is False
     assert "no kept cluster" in run_cli("cluster", "stop").stderr
 
-    # with none running, lvuq run starts its own local cluster again
+    # with none running, lvuq run starts its own local cluster again, and says how to keep one
     p = run_cli("run", str(study), "--store", str(tmp_path / "s3.zarr"), "--no-analysis", timeout=300)
     assert p.returncode == 0, p.stderr
     assert "kept local cluster" not in p.stderr
+    assert "hint: for many small studies, `lvuq cluster start` keeps a local cluster running" in p.stderr
 
 
 def test_killed_kept_cluster_is_recognised(kept_dir, tmp_path):

@@ -22,7 +22,8 @@ def cmd_run(args) -> int:
     _err = run_progress(args)
     phases = Phases()  # since the process started: the interpreter and imports are the start-up phase
     phases.add("start-up", phases.origin)
-    summary = run_study(args.study, **_run_options(args, _err), phases=phases)
+    options = _run_options(args, _err)
+    summary = run_study(args.study, **options, phases=phases)
     if args.dry_run:
         _err(f"dry run: {len(summary['todo'])} of {summary['n_samples']} samples would run "
              f"(store {summary['store']})")
@@ -35,10 +36,25 @@ def cmd_run(args) -> int:
     c = summary["counts"]
     _err(f"study {summary['study']!r}: {c['ok']} ok, {c['failed']} failed, {c['pending'] + c['running']} "
          f"not done, {summary['wall_time']:.1f} s; store {summary['store']}")
+    if _own_local_cluster(args, options) and summary.get("submitted") and summary["wall_time"] < SMALL_STUDY_SECONDS:
+        _err("hint: for many small studies, `lvuq cluster start` keeps a local cluster running; the next "
+             "`lvuq run` then starts at its first sample")
     if "analysis" in summary:
         print(format_tables(summary["analysis"]))
         print(f"report: {summary['report']}")
     return 1 if summary["lost"] else 0
+
+
+#: A study that ran in less than this on a local cluster of its own gets the hint of ``lvuq cluster start``.
+SMALL_STUDY_SECONDS = 20.0
+
+
+def _own_local_cluster(args, options: dict) -> bool:
+    """Whether the run started a local cluster of its own because it named none and none was kept."""
+    from lvuq.cli.common import CLUSTER_OPTIONS
+
+    named = any(getattr(args, k, None) is not None for k in CLUSTER_OPTIONS)
+    return not named and options.get("scheduler_file") is None and options.get("cluster") == "local"
 
 
 def _run_options(args, progress) -> dict:

@@ -147,7 +147,8 @@ def _alive(pid: int) -> bool:
     cmdline = Path(f"/proc/{pid}/cmdline")
     if cmdline.is_file():
         try:
-            return _MODULE.encode() in cmdline.read_bytes()
+            line = cmdline.read_bytes()
+            return _MODULE.encode() in line or (b"lvuq." in line and b"kept" in line)  # an older lvuq's too
         except OSError:
             return False
     return True
