@@ -23,7 +23,9 @@
    ``lvuq run`` with no cluster option uses it), as many small studies run:
    one run fills the workers, then ``--rounds`` runs of neighbouring studies
    (every input mean moved by 0.25, 0.5, ... of its std, so no point repeats
-   an earlier one). ``kept.start_s``: the ``lvuq cluster start`` command.
+   an earlier one). ``kept.start_s``: the ``lvuq cluster start`` command. With
+   the scaling runs, ``kept_scaling`` too: the ``--scaling-samples`` study on a
+   kept cluster of 1 and of 2 workers (each after a first study there).
 4. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
    (``git archive main lvuq | tar -x -C OLD_SRC``), the two alternating, so both
    see the same machine load.
@@ -162,25 +164,50 @@ def warm_neighbour(mesh: str = "medium") -> dict:
             "warm_newton": case["warm"]["total_newton_iterations"], "cold_wall_s": case["cold"]["wall_time"]}
 
 
+def _kept(folder: Path, workers: int = 2):
+    """``lvuq cluster start --workers N`` in a folder of the benchmark's (a context: stopped at the end);
+    yields the seconds the command took."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def kept():
+        env = dict(_env(), LVUQ_CLUSTER_DIR=str(folder / f"kept-cluster-{workers}"))
+        os.environ["LVUQ_CLUSTER_DIR"] = env["LVUQ_CLUSTER_DIR"]  # run_cli's subprocesses inherit it
+        t0 = time.time()
+        subprocess.run([sys.executable, "-m", "lvuq.cli", "-q", "cluster", "start", "--workers", str(workers)],
+                       env=env, check=True, capture_output=True)
+        try:
+            yield time.time() - t0
+        finally:
+            subprocess.run([sys.executable, "-m", "lvuq.cli", "-q", "cluster", "stop"], env=env, check=False)
+            os.environ.pop("LVUQ_CLUSTER_DIR")
+
+    return kept()
+
+
 def kept_runs(folder: Path, mesh: Path, n: int, rounds: int) -> dict:
     """The n-sample study on a kept cluster: its start, a first run, then ``rounds`` neighbouring studies."""
-    env = dict(_env(), LVUQ_CLUSTER_DIR=str(folder / "kept-cluster"))
-    os.environ["LVUQ_CLUSTER_DIR"] = env["LVUQ_CLUSTER_DIR"]  # run_cli's subprocesses inherit it
-    t0 = time.time()
-    subprocess.run([sys.executable, "-m", "lvuq.cli", "-q", "cluster", "start"], env=env, check=True,
-                   capture_output=True)
-    start_s = time.time() - t0
-    try:
+    with _kept(folder) as start_s:
         first = one(folder, mesh, n, 2, "kept-first", kept=True)
         runs = [one(folder, mesh, n, 2, f"kept{k}", kept=True, shift=0.25 * (k + 1)) for k in range(rounds)]
-    finally:
-        subprocess.run([sys.executable, "-m", "lvuq.cli", "-q", "cluster", "stop"], env=env, check=False)
-        os.environ.pop("LVUQ_CLUSTER_DIR")
     ok = [r for r in runs if r["exit"] == 0]
     best = min(ok, key=lambda r: r["ratio_to_ideal"], default=runs[0])
     return {"start_s": round(start_s, 3), "first": first, "runs": runs, "best": best,
             "median_ratio_to_ideal": statistics.median(r["ratio_to_ideal"] for r in ok) if ok else None,
             "targets": {"ratio_to_ideal": 2.0, "startup_to_running_cluster_s": 1.5, "analysis_and_report_s": 1.0}}
+
+
+def kept_scaling(folder: Path, mesh: Path, n: int) -> dict:
+    """The n-sample study on a kept cluster of 1 and of 2 workers, each after a first study there that built
+    the workers' forward maps (means moved by 0.5 std, so that no point repeats)."""
+    by = {}
+    for w in (1, 2):
+        with _kept(folder, w):
+            one(folder, mesh, n, w, f"kept-scale-first{w}", kept=True, shift=-0.5)
+            by[w] = one(folder, mesh, n, w, f"kept-scale{w}", kept=True)
+    ok = all(r["exit"] == 0 for r in by.values())
+    return {"samples": n, "runs": by, "speedup": round(by[1]["wall_s"] / by[2]["wall_s"], 3) if ok else None,
+            "targets": {"speedup": 1.7}}
 
 
 def main() -> None:
@@ -227,6 +254,8 @@ def main() -> None:
                               "sample_median_vs_warm_neighbour": (round(by[2]["sample_median_s"] / ref["warm_wall_s"], 3)
                                                                   if ok else None),
                               "targets": {"speedup": 1.7, "sample_median_vs_warm_neighbour": 1.3}}
+            if args.kept:
+                out["kept_scaling"] = kept_scaling(folder, mesh, args.scaling_samples)
     out["load_average_after"] = os.getloadavg()
     print(json.dumps(out, indent=1))
 

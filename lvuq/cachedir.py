@@ -1,5 +1,5 @@
 """lvuq's on-disk caches of per-machine, content-keyed results (PARDISO orderings, passed model checks,
-nominal solutions).
+nominal solutions, parsed meshes).
 
 :func:`cache_dir` is ``$LVUQ_CACHE_DIR/<name>`` when that is set (``off``,
 ``0`` or ``none`` disable every cache), else ``$XDG_CACHE_HOME/lvuq/<name>``
@@ -17,7 +17,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir", "file_sha256", "load_array", "save_array"]
+__all__ = ["cache_dir", "file_sha256", "load_array", "load_arrays", "save_array", "save_arrays"]
 
 
 def file_sha256(path: str | Path) -> str:
@@ -51,15 +51,18 @@ def cache_dir(name: str) -> Path | None:
 def load_array(name: str, key: str | None):
     """The numpy array kept under ``key`` in cache ``name``, or None (no key, caches off, no entry, or a
     damaged one, which the next :func:`save_array` replaces). The caller checks shape and dtype."""
-    import numpy as np
+    return _load(name, key, ".npy", lambda f: __import__("numpy").load(f, allow_pickle=False))
 
-    folder = cache_dir(name) if key else None
-    if folder is None or not (folder / f"{key}.npy").is_file():
-        return None
-    try:
-        return np.load(folder / f"{key}.npy", allow_pickle=False)
-    except (OSError, ValueError, EOFError):
-        return None
+
+def load_arrays(name: str, key: str | None) -> dict | None:
+    """The named arrays kept under ``key`` in cache ``name`` (:func:`save_arrays`), or None, as :func:`load_array`."""
+    def read(f):
+        import numpy as np
+
+        with np.load(f, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    return _load(name, key, ".npz", read)
 
 
 def save_array(name: str, key: str | None, array) -> None:
@@ -67,12 +70,34 @@ def save_array(name: str, key: str | None, array) -> None:
     workers writing the same entry at once are safe); a failure to write is ignored."""
     import numpy as np
 
+    _save(name, key, ".npy", lambda f: np.save(f, np.asarray(array), allow_pickle=False))
+
+
+def save_arrays(name: str, key: str | None, arrays: dict) -> None:
+    """Keep the named ``arrays`` under ``key`` in cache ``name`` (one ``.npz``), as :func:`save_array`."""
+    import numpy as np
+
+    _save(name, key, ".npz", lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
+
+
+def _load(name: str, key: str | None, suffix: str, read):
+    folder = cache_dir(name) if key else None
+    if folder is None or not (folder / f"{key}{suffix}").is_file():
+        return None
+    try:
+        return read(folder / f"{key}{suffix}")
+    except (OSError, ValueError, EOFError, KeyError):
+        return None
+
+
+def _save(name: str, key: str | None, suffix: str, write) -> None:
     folder = cache_dir(name) if key else None
     if folder is None:
         return
-    tmp = folder / f".{key}.{os.getpid()}.npy"
+    tmp = folder / f".{key}.{os.getpid()}{suffix}"
     try:
-        np.save(tmp, np.asarray(array), allow_pickle=False)
-        os.replace(tmp, folder / f"{key}.npy")
+        with open(tmp, "wb") as f:  # a file object: numpy adds no suffix of its own
+            write(f)
+        os.replace(tmp, folder / f"{key}{suffix}")
     except OSError:
         tmp.unlink(missing_ok=True)

@@ -240,3 +240,48 @@ def _bare(mesh, tmp_path):
     path = tmp_path / "bare.msh"
     write_mesh(Mesh(points=mesh.points, cells=mesh.cells, facets=mesh.facets), path)
     return path
+
+
+def _same_mesh(a: Mesh, b: Mesh) -> bool:
+    import dataclasses
+
+    for f in dataclasses.fields(Mesh):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            if not (np.array_equal(x, y) and x.dtype == y.dtype):
+                return False
+        elif isinstance(x, dict):
+            if list(x) != list(y) or not all(np.array_equal(x[k], y[k]) for k in x if isinstance(x[k], np.ndarray)):
+                return False
+            if any(not isinstance(x[k], np.ndarray) and x[k] != y[k] for k in x):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def test_a_read_mesh_is_kept_in_the_cache(tmp_path, monkeypatch):
+    """The second read of a file comes from the cache ``meshes`` and equals a parse of it (groups, tags, derived
+    groups, dtypes); a damaged entry is parsed again; a changed file is a new entry; caches off still read."""
+    from lvuq.fem import mesh as meshmod
+
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path / "cache"))
+    src = tmp_path / "m.msh"
+    write_mesh(lv_mesh("coarse"), src)
+    parsed = meshmod._read_mesh(src, str(src))
+    first = read_mesh(src)
+    entries = list((tmp_path / "cache" / "meshes").glob("*.npz"))
+    assert len(entries) == 1 and _same_mesh(first, parsed)
+    calls = []
+    monkeypatch.setattr(meshmod, "_read_mesh", lambda *a: calls.append(a) or parsed)
+    again = read_mesh(src)
+    assert not calls and _same_mesh(again, parsed) and again.source == str(src)
+    entries[0].write_bytes(b"not an npz")  # damaged: parsed again and replaced
+    assert _same_mesh(read_mesh(src), parsed) and len(calls) == 1
+    monkeypatch.undo()
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path / "cache"))
+    write_mesh(lv_mesh("medium"), src)  # the same path, another mesh
+    assert read_mesh(src).n_cells == lv_mesh("medium").n_cells
+    assert len(list((tmp_path / "cache" / "meshes").glob("*.npz"))) == 2
+    monkeypatch.setenv("LVUQ_CACHE_DIR", "off")
+    assert _same_mesh(read_mesh(src), meshmod._read_mesh(src, str(src)))

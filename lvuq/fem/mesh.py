@@ -215,6 +215,16 @@ def read_mesh(path: str | Path) -> Mesh:
     """
     path = Path(path)
     source = str(path)
+    key = _cache_key(path)
+    kept = _from_cache(key, source)
+    if kept is not None:
+        return kept
+    mesh = _read_mesh(path, source)
+    _to_cache(key, mesh)
+    return mesh
+
+
+def _read_mesh(path: Path, source: str) -> Mesh:
     m = read_meshio(path, "mesh")
 
     tets = [b.data[:, :4] for b in m.cells if b.type in ("tetra", "tetra10")]
@@ -241,6 +251,67 @@ def read_mesh(path: str | Path) -> Mesh:
 
     mesh = checked_mesh(points, cells, facets, vgroups, source, derive=False)
     return derive_lv_groups(replace(mesh, cell_groups=cgroups, tags=tags))
+
+
+_CODE_KEY: list[str] = []  # the reading code's own hash, computed once per process
+
+
+def _cache_key(path: Path) -> str | None:
+    """The cache key of a mesh file: its content and the code that reads it (this module, the LV groups')."""
+    import hashlib
+
+    from lvuq.cachedir import file_sha256
+
+    if not path.is_file():
+        return None  # read_meshio says so
+    if not _CODE_KEY:
+        from lvuq.fem import groups
+
+        h = hashlib.sha256()
+        for module in (__file__, groups.__file__):
+            h.update(Path(module).read_bytes())
+        _CODE_KEY.append(h.hexdigest()[:16])
+    try:
+        return f"{file_sha256(path)[:32]}-{_CODE_KEY[0]}"
+    except OSError:
+        return None
+
+
+def _to_cache(key: str | None, mesh: Mesh) -> None:
+    """Keep what :func:`read_mesh` made of a file (cache ``meshes``: 5-20x faster than parsing it again)."""
+    import json
+
+    from lvuq.cachedir import save_arrays
+
+    if key is None:
+        return
+    arrays = {"points": mesh.points, "cells": mesh.cells}
+    names = {}
+    for kind, groups in (("facets", mesh.facets), ("vertex_groups", mesh.vertex_groups),
+                         ("cell_groups", mesh.cell_groups)):
+        names[kind] = list(groups)
+        arrays.update({f"{kind}{k}": v for k, v in enumerate(groups.values())})
+    meta = {"names": names, "tags": [[d, t, n] for (d, t), n in mesh.tags.items()], "derived": list(mesh.derived)}
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    save_arrays("meshes", key, arrays)
+
+
+def _from_cache(key: str | None, source: str) -> Mesh | None:
+    import json
+
+    from lvuq.cachedir import load_arrays
+
+    a = load_arrays("meshes", key) if key is not None else None
+    if a is None:
+        return None
+    try:
+        meta = json.loads(a["meta"].tobytes().decode())
+        groups = {kind: {n: a[f"{kind}{k}"] for k, n in enumerate(names)} for kind, names in meta["names"].items()}
+        return Mesh(points=a["points"], cells=a["cells"], facets=groups["facets"],
+                    vertex_groups=groups["vertex_groups"], source=source, cell_groups=groups["cell_groups"],
+                    tags={(int(d), int(t)): n for d, t, n in meta["tags"]}, derived=tuple(meta["derived"]))
+    except (KeyError, ValueError, TypeError):
+        return None  # a damaged entry: parsed again, and replaced
 
 
 def checked_mesh(points: np.ndarray, cells: np.ndarray, facets: dict[str, np.ndarray] | None = None,

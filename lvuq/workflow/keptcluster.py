@@ -4,7 +4,7 @@ A local cluster started by each ``lvuq run`` costs its start (0.7-0.8 s on
 2 cores) and each worker's preparation of the model (mesh, FE space, fibers,
 compiled kernels, linear-solver set-up) before the first sample, every time.
 Many small studies (a scan, an adaptive design, a session of trials) pay it
-once with a cluster kept running:
+once with a cluster kept running::
 
     lvuq cluster start            # 2 workers in the background, like lvuq run's own
     lvuq run study.toml           # uses it: the command names no other cluster
