@@ -47,7 +47,13 @@ _MAX_MESSAGE = 1 << 20
 
 
 def delegable(argv: list[str]) -> bool:
-    """Whether ``lvuq ARGV`` is an ``lvuq run`` that names no cluster (and asks for no help)."""
+    """Whether ``lvuq ARGV`` is an ``lvuq run`` that names no cluster (and asks for no help).
+
+    >>> delegable(["-v", "run", "study.toml", "--store", "s.zarr"]), delegable(["run", "s.toml", "--workers", "1"])
+    (True, False)
+    >>> delegable(["run", "s.toml", "--cluster=local"]), delegable(["status"]), delegable(["run", "--help"])
+    (False, False, False)
+    """
     words = [a for a in argv if not a.startswith("-")]
     if not words or words[0] != "run":
         return False
@@ -215,6 +221,7 @@ def _child(conn: socket.socket, request: dict, fds: list[int]) -> None:
         for target, fd in zip((0, 1, 2), fds):
             os.dup2(fd, target)
             os.close(fd)
+        sys.stdout.reconfigure(line_buffering=os.isatty(1))  # as Python sets it for the command's own stdout
         os.chdir(request["cwd"])
         os.environ.clear()
         os.environ.update(request["env"])
