@@ -17,7 +17,8 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir", "file_sha256", "load_array", "load_arrays", "save_array", "save_arrays"]
+__all__ = ["cache_dir", "file_sha256", "has_entry", "load_array", "load_arrays", "save_array", "save_arrays",
+           "save_text"]
 
 
 def file_sha256(path: str | Path) -> str:
@@ -78,6 +79,17 @@ def save_arrays(name: str, key: str | None, arrays: dict) -> None:
     import numpy as np
 
     _save(name, key, ".npz", lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
+
+
+def has_entry(name: str, key: str | None) -> bool:
+    """Whether cache ``name`` holds a marker ``key`` (:func:`save_text`); False with caches off."""
+    folder = cache_dir(name) if key else None
+    return folder is not None and (folder / key).is_file()
+
+
+def save_text(name: str, key: str | None, text: str) -> None:
+    """Keep a marker ``key`` with ``text`` in cache ``name`` (a passed check, say), as :func:`save_array`."""
+    _save(name, key, "", lambda f: f.write(text.encode()))
 
 
 def _load(name: str, key: str | None, suffix: str, read):

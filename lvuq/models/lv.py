@@ -44,7 +44,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import threading
 import time
 from pathlib import Path
@@ -207,13 +206,12 @@ class LVKind(ModelKind):
         options and lvuq's source files, so the next study on that mesh skips
         the rebuild. A failure is never remembered.
         """
-        from lvuq.cachedir import cache_dir
+        from lvuq.cachedir import has_entry, save_text
         from lvuq.lv.model import LVForwardMap
 
         opts = task["options"]
         key = _preflight_key(opts) if "qoi_function" not in opts else None  # the user's module may change
-        folder = cache_dir("preflight") if key else None
-        if folder is not None and (folder / key).is_file():
+        if has_entry("preflight", key):
             return
         source = opts.get("mesh", "<lv-ellipsoid>")
         try:
@@ -223,13 +221,7 @@ class LVKind(ModelKind):
         except Exception as exc:  # noqa: BLE001 - whatever stops the model is bad input for the user
             reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
             raise InputError(f"{source}: cannot build the LV model: {reason}") from exc
-        if folder is not None:
-            tmp = folder / f".{key}.{os.getpid()}"
-            try:
-                tmp.write_text(f"{opts['mesh']}\n")
-                os.replace(tmp, folder / key)
-            except OSError:
-                tmp.unlink(missing_ok=True)
+        save_text("preflight", key, f"{opts.get('mesh', '')}\n")
 
     # ------------------------------------------------------------------ workers
     def prepare(self, task: Mapping):
