@@ -226,6 +226,14 @@ def test_run_is_forked_by_the_kept_cluster(kept_dir, tmp_path):
     assert p.returncode == 2 and str(bad) in err and err.strip().splitlines()[-1].startswith("lvuq: error:")
     assert not (tmp_path / "b.zarr").exists()
 
+    # an environment bigger than a socket buffer still reaches the forked driver whole
+    big = {f"LVUQ_TEST_BIG_{k}": "x" * 100_000 for k in range(4)}
+    p = _popen("run", str(_slow_study(tmp_path / "d", 1, 0.0)), "--store", str(tmp_path / "d.zarr"),
+               "--no-analysis", env=big)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert _last_run(tmp_path / "d.zarr", "slow")["pid"] != p.pid
+
     # LVUQ_NO_FORK_SERVER=1: the command is the driver itself (still on the kept cluster)
     p = _popen("run", str(_slow_study(tmp_path / "c", 1, 0.0)), "--store", str(tmp_path / "c.zarr"),
                "--no-analysis", env={"LVUQ_NO_FORK_SERVER": "1"})

@@ -85,8 +85,9 @@ def delegate(argv: list[str]) -> int | None:
     try:
         conn.connect(str(Path(kept.folder) / SOCKET))
         msg = json.dumps({"argv": list(argv), "cwd": os.getcwd(), "env": dict(os.environ),
-                          "started": _command_start(), "pid": os.getpid()}).encode()
-        socket.send_fds(conn, [msg], [0, 1, 2])
+                          "started": _command_start(), "pid": os.getpid()}).encode() + b"\n"
+        sent = socket.send_fds(conn, [msg], [0, 1, 2])  # the descriptors go with the first bytes
+        conn.sendall(msg[sent:])
         reply = _read_line(conn)
         child = int(json.loads(reply)["pid"])
     except (OSError, ValueError, KeyError, TypeError):
@@ -181,10 +182,22 @@ def serve(folder: str | Path, parent: int | None = None) -> int:
                 conn, _ = server.accept()
             except (TimeoutError, socket.timeout, InterruptedError):
                 continue
+            fds: list[int] = []
             try:
+                conn.settimeout(10.0)  # a command that connects and sends nothing does not hold the server
                 msg, fds, _, _ = socket.recv_fds(conn, _MAX_MESSAGE, 3)
+                while not msg.endswith(b"\n") and msg and len(msg) < _MAX_MESSAGE:
+                    more = conn.recv(_MAX_MESSAGE)
+                    if not more:
+                        break
+                    msg += more
                 request = json.loads(msg)
+                if len(fds) != 3:
+                    raise ValueError("three descriptors expected")
+                conn.settimeout(None)
             except (OSError, ValueError):
+                for fd in fds:
+                    os.close(fd)
                 conn.close()
                 continue
             pid = os.fork()
