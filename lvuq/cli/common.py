@@ -96,10 +96,15 @@ CLUSTER_OPTIONS = ("workers", "threads_per_worker", "scheduler", "scheduler_file
                    "dashboard_address")
 
 
+def named_cluster_options(args) -> dict:
+    """The options of :data:`CLUSTER_OPTIONS` the command gave."""
+    return {k: getattr(args, k) for k in CLUSTER_OPTIONS if getattr(args, k, None) is not None}
+
+
 def cluster_options(args, progress=None) -> dict:
     """The cluster options of ``lvuq run`` / ``lvuq calibrate``: those given, with the defaults; when none is
     given and a kept local cluster runs (``lvuq cluster start``), that cluster (named through ``progress``)."""
-    given = {k: getattr(args, k) for k in CLUSTER_OPTIONS if getattr(args, k, None) is not None}
+    given = named_cluster_options(args)
     if not given and not getattr(args, "dry_run", False):
         from lvuq.workflow.keptcluster import running
 

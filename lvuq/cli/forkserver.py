@@ -34,15 +34,15 @@ import os
 import signal
 import socket
 import sys
-import time
 from pathlib import Path
 
-__all__ = ["SOCKET", "delegable", "delegate", "serve"]
+from lvuq.cli.common import CLUSTER_OPTIONS
+from lvuq.workflow.keptcluster import SOCKET, running
 
-SOCKET = "driver.sock"
-#: Options that name where a command's tasks run (lvuq.cli.common.CLUSTER_OPTIONS, as spelled on the command line).
-_CLUSTER_FLAGS = ("--workers", "--threads-per-worker", "--scheduler", "--scheduler-file", "--cluster",
-                  "--cluster-config", "--dashboard-address")
+__all__ = ["delegable", "delegate", "serve"]
+
+#: The options that name where a command's tasks run, as spelled on the command line.
+_CLUSTER_FLAGS = tuple("--" + name.replace("_", "-") for name in CLUSTER_OPTIONS)
 _MAX_MESSAGE = 1 << 20
 
 
@@ -63,20 +63,12 @@ def delegable(argv: list[str]) -> bool:
     return True
 
 
-def _command_start() -> float:
-    try:
-        from lvuq.workflow.phases import process_start
-    except Exception:  # noqa: BLE001 - a timeline from now is still one
-        return time.time()
-    return process_start()
-
-
 def delegate(argv: list[str]) -> int | None:
     """Run ``lvuq ARGV`` in a driver forked by the kept cluster's fork server; its exit code, or None when
     this command must run itself (no server, delegation off, not an ``lvuq run`` without cluster options)."""
     if os.environ.get("LVUQ_NO_FORK_SERVER", "").lower() in ("1", "yes", "true") or not delegable(argv):
         return None
-    from lvuq.workflow.keptcluster import running
+    from lvuq.workflow.phases import process_start
 
     kept = running()
     if kept is None or not (Path(kept.folder) / SOCKET).exists():
@@ -85,7 +77,7 @@ def delegate(argv: list[str]) -> int | None:
     try:
         conn.connect(str(Path(kept.folder) / SOCKET))
         msg = json.dumps({"argv": list(argv), "cwd": os.getcwd(), "env": dict(os.environ),
-                          "started": _command_start(), "pid": os.getpid()}).encode() + b"\n"
+                          "started": process_start(), "pid": os.getpid()}).encode() + b"\n"
         sent = socket.send_fds(conn, [msg], [0, 1, 2])  # the descriptors go with the first bytes
         conn.sendall(msg[sent:])
         reply = _read_line(conn)
@@ -117,15 +109,15 @@ def _lost(child: int) -> int:
     return 1
 
 
-def _read_line(conn: socket.socket) -> bytes:
-    """One newline-terminated message (without the newline); b"" when the peer closed first."""
-    data = b""
+def _read_line(conn: socket.socket, data: bytes = b"", limit: int = _MAX_MESSAGE) -> bytes:
+    """One newline-terminated message (without the newline), going on from ``data`` already received;
+    b"" when the peer closed first or the message outgrew ``limit`` bytes."""
     while not data.endswith(b"\n"):
         try:
-            chunk = conn.recv(4096)
+            chunk = conn.recv(65536)
         except InterruptedError:  # a forwarded signal: go on waiting
             continue
-        if not chunk:
+        if not chunk or len(data) + len(chunk) > limit:
             return b""
         data += chunk
     return data[:-1]
@@ -185,13 +177,8 @@ def serve(folder: str | Path, parent: int | None = None) -> int:
             fds: list[int] = []
             try:
                 conn.settimeout(10.0)  # a command that connects and sends nothing does not hold the server
-                msg, fds, _, _ = socket.recv_fds(conn, _MAX_MESSAGE, 3)
-                while not msg.endswith(b"\n") and msg and len(msg) < _MAX_MESSAGE:
-                    more = conn.recv(_MAX_MESSAGE)
-                    if not more:
-                        break
-                    msg += more
-                request = json.loads(msg)
+                first, fds, _, _ = socket.recv_fds(conn, _MAX_MESSAGE, 3)
+                request = json.loads(_read_line(conn, first))
                 if len(fds) != 3:
                     raise ValueError("three descriptors expected")
                 conn.settimeout(None)

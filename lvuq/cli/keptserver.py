@@ -13,25 +13,20 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from lvuq.workflow.keptcluster import (CLIENT_CONFIG, DEFAULT_IDLE_TIMEOUT, SCHEDULER, STATE, KeptCluster,
-                                       read_state, remove_state, write_atomic)
+from lvuq.workflow.keptcluster import (CLIENT_CONFIG, CREDENTIALS, DEFAULT_IDLE_TIMEOUT, SCHEDULER, SERVER_MODULE,
+                                       SOCKET, STATE, KeptCluster, read_state, remove_state, write_atomic)
 
 __all__ = ["serve"]
-
-_MODULE = "lvuq.cli.keptserver"
 
 
 def _write_credentials(folder: Path, security) -> None:
     """The client's side of the cluster's temporary TLS credentials, and a cluster file naming them."""
-    files = {"ca.pem": security.tls_ca_file, "client-cert.pem": security.tls_client_cert,
-             "client-key.pem": security.tls_client_key}
-    for name, pem in files.items():
-        write_atomic(folder / name, pem)
+    for name, attribute in CREDENTIALS.items():
+        write_atomic(folder / name, getattr(security, attribute))
     write_atomic(folder / CLIENT_CONFIG,
-                  "# the kept cluster's client credentials (written by lvuq cluster start; removed when it stops)\n"
-                  f"[security]\ntls_ca_file = {json.dumps(str(folder / 'ca.pem'))}\n"
-                  f"tls_client_cert = {json.dumps(str(folder / 'client-cert.pem'))}\n"
-                  f"tls_client_key = {json.dumps(str(folder / 'client-key.pem'))}\n")
+                 "# the kept cluster's client credentials (written by lvuq cluster start; removed when it stops)\n"
+                 "[security]\n" + "".join(f"{attribute} = {json.dumps(str(folder / name))}\n"
+                                          for name, attribute in CREDENTIALS.items()))
 
 
 def _prime() -> str:
@@ -48,7 +43,7 @@ def serve(argv: list[str] | None = None) -> int:
     import argparse
     import threading
 
-    ap = argparse.ArgumentParser(prog=f"python -m {_MODULE}")
+    ap = argparse.ArgumentParser(prog=f"python -m {SERVER_MODULE}")
     ap.add_argument("--dir", required=True)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--threads-per-worker", type=int, default=1)
@@ -66,17 +61,14 @@ def serve(argv: list[str] | None = None) -> int:
     from distributed.security import Security
 
     from lvuq.models.workerenv import BLAS_ENV
-    from lvuq.sweep.clusters import _local_cluster_class
-    from lvuq.sweep.security import DEFAULT_DASHBOARD, LOOPBACK
+    from lvuq.sweep.clusters import local_cluster
+    from lvuq.sweep.security import DEFAULT_DASHBOARD
     from lvuq.sweep.slurm import close_cluster
 
-    os.environ.update(BLAS_ENV)
+    os.environ.update(BLAS_ENV)  # the fork server's too
     forks = _start_fork_server(folder)  # its imports overlap the cluster's start
-    security = Security.temporary() if args.tls else None
-    lc = _local_cluster_class()(n_workers=args.workers, threads_per_worker=args.threads_per_worker, processes=True,
-                                host=LOOPBACK, dashboard_address=args.dashboard_address or DEFAULT_DASHBOARD,
-                                env=dict(BLAS_ENV), preload=["lvuq.sweep.workerstart"],
-                                **({"security": security} if security else {}))
+    security = Security.temporary() if args.tls else None  # kept: the clients' side is written out below
+    lc = local_cluster(args.workers, args.threads_per_worker, args.dashboard_address or DEFAULT_DASHBOARD, security)
     try:
         client = Client(lc)
         client.wait_for_workers(args.workers, timeout=120)
@@ -123,7 +115,7 @@ def _start_fork_server(folder: Path) -> subprocess.Popen:
 def _wait_for_fork_server(folder: Path, forks: subprocess.Popen, timeout: float = 60.0) -> None:
     """Until the fork server listens (its socket exists) or has ended; ``lvuq run`` works either way."""
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and forks.poll() is None and not (folder / "driver.sock").exists():
+    while time.monotonic() < deadline and forks.poll() is None and not (folder / SOCKET).exists():
         time.sleep(0.02)
 
 

@@ -51,10 +51,9 @@ SMALL_STUDY_SECONDS = 20.0
 
 def _own_local_cluster(args, options: dict) -> bool:
     """Whether the run started a local cluster of its own because it named none and none was kept."""
-    from lvuq.cli.common import CLUSTER_OPTIONS
+    from lvuq.cli.common import named_cluster_options
 
-    named = any(getattr(args, k, None) is not None for k in CLUSTER_OPTIONS)
-    return not named and options.get("scheduler_file") is None and options.get("cluster") == "local"
+    return not named_cluster_options(args) and options.get("scheduler_file") is None
 
 
 def _run_options(args, progress) -> dict:

@@ -11,6 +11,7 @@ through :func:`read_mesh`) or VTU (for viewing).
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -253,26 +254,27 @@ def _read_mesh(path: Path, source: str) -> Mesh:
     return derive_lv_groups(replace(mesh, cell_groups=cgroups, tags=tags))
 
 
-_CODE_KEY: list[str] = []  # the reading code's own hash, computed once per process
+@functools.cache
+def _reader_hash() -> str:
+    """Hash of the code that reads meshes (this module, the LV groups'), computed once per process."""
+    import hashlib
+
+    from lvuq.fem import groups
+
+    h = hashlib.sha256()
+    for module in (__file__, groups.__file__):
+        h.update(Path(module).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _cache_key(path: Path) -> str | None:
-    """The cache key of a mesh file: its content and the code that reads it (this module, the LV groups')."""
-    import hashlib
-
+    """The cache key of a mesh file: its content and the code that reads it."""
     from lvuq.cachedir import file_sha256
 
     if not path.is_file():
         return None  # read_meshio says so
-    if not _CODE_KEY:
-        from lvuq.fem import groups
-
-        h = hashlib.sha256()
-        for module in (__file__, groups.__file__):
-            h.update(Path(module).read_bytes())
-        _CODE_KEY.append(h.hexdigest()[:16])
     try:
-        return f"{file_sha256(path)[:32]}-{_CODE_KEY[0]}"
+        return f"{file_sha256(path)[:32]}-{_reader_hash()}"
     except OSError:
         return None
 

@@ -68,6 +68,7 @@ __all__ = [
     "job_script",
     "load_cluster_config",
     "load_cluster_file",
+    "local_cluster",
     "slurm_cluster",
     "walltime_seconds",
 ]
@@ -79,6 +80,19 @@ def _local_cluster_class():
     from distributed import LocalCluster
 
     return type("LvuqLocalCluster", (BoundDashboardLink, LocalCluster), {"__module__": __name__})
+
+
+def local_cluster(workers: int = 2, threads_per_worker: int = 1, dashboard_address: str = DEFAULT_DASHBOARD,
+                  security=None):
+    """The local cluster lvuq starts (``lvuq run``'s own, and the kept one of ``lvuq cluster start``): worker
+    processes with BLAS threads pinned to one, sockets on loopback, workers that end at once when closed
+    (:mod:`lvuq.sweep.workerstart`); ``security``: True (temporary TLS credentials) or a
+    :class:`distributed.Security`."""
+    os.environ.update(BLAS_ENV)  # inherited by the worker processes, whatever the spawn method
+    tls = {"security": security} if security else {}
+    return _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
+                                  host=LOOPBACK, dashboard_address=dashboard_address, env=dict(BLAS_ENV),
+                                  preload=["lvuq.sweep.workerstart"], **tls)
 
 
 @dataclass
@@ -194,11 +208,7 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
             raise explain_connect_error(exc, address, security, str(cfg.path) if cfg else None) from None
         handle = ClusterHandle(client, None, "external")
     elif cluster == "local":
-        os.environ.update(BLAS_ENV)  # inherited by the worker processes, whatever the spawn method
-        tls = {"security": True} if cfg is not None and cfg.local_security else {}
-        lc = _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                                    host=LOOPBACK, dashboard_address=dashboard, env=dict(BLAS_ENV),
-                                    preload=["lvuq.sweep.workerstart"], **tls)  # workers end at once when closed
+        lc = local_cluster(workers, threads_per_worker, dashboard, security=bool(cfg and cfg.local_security))
         try:
             handle = ClusterHandle(Client(lc), lc, "local")
         except BaseException:

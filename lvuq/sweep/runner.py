@@ -33,7 +33,7 @@ from lvuq.sweep.models import run_batch
 from lvuq.sweep.samples import ROLES
 
 __all__ = ["Progress", "ROLE_COMPACT_BLOCKS", "TARGET_TASK_SECONDS", "batch_size", "cluster_client", "key_samples",
-           "near_first", "run_samples", "task_key", "todo_samples"]
+           "n_workers", "near_first", "run_samples", "task_key", "todo_samples"]
 
 log = logging.getLogger(__name__)
 
@@ -222,7 +222,8 @@ def _tail_split(batches: list[np.ndarray], block: int, workers: int) -> list[np.
     return out
 
 
-def _n_workers(client) -> int:
+def n_workers(client) -> int:
+    """The workers of the client's cluster now (at least 1)."""
     try:
         return max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
     except Exception:  # noqa: BLE001
@@ -434,7 +435,7 @@ def _run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x:
     run = begin_run(store, name, client=client, submitted=int(todo.size), batch=batch)
     task = dict(task, run=run)
     summary["run"] = run
-    workers = _n_workers(client)
+    workers = n_workers(client)
     batch = batch or getattr(getattr(study, "design", None), "batch", None)
     size = None
     if batch:

@@ -3,7 +3,7 @@
 A local cluster started by each ``lvuq run`` costs its start (0.7-0.8 s on
 2 cores) and each worker's preparation of the model (mesh, FE space, fibers,
 compiled kernels, linear-solver set-up) before the first sample, every time.
-Many small studies (a scan, an adaptive design, a session of trials) pay it
+Many small studies (a scan, an adaptive design, a series of trials) pay it
 once with a cluster kept running::
 
     lvuq cluster start            # 2 workers in the background, like lvuq run's own
@@ -11,8 +11,8 @@ once with a cluster kept running::
     lvuq cluster status           # JSON: address, workers, pid, log
     lvuq cluster stop
 
-:func:`start` launches ``python -m lvuq.cli.keptserver`` as a process of
-its own session, which runs a :class:`distributed.LocalCluster` with the same
+:func:`start` launches ``python -m lvuq.cli.keptserver`` as the leader of a
+new process group, which runs a :class:`distributed.LocalCluster` with the same
 settings as ``lvuq run``'s (worker processes with one BLAS thread, sockets on
 loopback, the dashboard on loopback unless exposed, TLS with ``[local]
 security = true``). Its workers keep what they prepared between studies
@@ -52,14 +52,19 @@ from pathlib import Path
 
 from lvuq.errors import InputError, LvuqError
 
-__all__ = ["KeptCluster", "parse_idle_timeout", "read_state", "remove_state", "running", "start", "state_dir", "status",
-           "stop", "write_atomic"]
+__all__ = ["CREDENTIALS", "KeptCluster", "SERVER_MODULE", "SOCKET", "parse_idle_timeout", "read_state",
+           "remove_state", "running", "start", "state_dir", "status", "stop", "write_atomic"]
 
 #: The environment variable naming the state folder (tests, or several kept clusters of one user).
 DIR_ENV = "LVUQ_CLUSTER_DIR"
 STATE, SCHEDULER, LOG, CLIENT_CONFIG = "kept.json", "scheduler.json", "cluster.log", "client.toml"
+#: The fork server's socket (:mod:`lvuq.cli.forkserver`).
+SOCKET = "driver.sock"
+#: The files of the client's TLS credentials: what each holds (an attribute of :class:`distributed.Security`).
+CREDENTIALS = {"ca.pem": "tls_ca_file", "client-cert.pem": "tls_client_cert", "client-key.pem": "tls_client_key"}
 DEFAULT_IDLE_TIMEOUT = 3600.0
-_MODULE = "lvuq.cli.keptserver"  # the kept cluster's process
+#: The kept cluster's process (``python -m SERVER_MODULE``).
+SERVER_MODULE = "lvuq.cli.keptserver"
 
 
 @dataclass
@@ -148,7 +153,7 @@ def _alive(pid: int) -> bool:
     if cmdline.is_file():
         try:
             line = cmdline.read_bytes()
-            return _MODULE.encode() in line or (b"lvuq." in line and b"kept" in line)  # an older lvuq's too
+            return SERVER_MODULE.encode() in line or (b"lvuq." in line and b"kept" in line)  # an older lvuq's too
         except OSError:
             return False
     return True
@@ -165,7 +170,7 @@ def read_state(folder: Path) -> KeptCluster | None:
 
 def remove_state(folder: Path) -> None:
     """The files of a kept cluster in ``folder`` removed (those missing ignored)."""
-    for name in (STATE, SCHEDULER, CLIENT_CONFIG, "ca.pem", "client-cert.pem", "client-key.pem", "driver.sock"):
+    for name in (STATE, SCHEDULER, CLIENT_CONFIG, SOCKET, *CREDENTIALS):
         try:
             (folder / name).unlink()
         except FileNotFoundError:
@@ -178,7 +183,7 @@ def running(folder: Path | None = None) -> KeptCluster | None:
         folder = folder or state_dir(create=False)
     except LvuqError:
         return None
-    state = read_state(folder) if (folder / STATE).is_file() else None
+    state = read_state(folder)
     if state is None:
         return None
     if not _alive(state.pid):
@@ -211,7 +216,8 @@ def status(folder: Path | None = None) -> dict:
 def start(workers: int = 2, threads_per_worker: int = 1, idle_timeout: float | None = DEFAULT_IDLE_TIMEOUT,
           dashboard_address: str | None = None, local_security: bool = False, timeout: float = 120.0,
           folder: Path | None = None) -> KeptCluster:
-    """Start a kept cluster in a process of its own session; returns its state once its workers are up.
+    """Start a kept cluster in a new process group, detached from the terminal; returns its state once its
+    workers are up.
 
     Refuses (InputError) when one is running already: stop it first, or use it.
     """
@@ -225,7 +231,7 @@ def start(workers: int = 2, threads_per_worker: int = 1, idle_timeout: float | N
         raise InputError(f"a kept cluster is running already ({have.workers} workers at {have.address}, pid "
                          f"{have.pid}): use it, or lvuq cluster stop first")
     remove_state(folder)
-    cmd = [sys.executable, "-m", _MODULE, "--dir", str(folder), "--workers", str(workers),
+    cmd = [sys.executable, "-m", SERVER_MODULE, "--dir", str(folder), "--workers", str(workers),
            "--threads-per-worker", str(threads_per_worker), "--idle-timeout", str(idle_timeout or 0)]
     if dashboard_address:
         cmd += ["--dashboard-address", dashboard_address]
@@ -240,7 +246,7 @@ def start(workers: int = 2, threads_per_worker: int = 1, idle_timeout: float | N
                                 start_new_session=True, cwd="/")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        state = read_state(folder) if (folder / STATE).is_file() else None
+        state = read_state(folder)
         if state is not None and state.pid == proc.pid:
             return state
         if proc.poll() is not None:
@@ -260,7 +266,8 @@ def _last_line(path: Path) -> str:
 
 
 def _terminate(pid: int, timeout: float) -> bool:
-    """SIGTERM, wait up to ``timeout`` s, then SIGKILL its session's processes; True if it ended in time."""
+    """SIGTERM to the kept cluster's process; if it is still there after ``timeout`` s, SIGKILL to the process
+    group it leads (its workers and fork server too). True when it ended by itself."""
     try:
         os.kill(pid, signal.SIGTERM)
     except ProcessLookupError:
@@ -271,7 +278,7 @@ def _terminate(pid: int, timeout: float) -> bool:
             return True
         time.sleep(0.05)
     try:
-        os.killpg(pid, signal.SIGKILL)  # the process leads its own session: its workers go too
+        os.killpg(pid, signal.SIGKILL)  # the group it leads (start_new_session): its workers go too
     except (ProcessLookupError, PermissionError):
         pass
     return False

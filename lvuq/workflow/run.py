@@ -25,7 +25,7 @@ from lvuq.sweep.attachments import has_kl
 from lvuq.sweep.lease import study_lease
 from lvuq.sweep.models import preflight, task_spec
 from lvuq.sweep.prepare import prepare_study, refuse_changed
-from lvuq.sweep.runner import cluster_client, run_samples, todo_samples
+from lvuq.sweep.runner import cluster_client, n_workers, run_samples, todo_samples
 from lvuq.sweep.samples import ROLES
 from lvuq.sweep.warmup import warm_up
 from lvuq.workflow.analysis import fit_study, merge_parts, store_surrogates
@@ -404,11 +404,7 @@ def _analysis_parts(client, study: Study) -> int:
     fits the cheaper study or the Gaussian processes once)."""
     if study.correction or tuple(study.design.surrogates) != ("pce",):
         return 1
-    try:
-        workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
-    except Exception:  # noqa: BLE001 - one task is always right
-        return 1
-    return max(1, min(workers, len(study.qois)))
+    return max(1, min(n_workers(client), len(study.qois)))
 
 
 def _analysis(client, study, store, report_dir, summary, report, phases: Phases) -> None:
