@@ -1,7 +1,8 @@
 """Small LV studies end to end, as a user runs them, against their ideal; prints JSON.
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py [--mesh meshes/lv-medium.msh]
-        [--samples 20] [--scaling-samples 60] [--no-scaling] [--against OLD_SRC]
+        [--samples 20] [--scaling-samples 60] [--no-scaling] [--rounds N] [--kept] [--spawned]
+        [--against OLD_SRC]
 
 1. ``latency``: a Model A study (9 inputs, PCE order 1, ``--samples`` collocation
    samples, lv-medium P1) run by ``python -m lvuq.cli -v run --workers 2`` in a
@@ -12,8 +13,11 @@
    lines: first result, last result, report written). ``ideal`` = the sum of
    the samples' in-worker solve times (store column ``wall_time``) / workers;
    ``ratio_to_ideal`` = end to end (process start to exit) / ideal. ``cpu_s``:
-   CPU seconds of the command and its worker processes (``getrusage`` of
-   children), which a loaded machine does not inflate as much as wall times.
+   CPU seconds of the command and the processes it waited for (``getrusage``
+   of children: spawned workers, not those forked by the fork server, which
+   outlives the command by a moment); ``machine_cpu_s``: CPU seconds of the
+   whole machine during the run (``/proc/stat``; includes anything else
+   running), which a loaded machine does not inflate as much as wall times.
 2. ``scaling``: the ``--scaling-samples`` study end to end on 1 and on 2
    workers (``speedup``), and the cost of a sweep sample: the median in-worker
    time of the 2-worker run's samples against a warm-neighbour solve of
@@ -26,7 +30,10 @@
    an earlier one). ``kept.start_s``: the ``lvuq cluster start`` command. With
    the scaling runs, ``kept_scaling`` too: the ``--scaling-samples`` study on a
    kept cluster of 1 and of 2 workers (each after a first study there).
-4. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
+4. ``--spawned``: the 20-sample study with spawned workers too
+   (``LVUQ_WORKER_FORK=0``: each imports anew, Dask's default), alternating
+   with the forked ones.
+5. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
    (``git archive main lvuq | tar -x -C OLD_SRC``), the two alternating, so both
    see the same machine load.
 
@@ -69,6 +76,16 @@ def study_file(folder: Path, mesh: Path, n: int, name: str, shift: float = 0.0) 
     return model_a(folder, mesh, n, name=name, shift=shift)
 
 
+def _cpu_machine() -> float:
+    """CPU seconds the whole machine has spent (user, nice, system, irq, softirq; ``/proc/stat``), 0 elsewhere."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return sum(int(fields[i]) for i in (1, 2, 3, 6, 7)) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 def _cpu_children() -> float:
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
@@ -78,13 +95,14 @@ def _env(src: Path = ROOT) -> dict:
     return dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
 
 
-def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool = False) -> dict:
+def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool = False,
+            extra_env: dict | None = None) -> dict:
     """``lvuq -v run`` in a subprocess: end to end wall and CPU time, stamped stderr lines, exit code.
-    ``kept``: no cluster option, so that the kept cluster runs it."""
-    env = _env(src)
+    ``kept``: no cluster option, so that the kept cluster runs it; ``extra_env``: added to its environment."""
+    env = dict(_env(src), **(extra_env or {}))
     cmd = [sys.executable, "-m", "lvuq.cli", "-v", "run", str(study), "--store", str(store),
            "--report-dir", str(store.parent / f"report-{store.stem}")] + ([] if kept else ["--workers", str(workers)])
-    cpu0 = _cpu_children()
+    cpu0, mcpu0 = _cpu_children(), _cpu_machine()
     t0 = time.time()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=store.parent)
     lines = [(round(time.time() - t0, 3), line.rstrip()) for line in p.stderr]
@@ -99,6 +117,7 @@ def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool
         if " done (" in line:
             events["last_progress"] = t
     return {"workers": workers, "exit": rc, "wall_s": round(wall, 3), "cpu_s": round(_cpu_children() - cpu0, 3),
+            "machine_cpu_s": round(_cpu_machine() - mcpu0, 2),
             "log_events": events, "stderr_tail": [ln for _, ln in lines[-3:]] if rc else [],
             "report": next((ln.split("report: ", 1)[1] for ln in stdout.splitlines() if ln.startswith("report: ")), None),
             "t0": t0, "lines": [ln for _, ln in lines]}
@@ -126,11 +145,11 @@ def store_facts(store: Path, study: str, workers: int) -> dict:
 
 
 def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = ROOT, kept: bool = False,
-        shift: float = 0.0) -> dict:
+        shift: float = 0.0, extra_env: dict | None = None) -> dict:
     """One measured run of the n-sample study (into a new store) and what its store says."""
     study = study_file(folder, mesh, n, name=f"lat{n}", shift=shift)
     store = folder / f"{tag}.zarr"
-    out = run_cli(study, store, workers, src, kept=kept)
+    out = run_cli(study, store, workers, src, kept=kept, extra_env=extra_env)
     lines = out.pop("lines", [])
     if kept and not any("on the kept local cluster" in line for line in lines):
         out["exit"] = out["exit"] or -1
@@ -219,6 +238,8 @@ def main() -> None:
     ap.add_argument("--against", type=Path, default=None, help="source tree of an older lvuq (its lvuq/ inside)")
     ap.add_argument("--rounds", type=int, default=1, help="measured runs of the small study (the best is summarised)")
     ap.add_argument("--kept", action="store_true", help="also the small study on a kept cluster (lvuq cluster start)")
+    ap.add_argument("--spawned", action="store_true",
+                    help="also the small study with spawned workers (LVUQ_WORKER_FORK=0), alternating with forked ones")
     args = ap.parse_args()
     mesh = Path(args.mesh).resolve()
     import compileall
@@ -231,15 +252,20 @@ def main() -> None:
         one(folder, mesh, args.samples, 2, "fill")  # fills the on-disk caches (kernels, orderings, checks)
         if args.against:
             one(folder, mesh, args.samples, 2, "fill-old", src=args.against.resolve())
-        runs, old = [], []
+        runs, old, spawned = [], [], []
         for k in range(args.rounds):
             runs.append(one(folder, mesh, args.samples, 2, f"new{k}"))
+            if args.spawned:
+                spawned.append(one(folder, mesh, args.samples, 2, f"spawned{k}", extra_env={"LVUQ_WORKER_FORK": "0"}))
             if args.against:
                 old.append(one(folder, mesh, args.samples, 2, f"old{k}", src=args.against.resolve()))
         best = min((r for r in runs if r["exit"] == 0), key=lambda r: r["wall_s"], default=runs[0])
         out["latency"] = {"samples": args.samples, "workers": 2, "best": best, "runs": runs,
                           "targets": {"ratio_to_ideal": 2.0, "startup_to_running_cluster_s": 1.5,
                                       "analysis_and_report_s": 1.0}}
+        if spawned:
+            out["spawned"] = {"runs": spawned, "ratio_to_ideal": sorted(r.get("ratio_to_ideal") for r in spawned),
+                              "forked_ratio_to_ideal": sorted(r.get("ratio_to_ideal") for r in runs)}
         if old:
             out["against"] = {"src": str(args.against), "runs": old,
                               "best_wall_s": min(r["wall_s"] for r in old if r["exit"] == 0)}

@@ -208,6 +208,30 @@ def test_sensitivities_equal_finite_differences_of_solutions():
         assert np.linalg.norm(S[:, j] - fd) < 1e-4 * np.linalg.norm(fd), name
 
 
+def test_sensitivities_along_a_fiber_field_equal_finite_differences_of_solutions():
+    from pathlib import Path
+
+    import numpy as np
+
+    from lvuq.lv.model import LVForwardMap, model_a_means
+
+    fm = LVForwardMap(Path(__file__).resolve().parents[1] / COARSE)
+    p = model_a_means()
+    u0 = fm.solve(p).displacement
+    z = fm.mesh.points[:, 2] / np.abs(fm.mesh.points[:, 2]).max()
+    dirs = {"eta_1": 0.3 * np.ones(fm.n_vertices), "eta_2": 0.2 * z}  # rad per unit of the coefficient
+    S = fm.sensitivities(p, u0, ["C", "eta_1", "eta_2"], fiber_directions=dirs)
+    C = fm.sensitivities(p, u0, ["C"])[:, 0]  # a parameter column as without fiber directions (linear solves
+    assert np.linalg.norm(S[:, 0] - C) < 1e-6 * np.linalg.norm(C)  # to 1e-8, on factors possibly refreshed)
+    for j, name in ((1, "eta_1"), (2, "eta_2")):
+        h = 1e-3
+        up = fm.solve(p, fiber_angle=h * dirs[name], initial_guess=u0).displacement
+        um = fm.solve(p, fiber_angle=-h * dirs[name], initial_guess=u0).displacement
+        fd = (up - um) / (2 * h)
+        assert np.linalg.norm(fd) > 1e-3 * np.linalg.norm(u0), name  # the field moves the solution
+        assert np.linalg.norm(S[:, j] - fd) < 1e-4 * np.linalg.norm(fd), name
+
+
 def test_best_start_takes_the_candidate_of_smaller_residual():
     from pathlib import Path
 
@@ -257,6 +281,27 @@ def test_lv_study_with_predicted_warm_starts_equals_cold_solves(tmp_path, cluste
         assert out["counts"]["ok"] == 12, out
         a = st.read_arrays(tmp_path / f"{warm}.zarr", "lvw", ["y", "newton_iterations"])
         y[warm] = a
+    np.testing.assert_allclose(y["true"]["y"], y["false"]["y"], rtol=1e-8)
+    assert y["true"]["newton_iterations"].sum() < y["false"]["newton_iterations"].sum()
+
+
+def test_random_field_study_with_kl_warm_starts_equals_cold_solves(tmp_path, cluster_address):
+    """Model B's first-order warm starts (derivatives along the KL modes) change the Newton updates,
+    not the QoIs."""
+    import numpy as np
+    from pathlib import Path
+
+    mesh = Path(__file__).resolve().parents[1] / COARSE
+    base = (f'[study]\nname = "lvb"\nmodel = "lv"\n[model]\nmesh = "{mesh}"\n{{warm}}'
+            "[random_field]\nsigma = 0.1\nlength = 10.0\n"
+            "[design]\norders = [1]\noversampling = [3]\nvalidation = 0\nqmc = 0\n")
+    y = {}
+    for warm in ("true", "false"):
+        f = tmp_path / f"{warm}.toml"
+        f.write_text(base.format(warm=f"warm_start = {warm}\n"))
+        out = run_study(f, store=tmp_path / f"{warm}.zarr", scheduler=cluster_address, analysis=False)
+        assert out["counts"]["failed"] == 0 and out["counts"]["ok"] >= 9, out  # 3 (n_KL + 1), n_KL >= 2
+        y[warm] = st.read_arrays(tmp_path / f"{warm}.zarr", "lvb", ["y", "newton_iterations"])
     np.testing.assert_allclose(y["true"]["y"], y["false"]["y"], rtol=1e-8)
     assert y["true"]["newton_iterations"].sum() < y["false"]["newton_iterations"].sum()
 

@@ -65,7 +65,10 @@ def serve(argv: list[str] | None = None) -> int:
     from lvuq.sweep.security import DEFAULT_DASHBOARD
     from lvuq.sweep.slurm import close_cluster
 
+    from lvuq.workflow.run import preload_report_on_workers
+
     os.environ.update(BLAS_ENV)  # the fork server's too
+    preload_report_on_workers()
     forks = _start_fork_server(folder)  # its imports overlap the cluster's start
     security = Security.temporary() if args.tls else None  # kept: the clients' side is written out below
     lc = local_cluster(args.workers, args.threads_per_worker, args.dashboard_address or DEFAULT_DASHBOARD, security)

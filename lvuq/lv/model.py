@@ -344,26 +344,41 @@ class LVForwardMap:
                              self.reference_qoi, sol, out.pv_pressures, states)
 
     def sensitivities(self, params: Mapping[str, float], u: np.ndarray, names: Sequence[str],
-                      fiber_angle: np.ndarray | None = None, rel_step: float = 1e-4) -> np.ndarray:
+                      fiber_angle: np.ndarray | None = None, rel_step: float = 1e-4,
+                      fiber_directions: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
         """Derivatives du/dp (n_dofs, len(names)) of the solution ``u`` of ``params`` with respect to the
         parameters ``names``: ``-A^{-1} dR/dp_j`` with the tangent ``A`` at ``u`` (the map's linear solver)
         and the residual's derivative by a central difference of step ``rel_step * max(|p_j|, 1)``.
 
+        A name of ``fiber_directions`` is instead a coordinate of the fiber-angle
+        field: its column is the derivative along that field (n_vertices,) rad,
+        ``fiber_angle + t * direction`` at ``t = 0`` (central difference of step
+        ``rel_step``) - e.g. a Karhunen-Loeve coefficient of a random fiber field,
+        whose direction is its mode times the square root of its eigenvalue.
+
         ``u + S (p' - p)`` is the first-order prediction of the solution at
         ``p'`` (a sweep's warm starts, :mod:`lvuq.models.warmstarts`).
         """
+        directions = dict(fiber_directions or {})
         pb = self.problem(params, fiber_angle)
         w = pb.to_basis(pb.apply_dirichlet(np.asarray(u, dtype=float), 1.0))
         A = pb.jacobian(pb.from_basis(w), 1.0, pb.free)
         self.linear_solver.bind(pb)
         base = pb.from_basis(w)
         out = np.zeros((pb.n_dofs, len(names)))
+        angle0 = np.zeros(self.n_vertices) if fiber_angle is None else np.asarray(fiber_angle, dtype=float)
 
         def residual(name: str, value: float) -> np.ndarray:
+            if name in directions:
+                return self.problem(params, angle0 + value * np.asarray(directions[name], dtype=float)
+                                    ).basis_residual(w, 1.0)[0][pb.free]
             return self.problem(dict(params, **{name: value}), fiber_angle).basis_residual(w, 1.0)[0][pb.free]
 
         for j, name in enumerate(names):
-            p, h = float(params[name]), rel_step * max(abs(float(params[name])), 1.0)
+            if name in directions:
+                p, h = 0.0, rel_step
+            else:
+                p, h = float(params[name]), rel_step * max(abs(float(params[name])), 1.0)
             dr = (residual(name, p + h) - residual(name, p - h)) / (2.0 * h)
             dw = self.linear_solver.solve(A, -dr, 1e-8)
             wj = w.copy()

@@ -156,7 +156,9 @@ class Row:
     ``values`` holds every input the model takes (fixed and uncertain);
     ``coordinates`` the sample's uncertain inputs in column order (warm-start
     distances); ``fiber_angle`` the random fiber field at this sample (LV
-    studies with a ``[random_field]``), else None.
+    studies with a ``[random_field]``), else None; ``fiber_modes`` that
+    field's change per unit of each KL coefficient ``eta_k`` (n_vertices,
+    n_kl; the field is ``fiber_modes @ eta``), else None.
     """
 
     sample: int
@@ -165,6 +167,7 @@ class Row:
     attempt: int = 1
     careful: bool = False
     fiber_angle: Any = None
+    fiber_modes: Any = None
 
 
 class ModelKind:

@@ -47,7 +47,7 @@ import logging
 import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -243,7 +243,7 @@ class LVKind(ModelKind):
         if (warm and state.starts.fallback is not None and tuple(task["inputs"]) not in state.starts.origins
                 and not state.forward_map.outputs.stops and not state.geometry.names):
             params0 = self._nominal(state, task)  # the first sample of inputs the warm-up did not know (a random field's)
-            _set_origin(state, task, params0, _nominal_key(opts, params0))
+            _set_origin(state, task, params0, _nominal_key(opts, params0), row.fiber_modes)
         guess = (state.starts.guesses(z, task["inputs"]) or None) if warm else None
         t0 = time.perf_counter()
         n = len(task["qois"])
@@ -298,7 +298,7 @@ class LVKind(ModelKind):
             out = {"built": True, "converged": bool(res.converged), "from_kept_solution": kept is not None,
                    "newton_iterations": int(res.newton_iterations)}
         if warm and single and state.starts.fallback is not None and tuple(task["inputs"]) not in state.starts.origins:
-            out["derivatives"] = _set_origin(state, task, params, key)
+            out["derivatives"] = _set_origin(state, task, params, key, None)
         return out
 
 
@@ -354,27 +354,39 @@ class _LVState:
         self.geometry = geometry  # lvuq.models.lvgeometry.Geometry: the samples' vertices
 
 
-def _set_origin(state: "_LVState", task: Mapping, params: Mapping[str, float], key: str | None) -> str:
+def _set_origin(state: "_LVState", task: Mapping, params: Mapping[str, float], key: str | None,
+                fiber_modes: np.ndarray | None) -> str:
     """The derivatives of the nominal solution with respect to the study's inputs, the origin of the worker's
     first-order warm starts (kept on disk beside the nominal solution); says whether computed or kept.
 
-    Inputs that are not parameters of the map (the KL coefficients of a random field) get zero columns.
+    The KL coefficients of a random fiber field are derivatives along ``fiber_modes`` (a row's: the change
+    of the field per unit of each); without them (a warm-up) the origin of those inputs waits for the
+    first sample. Other inputs that are not parameters of the map get zero columns.
     """
     from lvuq.models.warmstarts import store_solution, stored_solution
 
     names = list(task["inputs"])
-    own = [n for n in names if n in params]  # the map's parameters (material law, fiber angles)
+    etas = [n for n in names if n.startswith("eta_") and n not in params]
+    if task.get("random_field") and etas and fiber_modes is None:
+        return "deferred"
+    directions = {n: fiber_modes[:, int(n[4:]) - 1] for n in etas
+                  if n[4:].isdigit() and 1 <= int(n[4:]) <= fiber_modes.shape[1]} if etas else {}
+    own = [n for n in names if n in params or n in directions]  # the map's parameters, the KL coefficients
     fm, u0 = state.forward_map, state.starts.fallback
-    skey = None if key is None else hashlib.sha256(f"{key}:derivatives:{','.join(names)}".encode()).hexdigest()
+    text = f"{key}:derivatives:{','.join(names)}"
+    if directions:  # the field's modes differ from study to study (sigma, length, truncation)
+        text += ":" + hashlib.sha256(np.ascontiguousarray([directions[n] for n in names if n in directions],
+                                                          dtype=float).tobytes()).hexdigest()
+    skey = None if key is None else hashlib.sha256(text.encode()).hexdigest()
     S = stored_solution(skey, (fm.n_dofs, len(names)))
     how = "kept"
     if S is None:
         S = np.zeros((fm.n_dofs, len(names)))
         if own:
-            S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own)
+            S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own, fiber_directions=directions)
         store_solution(skey, S)
         how = "computed"
-    z0 = [float(params[n]) if n in own else 0.0 for n in names]
+    z0 = [float(params[n]) if n in params else 0.0 for n in names]  # a KL coefficient: 0 at the nominal field
     state.starts.set_origin(names, z0, u0, S)
     return how
 

@@ -48,6 +48,7 @@ from lvuq.sweep.security import (
     parse_dashboard_address,
     scheduler_address_of,
 )
+from lvuq.sweep import workerfork
 from lvuq.sweep.slurm import close_cluster, job_script, slurm_cluster
 from lvuq.models.workerenv import BLAS_ENV
 
@@ -88,11 +89,21 @@ def local_cluster(workers: int = 2, threads_per_worker: int = 1, dashboard_addre
     processes with BLAS threads pinned to one, sockets on loopback, workers that end at once when closed
     (:mod:`lvuq.sweep.workerstart`); ``security``: True (temporary TLS credentials) or a
     :class:`distributed.Security`."""
+    import dask
+
     os.environ.update(BLAS_ENV)  # inherited by the worker processes, whatever the spawn method
     tls = {"security": security} if security else {}
-    return _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                                  host=LOOPBACK, dashboard_address=dashboard_address, env=dict(BLAS_ENV),
-                                  preload=["lvuq.sweep.workerstart"], **tls)
+    env = dict(BLAS_ENV)
+    method = "spawn"
+    if workerfork.enabled() and workerfork.start():
+        method = workerfork.METHOD
+        env = workerfork.worker_env(env)  # this process's environment and folder now, not the fork server's
+    profile = os.environ.get("LVUQ_WORKER_PROFILE", "0") == "1"  # Dask's statistical profiler: off unless asked
+    with dask.config.set({"distributed.worker.multiprocessing-method": method,
+                          "distributed.worker.profile.enabled": profile}):
+        return _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
+                                      host=LOOPBACK, dashboard_address=dashboard_address, env=env,
+                                      preload=["lvuq.sweep.workerstart"], **tls)
 
 
 @dataclass
@@ -192,6 +203,8 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
     the cluster file for clusters lvuq starts; ``timeout`` bounds the wait for
     an existing scheduler.
     """
+    if cluster == "local" and not (scheduler or scheduler_file) and workerfork.enabled():
+        workerfork.start()  # the workers' imports begin now, while distributed is imported here
     from distributed import Client
 
     cfg = check_options(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,

@@ -23,6 +23,7 @@ is present and the folders to import user code from.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from pathlib import Path
@@ -62,6 +63,22 @@ def preflight(task: Mapping) -> None:
     get_kind(task["model"]).preflight(task)
 
 
+def fiber_modes(task: Mapping) -> np.ndarray | None:
+    """The KL random fiber-angle field's change per unit of each coefficient (n_vertices, n_kl) rad: the modes
+    times the square roots of their eigenvalues (one array per stored basis, kept); None without a field."""
+    if not task["random_field"]:
+        return None
+    return _scaled_modes(str(task["store"]), task["study"], task.get("spec_hash", ""))
+
+
+@functools.lru_cache(maxsize=8)
+def _scaled_modes(store: str, study: str, spec_hash: str) -> np.ndarray:
+    eig, modes, _ = read_kl(store, study, spec_hash)
+    out = modes * np.sqrt(np.maximum(eig[:modes.shape[1]], 0.0))
+    out.flags.writeable = False
+    return out
+
+
 def fiber_angle(task: Mapping, values: Mapping[str, float]) -> np.ndarray | None:
     """The KL random fiber-angle field (n_vertices,) rad at the sample's eta, or None."""
     if not task["random_field"]:
@@ -76,7 +93,7 @@ def _row(task: Mapping, i: int, x: Sequence[float], attempt: int = 1, careful: b
     values = dict(task["fixed"])
     z = tuple(float(v) for v in x)
     values.update(zip(task["inputs"], z))
-    return Row(int(i), values, z, attempt, careful, fiber_angle(task, values))
+    return Row(int(i), values, z, attempt, careful, fiber_angle(task, values), fiber_modes(task))
 
 
 def _failed(task: Mapping, exc: BaseException, t0: float) -> Evaluation:

@@ -35,5 +35,14 @@ def exit_at_once(code: int = 0) -> None:
 
 def dask_setup(worker) -> None:
     """Dask preload hook: at interpreter exit, the exit handlers registered before this one are skipped too
-    (distributed's, all of them done by then); those registered later (imports of the tasks) still run."""
+    (distributed's, all of them done by then); those registered later (imports of the tasks) still run.
+    A worker forked by :mod:`lvuq.sweep.workerfork` moves to the folder of the process that started it."""
+    from lvuq.sweep.workerfork import CWD_VARIABLE
+
+    folder = os.environ.pop(CWD_VARIABLE, None)
+    if folder:
+        try:
+            os.chdir(folder)
+        except OSError as exc:
+            logging.getLogger(__name__).warning("worker stays in %s: %s", os.getcwd(), exc)
     atexit.register(exit_at_once)

@@ -27,7 +27,7 @@ from lvuq.sweep.models import preflight, task_spec
 from lvuq.sweep.runner import cluster_client
 from lvuq.sweep.samples import ROLES
 from lvuq.workflow.paper import write_paper_report
-from lvuq.workflow.run import run_study
+from lvuq.workflow.run import preload_report_on_workers, run_study
 from lvuq.workflow.scan import Scan, expand_scan
 from lvuq.workflow.study import Study
 from lvuq.workflow.studyfile import load_study
@@ -131,6 +131,7 @@ def run_collection(source: str | Path, store: str | Path | None = None, *, worke
         return out
     check_studies(studies)
     analyses = {}
+    preload_report_on_workers()
     with cluster_client(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
                         threads_per_worker=threads_per_worker, cluster_config=cluster_config,
                         dashboard_address=dashboard_address) as client:

@@ -58,7 +58,10 @@ def prefetch() -> None:
 
     fig = Figure(figsize=(1, 1))
     FigureCanvasAgg(fig)
-    fig.text(0.5, 0.5, "lvuq")
+    ax = fig.subplots()
+    ax.plot([0, 1], [0, 1], label="mean $\\pm$ std")
+    ax.bar([0], [1], label="main $S_i$")
+    ax.legend(fontsize=8)  # a legend and mathtext: their fonts and parser loaded too
     fig.canvas.draw()
 
 

@@ -35,7 +35,8 @@ from lvuq.workflow.report import render_here, write_report
 from lvuq.workflow.study import Study
 from lvuq.workflow.studyfile import load_study
 
-__all__ = ["analysis_task", "default_store", "plan", "prefetch_analysis", "prepare", "run_study"]
+__all__ = ["WORKER_IMPORTS", "analysis_task", "default_store", "plan", "prefetch_analysis", "prepare",
+           "preload_report_on_workers", "run_study"]
 
 log = logging.getLogger(__name__)
 
@@ -197,6 +198,8 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
     if client is None and analysis:  # the study needs a cluster: it starts while the study is checked
         from lvuq.sweep.clusters import connect_soon
 
+        preload_report_on_workers()
+
         pending = connect_soon(lambda c: _warm_up(c, study, store),
                                **{k: v for k, v in connect_opts.items() if v is not None})
     try:
@@ -355,6 +358,18 @@ def _run_adaptive(client, study: Study, store: Path, retry_failed: bool, summary
     summary.update(spec_hash=study.spec_hash(), dashboard=client.dashboard_link)
     run_adaptive(client, study, store, summary["spec_hash"], kl=basis, summary=summary, report=report,
                  retry_failed=retry_failed)
+
+
+#: the fork server's second preload: the analysis and the report (:mod:`lvuq.workflow.workerimports`)
+WORKER_IMPORTS = "lvuq.workflow.workerimports"
+
+
+def preload_report_on_workers() -> None:
+    """Have the workers of the local clusters this process starts from now on import the analysis and the
+    report's figures before they are forked (:func:`lvuq.sweep.workerfork.also_preload`)."""
+    from lvuq.sweep import workerfork
+
+    workerfork.also_preload(WORKER_IMPORTS)
 
 
 def prefetch_analysis() -> None:

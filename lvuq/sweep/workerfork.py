@@ -1,0 +1,93 @@
+"""Worker processes of local clusters forked from a process that has imported what they need.
+
+Dask starts the worker processes of a :class:`distributed.LocalCluster` by
+``multiprocessing``; lvuq's local clusters use its ``forkserver`` method,
+with :mod:`lvuq.sweep.workerimports` preloaded in the fork server (and
+what a workflow adds with :func:`also_preload`, e.g. the analysis and the
+report's figures, :mod:`lvuq.workflow.workerimports`). The server
+is started by :func:`start` as early as possible - ``lvuq run`` does so
+before it reads the study - so that it imports while the driver checks the
+study and starts the scheduler, and each worker then begins with Dask,
+numpy, the solver, the analysis and matplotlib loaded, instead of every
+worker importing them anew on the same cores.
+
+The fork server is a fresh interpreter, not a fork of the driver (whose
+threads make ``fork`` unsafe); it ends with the process that started it. A
+forked worker gets the environment and the working folder of the process
+that starts the cluster at that time (:func:`worker_env`), as a spawned one
+would; what the preloaded modules read from the environment when they were
+imported (numba's and MKL's settings) is that of the fork server's start.
+``LVUQ_WORKER_FORK=0`` spawns the workers instead, each importing anew.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import threading
+
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "also_preload", "enabled", "preloads", "start", "worker_env"]
+
+log = logging.getLogger(__name__)
+
+#: the multiprocessing start method of lvuq's local clusters
+METHOD = "forkserver"
+#: the module the fork server imports before it forks workers
+PRELOAD = "lvuq.sweep.workerimports"
+#: the working folder a forked worker moves to (:func:`lvuq.sweep.workerstart.dask_setup`)
+CWD_VARIABLE = "LVUQ_WORKER_CWD"
+
+_lock = threading.Lock()
+_started = False
+_preloads = [PRELOAD]
+
+
+def also_preload(module: str) -> None:
+    """Have the fork server import ``module`` too (after :data:`PRELOAD`), if it has not started yet; a
+    module whose import fails must not raise (see :mod:`lvuq.sweep.workerimports`)."""
+    with _lock:
+        if module not in _preloads and not _started:
+            _preloads.append(module)
+
+
+def preloads() -> list[str]:
+    """The modules the fork server imports (imported, once it has started)."""
+    with _lock:
+        return list(_preloads)
+
+
+def enabled() -> bool:
+    """Whether lvuq's local clusters fork their workers (``LVUQ_WORKER_FORK=0`` spawns them, as Dask does)."""
+    return os.environ.get("LVUQ_WORKER_FORK", "1") != "0"
+
+
+def worker_env(extra: dict[str, str]) -> dict[str, str]:
+    """The environment of a forked worker: this process's as it is now (the fork server's is the one it had
+    when the server started), its working folder, and ``extra``."""
+    return {**os.environ, CWD_VARIABLE: os.getcwd(), **extra}
+
+
+def start() -> bool:
+    """Start this process's fork server with the workers' imports preloaded (once; later calls return at
+    once). False where it cannot start (the workers are then spawned as Dask does by default)."""
+    global _started
+    with _lock:
+        if _started:
+            return True
+        try:
+            from multiprocessing import forkserver
+
+            multiprocessing.set_forkserver_preload(list(_preloads))
+            forkserver.ensure_running()
+            import distributed.utils
+
+            # The server runs with lvuq's preload: Dask need not import its own list (pandas among it) into
+            # this process to set it (a private flag; if it is gone, Dask only does that work again).
+            if hasattr(distributed.utils, "_forkserver_preload_set"):
+                distributed.utils._forkserver_preload_set = True
+        except Exception as exc:  # noqa: BLE001 - e.g. no fork on this platform
+            log.debug("no fork server for the workers (%s: %s)", type(exc).__name__, exc)
+            return False
+        _started = True
+        return True

@@ -1,0 +1,74 @@
+"""Worker processes of lvuq's local clusters, forked from a fork server that has imported what they need."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+from helpers import cli_env
+
+
+#: a new process that starts a local cluster (as lvuq run does) and prints what its workers hold
+SCRIPT = textwrap.dedent("""
+    import json, os, sys
+    from distributed import Client
+    from lvuq.sweep import workerfork
+    from lvuq.sweep.clusters import close_cluster, local_cluster
+    from lvuq.workflow.run import preload_report_on_workers
+
+    def facts():
+        import dask
+
+        return {"solver": "lvuq.mechanics.solution" in sys.modules, "figures": "matplotlib.figure" in sys.modules,
+                "blas": os.environ.get("OMP_NUM_THREADS"), "mark": os.environ.get("LVUQ_TEST_FORK_MARK"),
+                "cwd": os.getcwd(), "profile": dask.config.get("distributed.worker.profile.enabled"),
+                "ppid": os.getppid()}
+
+    preload_report_on_workers()
+    workerfork.start()
+    os.environ["LVUQ_TEST_FORK_MARK"] = "set-after-the-fork-server-started"
+    os.chdir(sys.argv[1])
+    lc = local_cluster(2, 1)
+    with Client(lc) as client:
+        facts = list(client.run(facts).values())
+    close_cluster(lc)
+    print(json.dumps({"facts": facts, "pid": os.getpid(), "preloads": workerfork.preloads()}))
+""")
+
+
+def _run(tmp_path, **env) -> dict:
+    p = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], capture_output=True, text=True, timeout=300,
+                       env=dict(cli_env(), **env))
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_forked_workers_start_with_the_solver_and_figures_imported_in_this_process_s_environment(tmp_path):
+    out = _run(tmp_path)
+    assert out["preloads"] == ["lvuq.sweep.workerimports", "lvuq.workflow.workerimports"]
+    assert len(out["facts"]) == 2
+    for f in out["facts"]:
+        assert f["solver"] and f["figures"], f  # imported by the fork server, not by a task
+        assert f["mark"] == "set-after-the-fork-server-started" and f["cwd"] == str(tmp_path), f
+        assert f["blas"] == "1" and f["profile"] is False, f
+        assert f["ppid"] != out["pid"], f  # a child of the fork server
+
+
+def test_lvuq_worker_fork_0_spawns_workers_that_import_anew(tmp_path):
+    out = _run(tmp_path, LVUQ_WORKER_FORK="0")
+    for f in out["facts"]:
+        assert not f["solver"] and not f["figures"], f
+        assert f["blas"] == "1" and f["profile"] is False and f["cwd"] == str(tmp_path), f
+        assert f["mark"] == "set-after-the-fork-server-started" and f["ppid"] == out["pid"], f
+
+
+def test_lvuq_worker_profile_1_keeps_dask_s_profiler(tmp_path):
+    assert all(f["profile"] is True for f in _run(tmp_path, LVUQ_WORKER_PROFILE="1")["facts"])
+
+
+def test_a_module_that_does_not_import_leaves_the_fork_server_running():
+    from lvuq.sweep.workerimports import preload
+
+    assert preload(("lvuq_no_such_module_for_test", "lvuq.no_such_module", "json")) == ["json"]
