@@ -24,9 +24,12 @@ SCRIPT = textwrap.dedent("""
         return {"solver": "lvuq.mechanics.solution" in sys.modules, "figures": "matplotlib.figure" in sys.modules,
                 "blas": os.environ.get("OMP_NUM_THREADS"), "mark": os.environ.get("LVUQ_TEST_FORK_MARK"),
                 "cwd": os.getcwd(), "profile": dask.config.get("distributed.worker.profile.enabled"),
-                "ppid": os.getppid()}
+                "ppid": os.getppid(), "numba": "numba" in sys.modules,
+                "shadowed": getattr(sys.modules.get("numba"), "SHADOW", False),
+                "safe_path": os.environ.get("PYTHONSAFEPATH")}
 
     preload_report_on_workers()
+    os.chdir(sys.argv[2])  # a folder with a numba.py: the fork server starts here
     workerfork.start()
     os.environ["LVUQ_TEST_FORK_MARK"] = "set-after-the-fork-server-started"
     os.chdir(sys.argv[1])
@@ -39,8 +42,11 @@ SCRIPT = textwrap.dedent("""
 
 
 def _run(tmp_path, **env) -> dict:
-    p = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], capture_output=True, text=True, timeout=300,
-                       env=dict(cli_env(), **env))
+    shadow = tmp_path / "shadow"
+    shadow.mkdir(exist_ok=True)
+    (shadow / "numba.py").write_text("SHADOW = True\n")
+    p = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path), str(shadow)], capture_output=True, text=True,
+                       timeout=300, env=dict(cli_env(), **env))
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -54,6 +60,9 @@ def test_forked_workers_start_with_the_solver_and_figures_imported_in_this_proce
         assert f["mark"] == "set-after-the-fork-server-started" and f["cwd"] == str(tmp_path), f
         assert f["blas"] == "1" and f["profile"] is False, f
         assert f["ppid"] != out["pid"], f  # a child of the fork server
+        # the fork server started in a folder with a numba.py preloaded the real numba, and left no
+        # PYTHONSAFEPATH to the workers (their commands run as the user's would)
+        assert f["numba"] and not f["shadowed"] and f["safe_path"] is None, f
 
 
 def test_lvuq_worker_fork_0_spawns_workers_that_import_anew(tmp_path):

@@ -340,5 +340,9 @@ class PendingCluster:
 
 
 def connect_soon(then=None, **options) -> PendingCluster:
-    """:func:`connect` in a background thread, while the caller goes on (checks, store): a :class:`PendingCluster`."""
+    """:func:`connect` in a background thread, while the caller goes on (checks, store): a :class:`PendingCluster`.
+    A local cluster's fork server is started here, in the caller's thread, before the thread starts."""
+    if (options.get("cluster", "local") == "local" and not (options.get("scheduler") or options.get("scheduler_file"))
+            and workerfork.enabled()):
+        workerfork.start()
     return PendingCluster(then, **options)

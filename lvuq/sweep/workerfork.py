@@ -27,7 +27,7 @@ import multiprocessing
 import os
 import threading
 
-__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "also_preload", "enabled", "preloads", "start", "worker_env"]
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "preloads", "start", "worker_env"]
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,8 @@ METHOD = "forkserver"
 PRELOAD = "lvuq.sweep.workerimports"
 #: the working folder a forked worker moves to (:func:`lvuq.sweep.workerstart.dask_setup`)
 CWD_VARIABLE = "LVUQ_WORKER_CWD"
+#: set while the fork server starts: whether its PYTHONSAFEPATH was set by :func:`start` ("unset") or before
+SAFE_PATH_MARK = "LVUQ_FORKSERVER_SAFE_PATH"
 
 _lock = threading.Lock()
 _started = False
@@ -49,6 +51,24 @@ def also_preload(module: str) -> None:
     with _lock:
         if module not in _preloads and not _started:
             _preloads.append(module)
+
+
+def _ensure_running_safe_path(forkserver) -> None:
+    """Start the server (``python -c ...``) with ``PYTHONSAFEPATH=1``, so that it does not import a module of
+    the current folder that shadows one it preloads (``python -c`` puts the folder first on ``sys.path``;
+    workers get this process's ``sys.path``); :mod:`lvuq.sweep.workerimports` removes the setting from the
+    server's environment again, so that the workers' commands do not inherit it."""
+    saved = os.environ.get("PYTHONSAFEPATH")
+    os.environ["PYTHONSAFEPATH"] = "1"
+    os.environ[SAFE_PATH_MARK] = "keep" if saved is not None else "unset"
+    try:
+        forkserver.ensure_running()
+    finally:
+        os.environ.pop(SAFE_PATH_MARK, None)
+        if saved is None:
+            os.environ.pop("PYTHONSAFEPATH", None)
+        else:
+            os.environ["PYTHONSAFEPATH"] = saved
 
 
 def preloads() -> list[str]:
@@ -79,7 +99,7 @@ def start() -> bool:
             from multiprocessing import forkserver
 
             multiprocessing.set_forkserver_preload(list(_preloads))
-            forkserver.ensure_running()
+            _ensure_running_safe_path(forkserver)
             import distributed.utils
 
             # The server runs with lvuq's preload: Dask need not import its own list (pandas among it) into

@@ -17,8 +17,11 @@ import importlib
 import os
 
 from lvuq.models.workerenv import BLAS_ENV
+from lvuq.sweep.workerfork import SAFE_PATH_MARK
 
 os.environ.update(BLAS_ENV)
+if os.environ.pop(SAFE_PATH_MARK, None) == "unset":  # set only to start the fork server
+    os.environ.pop("PYTHONSAFEPATH", None)
 
 #: Modules a worker of an LV study needs, in import order
 MODULES = (
