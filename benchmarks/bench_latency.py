@@ -13,11 +13,11 @@
    lines: first result, last result, report written). ``ideal`` = the sum of
    the samples' in-worker solve times (store column ``wall_time``) / workers;
    ``ratio_to_ideal`` = end to end (process start to exit) / ideal. ``cpu_s``:
-   CPU seconds of the command and the processes it waited for (``getrusage``
-   of children: spawned workers, not those forked by the fork server, which
-   outlives the command by a moment); ``machine_cpu_s``: CPU seconds of the
-   whole machine during the run (``/proc/stat``; includes anything else
-   running), which a loaded machine does not inflate as much as wall times.
+   CPU seconds of the command and its worker processes (``getrusage`` of
+   children: the command waits for its workers' fork server, which has
+   waited for them); ``machine_cpu_s``: CPU seconds of the whole machine
+   during the run (``/proc/stat``; includes anything else running). CPU
+   seconds are inflated less than wall times by a loaded machine.
 2. ``scaling``: the ``--scaling-samples`` study end to end on 1 and on 2
    workers (``speedup``), and the cost of a sweep sample: the median in-worker
    time of the 2-worker run's samples against a warm-neighbour solve of

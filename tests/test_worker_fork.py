@@ -30,14 +30,20 @@ SCRIPT = textwrap.dedent("""
 
     preload_report_on_workers()
     os.chdir(sys.argv[2])  # a folder with a numba.py: the fork server starts here
-    workerfork.start()
+    if workerfork.enabled():
+        workerfork.start()
     os.environ["LVUQ_TEST_FORK_MARK"] = "set-after-the-fork-server-started"
     os.chdir(sys.argv[1])
     lc = local_cluster(2, 1)
     with Client(lc) as client:
         facts = list(client.run(facts).values())
     close_cluster(lc)
-    print(json.dumps({"facts": facts, "pid": os.getpid(), "preloads": workerfork.preloads()}))
+    import resource
+
+    stopped = workerfork.stop()  # the fork server waited for: its workers' CPU and memory are our children's
+    rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    print(json.dumps({"facts": facts, "pid": os.getpid(), "preloads": workerfork.preloads(), "stopped": stopped,
+                      "children_maxrss_kb": rss}))
 """)
 
 
@@ -54,6 +60,7 @@ def _run(tmp_path, **env) -> dict:
 def test_forked_workers_start_with_the_solver_and_figures_imported_in_this_process_s_environment(tmp_path):
     out = _run(tmp_path)
     assert out["preloads"] == ["lvuq.sweep.workerimports", "lvuq.workflow.workerimports"]
+    assert out["stopped"] and out["children_maxrss_kb"] > 100_000, out  # a worker with the solver imported
     assert len(out["facts"]) == 2
     for f in out["facts"]:
         assert f["solver"] and f["figures"], f  # imported by the fork server, not by a task
@@ -67,6 +74,7 @@ def test_forked_workers_start_with_the_solver_and_figures_imported_in_this_proce
 
 def test_lvuq_worker_fork_0_spawns_workers_that_import_anew(tmp_path):
     out = _run(tmp_path, LVUQ_WORKER_FORK="0")
+    assert not out["stopped"]  # no fork server
     for f in out["facts"]:
         assert not f["solver"] and not f["figures"], f
         assert f["blas"] == "1" and f["profile"] is False and f["cwd"] == str(tmp_path), f

@@ -27,7 +27,8 @@ import multiprocessing
 import os
 import threading
 
-__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "preloads", "start", "worker_env"]
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "preloads", "start",
+           "stop", "worker_env"]
 
 log = logging.getLogger(__name__)
 
@@ -111,3 +112,36 @@ def start() -> bool:
             return False
         _started = True
         return True
+
+
+def stop(timeout: float = 5.0) -> bool:
+    """End this process's fork server (if it started one) and wait for it, up to ``timeout`` seconds: its CPU
+    time and memory, and its workers', then count as this process's children (``getrusage``, ``time -v``).
+    The server ends at once, without module teardown (:mod:`lvuq.sweep.workerimports`). True if it ended."""
+    import time
+
+    with _lock:
+        if not _started:
+            return False
+        from multiprocessing import forkserver
+
+        server = forkserver._forkserver  # the module's server object (private): its pid and "alive" pipe
+        pid, alive = getattr(server, "_forkserver_pid", None), getattr(server, "_forkserver_alive_fd", None)
+        if pid is None or alive is None:
+            return False
+        try:
+            os.close(alive)  # the server sees EOF and exits
+        except OSError:
+            pass
+        server._forkserver_alive_fd = server._forkserver_pid = server._forkserver_address = None
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                done, _ = os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                return True
+            if done:
+                return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.002)

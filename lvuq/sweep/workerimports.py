@@ -13,11 +13,17 @@ then. The analysis and the report's figures are preloaded by
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import os
 
 from lvuq.models.workerenv import BLAS_ENV
 from lvuq.sweep.workerfork import SAFE_PATH_MARK
+from lvuq.sweep.workerstart import exit_at_once
+
+# The fork server ends (its parent gone) without the teardown of what it imported. Its children, the
+# workers, never run it: multiprocessing ends them with os._exit.
+atexit.register(exit_at_once)
 
 os.environ.update(BLAS_ENV)
 if os.environ.pop(SAFE_PATH_MARK, None) == "unset":  # set only to start the fork server

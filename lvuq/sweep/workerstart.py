@@ -23,7 +23,11 @@ __all__ = ["dask_setup", "exit_at_once"]
 
 
 def exit_at_once(code: int = 0) -> None:
-    """Flush the standard streams and the logging handlers, then end the process (``os._exit(code)``)."""
+    """Flush the standard streams and the logging handlers, end this process's fork server of workers (and
+    wait for it, :func:`lvuq.sweep.workerfork.stop`), then end the process (``os._exit(code)``)."""
+    from lvuq.sweep import workerfork
+
+    workerfork.stop()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
