@@ -12,7 +12,11 @@ worker runs them. ``kept``: the factors are refactored only when GMRES on
 them costs more than a factorisation (``ReusedLU``'s balance); ``fresh``:
 :meth:`~lvuq.mechanics.linsolve.ReusedLU.stale` before each sample, so its
 first Newton update factors its own tangent. The two alternate ``--rounds``
-times, each in a new process; CPU times of the solving thread.
+times, each in a new process; CPU times of the solving thread. After the
+``kept`` sweep, the same process times ``bench_solve.py``'s warm-neighbour
+solve on the same forward map (best of 3): ``median_vs_warm_neighbour``,
+measured in one process a moment apart, so that the host's drift does not
+enter the ratio.
 """
 
 from __future__ import annotations
@@ -59,9 +63,31 @@ def one(mode: str, mesh: Path, n: int) -> dict:
             cpu.append(time.thread_time() - t0)
             updates.append(ev.newton_iterations)
             krylov.append(solver.stats.get("krylov_iterations", 0) - k0)
-    return {"mode": mode, "samples": len(cpu), "median_cpu_s": round(float(np.median(cpu)), 4),
-            "mean_cpu_s": round(float(np.mean(cpu)), 4), "newton_per_sample": round(float(np.mean(updates)), 2),
-            "gmres_per_sample": round(float(np.mean(krylov)), 2), "solver": solver.name}
+        warm = warm_neighbour(state.forward_map) if mode == "kept" else None
+    out = {"mode": mode, "samples": len(cpu), "median_cpu_s": round(float(np.median(cpu)), 4),
+           "mean_cpu_s": round(float(np.mean(cpu)), 4), "newton_per_sample": round(float(np.mean(updates)), 2),
+           "gmres_per_sample": round(float(np.mean(krylov)), 2), "solver": solver.name}
+    if warm is not None:
+        out["warm_neighbour_cpu_s"] = round(warm, 4)
+        out["median_vs_warm_neighbour"] = round(float(np.median(cpu)) / warm, 3)
+    return out
+
+
+def warm_neighbour(fm, repeat: int = 3) -> float:
+    """``bench_solve.py``'s warm-neighbour solve on the sweep's forward map, right after the sweep, in the same
+    process: the CPU time of the best of ``repeat`` solves of the neighbouring sample from the nominal solution."""
+    from bench_solve import NEIGHBOURS, _nominal
+
+    p = _nominal("guccione")
+    u0 = fm.solve(p).displacement
+    neighbour = dict(p, **NEIGHBOURS["guccione"], alpha_endo=p["alpha_endo"] + 2.5)
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.thread_time()
+        res = fm.solve(neighbour, initial_guess=u0)
+        if res.converged:
+            best = min(best, time.thread_time() - t0)
+    return best
 
 
 def main() -> None:
