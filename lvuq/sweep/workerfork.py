@@ -27,8 +27,8 @@ import multiprocessing
 import os
 import threading
 
-__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "preloads", "start",
-           "stop", "worker_env"]
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "preloads",
+           "skip_dask_preload", "start", "stop", "worker_env"]
 
 log = logging.getLogger(__name__)
 
@@ -100,18 +100,22 @@ def start() -> bool:
             from multiprocessing import forkserver
 
             multiprocessing.set_forkserver_preload(list(_preloads))
-            _ensure_running_safe_path(forkserver)
-            import distributed.utils
-
-            # The server runs with lvuq's preload: Dask need not import its own list (pandas among it) into
-            # this process to set it (a private flag; if it is gone, Dask only does that work again).
-            if hasattr(distributed.utils, "_forkserver_preload_set"):
-                distributed.utils._forkserver_preload_set = True
+            _ensure_running_safe_path(forkserver)  # returns at once: the server imports in its own process
         except Exception as exc:  # noqa: BLE001 - e.g. no fork on this platform
             log.debug("no fork server for the workers (%s: %s)", type(exc).__name__, exc)
             return False
         _started = True
         return True
+
+
+def skip_dask_preload() -> None:
+    """The fork server runs with lvuq's preload: Dask need not import its own preload list (pandas among it)
+    into this process to set it (a private flag of ``distributed.utils``; if it is gone, Dask only does that
+    work again). Called where distributed is imported anyway, when a cluster starts."""
+    import distributed.utils
+
+    if _started and hasattr(distributed.utils, "_forkserver_preload_set"):
+        distributed.utils._forkserver_preload_set = True
 
 
 def stop(timeout: float = 5.0) -> bool:
