@@ -263,6 +263,15 @@ def test_near_first_is_a_permutation_that_steps_to_the_nearest():
         assert order[k + 1] == rest[int(np.argmin(d))]
 
 
+def _warm_and_cold(tmp_path, cluster_address, base: str):
+    """The study file ``base`` (a ``{warm}`` slot in its [model] table) run with warm starts and without, each
+    into its own store ``true.zarr`` / ``false.zarr``: yields ``(warm, run_study's summary)``."""
+    for warm in ("true", "false"):
+        f = tmp_path / f"{warm}.toml"
+        f.write_text(base.format(warm=f"warm_start = {warm}\n"))
+        yield warm, run_study(f, store=tmp_path / f"{warm}.zarr", scheduler=cluster_address, analysis=False)
+
+
 def test_lv_study_with_predicted_warm_starts_equals_cold_solves(tmp_path, cluster_address):
     import numpy as np
     from pathlib import Path
@@ -274,13 +283,9 @@ def test_lv_study_with_predicted_warm_starts_equals_cold_solves(tmp_path, cluste
             '[inputs.alpha_endo]\ndistribution = "normal"\nmean = 50.0\nstd = 7.5\n'
             '[design]\norders = [1]\noversampling = [3]\nvalidation = 0\nqmc = 0\n')
     y = {}
-    for warm in ("true", "false"):
-        f = tmp_path / f"{warm}.toml"
-        f.write_text(base.format(warm=f"warm_start = {warm}\n"))
-        out = run_study(f, store=tmp_path / f"{warm}.zarr", scheduler=cluster_address, analysis=False)
+    for warm, out in _warm_and_cold(tmp_path, cluster_address, base):
         assert out["counts"]["ok"] == 12, out
-        a = st.read_arrays(tmp_path / f"{warm}.zarr", "lvw", ["y", "newton_iterations"])
-        y[warm] = a
+        y[warm] = st.read_arrays(tmp_path / f"{warm}.zarr", "lvw", ["y", "newton_iterations"])
     np.testing.assert_allclose(y["true"]["y"], y["false"]["y"], rtol=1e-8)
     assert y["true"]["newton_iterations"].sum() < y["false"]["newton_iterations"].sum()
 
@@ -296,10 +301,7 @@ def test_random_field_study_with_kl_warm_starts_equals_cold_solves(tmp_path, clu
             "[random_field]\nsigma = 0.1\nlength = 10.0\n"
             "[design]\norders = [1]\noversampling = [3]\nvalidation = 0\nqmc = 0\n")
     y = {}
-    for warm in ("true", "false"):
-        f = tmp_path / f"{warm}.toml"
-        f.write_text(base.format(warm=f"warm_start = {warm}\n"))
-        out = run_study(f, store=tmp_path / f"{warm}.zarr", scheduler=cluster_address, analysis=False)
+    for warm, out in _warm_and_cold(tmp_path, cluster_address, base):
         assert out["counts"]["failed"] == 0 and out["counts"]["ok"] >= 9, out  # 3 (n_KL + 1), n_KL >= 2
         y[warm] = st.read_arrays(tmp_path / f"{warm}.zarr", "lvb", ["y", "newton_iterations"])
     np.testing.assert_allclose(y["true"]["y"], y["false"]["y"], rtol=1e-8)

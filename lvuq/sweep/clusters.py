@@ -204,8 +204,7 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
     the cluster file for clusters lvuq starts; ``timeout`` bounds the wait for
     an existing scheduler.
     """
-    if cluster == "local" and not (scheduler or scheduler_file) and workerfork.enabled():
-        workerfork.start()  # the workers' imports begin now, while distributed is imported here
+    _fork_server_ahead(cluster, scheduler, scheduler_file)  # the workers' imports begin while distributed's do here
     from distributed import Client
 
     cfg = check_options(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
@@ -343,7 +342,12 @@ class PendingCluster:
 def connect_soon(then=None, **options) -> PendingCluster:
     """:func:`connect` in a background thread, while the caller goes on (checks, store): a :class:`PendingCluster`.
     A local cluster's fork server is started here, in the caller's thread, before the thread starts."""
-    if (options.get("cluster", "local") == "local" and not (options.get("scheduler") or options.get("scheduler_file"))
-            and workerfork.enabled()):
-        workerfork.start()
+    _fork_server_ahead(options.get("cluster", "local"), options.get("scheduler"), options.get("scheduler_file"))
     return PendingCluster(then, **options)
+
+
+def _fork_server_ahead(cluster: str, scheduler: str | None, scheduler_file: str | None) -> None:
+    """Start the fork server of the workers (:func:`lvuq.sweep.workerfork.start`) now when these options make
+    a local cluster, so that its imports overlap what comes before :func:`local_cluster`."""
+    if cluster == "local" and not (scheduler or scheduler_file) and workerfork.enabled():
+        workerfork.start()
