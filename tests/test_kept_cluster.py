@@ -37,7 +37,7 @@ def _start(*extra: str) -> dict:
 
 
 def _status() -> dict:
-    p = run_cli("cluster", "status")
+    p = run_cli("cluster", "status", "--format", "json")
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout)
 
@@ -73,6 +73,9 @@ def test_start_run_status_stop(kept_dir, tmp_path):
         assert stat.S_IMODE((kept_dir / name).stat().st_mode) == 0o600
     st = _status()
     assert st["running"] and st["pid"] == state["pid"] and st["workers_connected"] == 2
+    text = run_cli("cluster", "status").stdout  # the default: lines for a reader
+    assert text.startswith(f"kept cluster running at {state['address']} (pid {state['pid']}, ") and \
+        "2 of 2 connected, 1 thread each" in text and state["scheduler_file"] in text, text
 
     # lvuq run with no cluster option runs on it: right results, and its workers keep the model
     study = write_study(tmp_path, "ish", design=ISHIGAMI_DESIGN)
@@ -102,6 +105,7 @@ def test_start_run_status_stop(kept_dir, tmp_path):
     assert _gone(state["pid"])
     assert not (kept_dir / "kept.json").exists() and not (kept_dir / "scheduler.json").exists()
     assert _status()["running"] is False
+    assert run_cli("cluster", "status").stdout.startswith("no kept cluster is running (state folder ")
     assert "no kept cluster" in run_cli("cluster", "stop").stderr
 
     # with none running, lvuq run starts its own local cluster again, and says how to keep one

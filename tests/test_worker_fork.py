@@ -24,7 +24,7 @@ SCRIPT = textwrap.dedent("""
         return {"solver": "lvuq.mechanics.solution" in sys.modules, "figures": "matplotlib.figure" in sys.modules,
                 "blas": os.environ.get("OMP_NUM_THREADS"), "mark": os.environ.get("LVUQ_TEST_FORK_MARK"),
                 "cwd": os.getcwd(), "profile": dask.config.get("distributed.worker.profile.enabled"),
-                "ppid": os.getppid(), "numba": "numba" in sys.modules,
+                "ppid": os.getppid(), "pid": os.getpid(), "numba": "numba" in sys.modules,
                 "shadowed": getattr(sys.modules.get("numba"), "SHADOW", False),
                 "safe_path": os.environ.get("PYTHONSAFEPATH")}
 
@@ -36,23 +36,39 @@ SCRIPT = textwrap.dedent("""
     os.chdir(sys.argv[1])
     lc = local_cluster(2, 1)
     with Client(lc) as client:
-        facts = list(client.run(facts).values())
+        first = list(client.run(facts).values())
+        restarted = []
+        if "--kill" in sys.argv:  # one worker killed: its nanny starts it again
+            import signal, time
+
+            killed = next(iter(client.run(os.getpid).values()))
+            os.kill(killed, signal.SIGKILL)
+            deadline = time.monotonic() + 120
+            while not restarted and time.monotonic() < deadline:
+                time.sleep(0.2)
+                try:
+                    now = client.run(facts, wait=True)
+                except Exception:  # the killed worker is still listed
+                    continue
+                restarted = [f for f in now.values() if f["pid"] != killed and f["pid"] not in
+                             [g["pid"] for g in first]]
     close_cluster(lc)
+    facts = first
     import resource
 
     stopped = workerfork.stop()  # the fork server waited for: its workers' CPU and memory are our children's
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    print(json.dumps({"facts": facts, "pid": os.getpid(), "preloads": workerfork.preloads(), "stopped": stopped,
+    print(json.dumps({"facts": facts, "restarted": restarted, "pid": os.getpid(), "preloads": workerfork.preloads(), "stopped": stopped,
                       "children_maxrss_kb": rss}))
 """)
 
 
-def _run(tmp_path, **env) -> dict:
+def _run(tmp_path, *args, **env) -> dict:
     shadow = tmp_path / "shadow"
     shadow.mkdir(exist_ok=True)
     (shadow / "numba.py").write_text("SHADOW = True\n")
-    p = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path), str(shadow)], capture_output=True, text=True,
-                       timeout=300, env=dict(cli_env(), **env))
+    p = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path), str(shadow), *args], capture_output=True,
+                       text=True, timeout=300, env=dict(cli_env(), **env))
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -70,6 +86,15 @@ def test_forked_workers_start_with_the_solver_and_figures_imported_in_this_proce
         # the fork server started in a folder with a numba.py preloaded the real numba, and left no
         # PYTHONSAFEPATH to the workers (their commands run as the user's would)
         assert f["numba"] and not f["shadowed"] and f["safe_path"] is None, f
+
+
+def test_a_worker_its_nanny_starts_again_is_forked_too(tmp_path):
+    out = _run(tmp_path, "--kill")
+    assert len(out["restarted"]) == 1, out
+    f = out["restarted"][0]
+    assert f["solver"] and f["figures"] and f["ppid"] != out["pid"], f  # from the fork server, not spawned
+    assert f["mark"] == "set-after-the-fork-server-started" and f["cwd"] == str(tmp_path), f
+    assert f["blas"] == "1" and f["profile"] is False and f["safe_path"] is None, f
 
 
 def test_lvuq_worker_fork_0_spawns_workers_that_import_anew(tmp_path):

@@ -236,7 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="TOML with [local] security = true (TLS) and [dashboard] address")
     ks.add_argument("--dashboard-address", default=None, metavar="HOST:PORT",
                     help="expose its dashboard here, e.g. 0.0.0.0:8787 (default: loopback, any free port)")
-    command("status", "whether a kept local cluster runs: its address, workers, pid and log (JSON)", under=csub)
+    cs = command("status", "whether a kept local cluster runs: its address, workers, pid and log", under=csub)
+    cs.add_argument("--format", choices=["text", "json"], default="text")
     command("stop", "stop the kept local cluster and its workers", under=csub)
     js = command("job-script", "print the SLURM job script --cluster slurm would submit (submits nothing)", under=csub)
     js.add_argument("--cluster-config", required=True, metavar="FILE", help="cluster file with a [slurm] table")

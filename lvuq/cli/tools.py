@@ -110,7 +110,11 @@ def _kept_cluster(args) -> int:
     from lvuq.workflow import keptcluster
 
     if args.cluster_command == "status":
-        print_json(keptcluster.status())
+        doc = keptcluster.status()
+        if getattr(args, "format", "text") == "json":
+            print_json(doc)
+        else:
+            print(keptcluster.format_status(doc))
         return 0
     if args.cluster_command == "stop":
         gone = keptcluster.stop()

@@ -28,6 +28,7 @@ distributed versions of the client with those of every worker.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from dataclasses import dataclass
@@ -100,11 +101,29 @@ def local_cluster(workers: int = 2, threads_per_worker: int = 1, dashboard_addre
         method = workerfork.METHOD
         env = workerfork.worker_env(env)  # this process's environment and folder now, not the fork server's
     profile = os.environ.get("LVUQ_WORKER_PROFILE", "0") == "1"  # Dask's statistical profiler: off unless asked
-    with dask.config.set({"distributed.worker.multiprocessing-method": method,
-                          "distributed.worker.profile.enabled": profile}):
+    settings = (("distributed.worker.multiprocessing-method", method), ("distributed.worker.profile.enabled", profile))
+    with dask.config.set(dict(settings)):
         return _local_cluster_class()(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
                                       host=LOOPBACK, dashboard_address=dashboard_address, env=env,
-                                      preload=["lvuq.sweep.workerstart"], **tls)
+                                      preload=["lvuq.sweep.workerstart"], worker_class=_nanny_class(settings),
+                                      **tls)
+
+
+@functools.lru_cache(maxsize=None)
+def _nanny_class(settings: tuple):
+    """Dask's :class:`distributed.Nanny` that starts its worker process - the first and every later one (a
+    worker that died, e.g. killed for its memory, or ``client.restart``) - with the Dask ``settings`` of
+    :func:`local_cluster` (its start method, the profiler): Dask reads them each time a worker starts, and
+    lvuq sets them only while its cluster starts."""
+    import dask
+    from distributed import Nanny
+
+    async def instantiate(self):
+        with dask.config.set(dict(settings)):
+            return await Nanny.instantiate(self)
+
+    return type("LvuqNanny", (Nanny,), {"instantiate": instantiate, "__module__": __name__,
+                                        "__doc__": _nanny_class.__doc__})
 
 
 @dataclass

@@ -213,6 +213,52 @@ def status(folder: Path | None = None) -> dict:
     return doc
 
 
+def format_status(doc: dict, now: float | None = None) -> str:
+    """The lines ``lvuq cluster status`` prints for a :func:`status` document.
+
+    Examples
+    --------
+    >>> print(format_status({"running": False, "folder": "/tmp/lvuq-cluster-0"}))
+    no kept cluster is running (state folder /tmp/lvuq-cluster-0)
+    >>> doc = {"running": True, "pid": 41, "address": "tcp://127.0.0.1:40123", "workers": 2, "threads_per_worker": 1,
+    ...        "idle_timeout": 3600.0, "started": 1000.0, "dashboard": "http://127.0.0.1:8787/status", "tls": False,
+    ...        "lvuq": "0.1.0", "scheduler_file": "/k/scheduler.json", "log": "/k/cluster.log",
+    ...        "workers_connected": 2}
+    >>> print(format_status(doc, now=1300.0))
+    kept cluster running at tcp://127.0.0.1:40123 (pid 41, lvuq 0.1.0), started 5 min ago
+      workers         2 of 2 connected, 1 thread each
+      stops           after 1 h without a task or a client
+      dashboard       http://127.0.0.1:8787/status
+      scheduler file  /k/scheduler.json
+      log             /k/cluster.log
+    """
+    if not doc.get("running"):
+        return f"no kept cluster is running (state folder {doc.get('folder', '?')})"
+    now = time.time() if now is None else now
+    threads = int(doc["threads_per_worker"])
+    connected = doc.get("workers_connected")
+    workers = (f"{connected} of {doc['workers']} connected" if connected is not None
+               else f"{doc['workers']} started, not reachable now: {doc.get('error', 'unknown error')}")
+    idle = doc.get("idle_timeout")
+    rows = [("workers", f"{workers}, {threads} thread{'s' if threads != 1 else ''} each"),
+            ("stops", f"after {_duration(idle)} without a task or a client" if idle else "with lvuq cluster stop"),
+            ("dashboard", doc.get("dashboard") or "-"), ("scheduler file", doc["scheduler_file"]),
+            ("log", doc["log"])]
+    if doc.get("tls"):
+        rows.append(("TLS", f"yes; client credentials in {doc.get('cluster_config')}"))
+    head = (f"kept cluster running at {doc['address']} (pid {doc['pid']}, lvuq {doc.get('lvuq', '?')}), "
+            f"started {_duration(max(0.0, now - float(doc['started'])))} ago")
+    return "\n".join([head] + [f"  {k:<14}  {v}" for k, v in rows])
+
+
+def _duration(seconds: float) -> str:
+    """``42 s``, ``5 min``, ``1 h``, ``2.5 h``, ``3 d``."""
+    for unit, size in (("d", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.0f} s"
+
+
 def start(workers: int = 2, threads_per_worker: int = 1, idle_timeout: float | None = DEFAULT_IDLE_TIMEOUT,
           dashboard_address: str | None = None, local_security: bool = False, timeout: float = 120.0,
           folder: Path | None = None) -> KeptCluster:
