@@ -42,8 +42,9 @@ def test_phases_are_recorded_in_order_in_the_run_record(tmp_path, cluster_addres
         out = run_study(write_study(tmp_path / "a", name="p", design=DESIGN), store=store, scheduler=cluster_address,
                         phases=phases, report_dir=tmp_path / "rep")
     names = ["start-up", "checks", "prepare", "cluster", "sampling", "analysis", "report", "shutdown"]
-    assert list(out["phases"]) == names  # in the order they ended
+    assert [n for n in out["phases"] if n != "warm-up"] == names  # in the order they ended
     lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("phase ")]
+    lines = [ln for ln in lines if ln.split()[1] != "warm-up"]  # a line for each worker's, the span so far
     assert [ln.split()[1] for ln in lines] == names[1:], lines  # one line per phase, as `lvuq -v run` prints them
     rec = st.read_attrs(store, "p")["runs"][out["run"]]
     assert rec["phases"] == out["phases"] and abs(rec["process_start"] - phases.origin) < 1e-6
@@ -56,6 +57,9 @@ def test_phases_are_recorded_in_order_in_the_run_record(tmp_path, cluster_addres
     for a, b in zip(names[4:], names[5:]):
         assert ph[a]["end"] <= ph[b]["start"] + 1e-3
     assert ph["start-up"]["start"] == 0.0
+    # the workers' warm-up (on their clocks, this machine's) began once the cluster was there
+    warm = ph["warm-up"]
+    assert ph["cluster"]["end"] - 1e-2 <= warm["start"] <= warm["end"] <= ph["sampling"]["end"] + 1e-2, ph
     # the samples were recorded during the sampling phase
     fin = st.read_arrays(store, "p", ["finished_at"])["finished_at"] - rec["process_start"]
     assert (fin >= ph["sampling"]["start"] - 1e-3).all() and (fin <= ph["sampling"]["end"] + 1e-3).all()

@@ -114,3 +114,21 @@ def test_a_module_that_does_not_import_leaves_the_fork_server_running():
     from lvuq.sweep.workerimports import preload
 
     assert preload(("lvuq_no_such_module_for_test", "lvuq.no_such_module", "json")) == ["json"]
+
+
+def test_a_fork_server_that_forked_no_worker_is_killed_at_the_end_not_waited_for():
+    """A command that stops before its cluster (a bad study file) does not wait for the server's imports."""
+    script = textwrap.dedent("""
+        import json, resource
+        from lvuq.sweep import workerfork
+
+        started = workerfork.start()
+        stopped = workerfork.stop()
+        cpu = resource.getrusage(resource.RUSAGE_CHILDREN)
+        print(json.dumps({"started": started, "stopped": stopped, "cpu_s": cpu.ru_utime + cpu.ru_stime}))
+    """)
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=cli_env())
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    # ended and reaped; its preload (Dask, numpy, numba, the solver: well over 1 s of CPU) was cut short
+    assert out["started"] and out["stopped"] and out["cpu_s"] < 0.6, out

@@ -8,21 +8,26 @@ from pathlib import Path
 from lvuq.cli.common import cluster_options, print_json, quiet_distributed, run_progress, say, store_of, take_over
 from lvuq.errors import InputError
 
+#: what the fork server of the workers also imports for a run that analyses (:data:`lvuq.workflow.run.WORKER_IMPORTS`)
+REPORT_IMPORTS = "lvuq.workflow.workerimports"
+
+
 def cmd_run(args) -> int:
     """``lvuq run``: progress on stderr, tables and report path on stdout."""
     quiet_distributed(args)
+    _err = run_progress(args)
+    options = _run_options(args, _err)
+    _workers_ahead(args, options)
     from lvuq.workflow.scan import is_scan_file
 
     if Path(args.study).is_dir() or is_scan_file(args.study):  # a folder of studies or a [scan] file
-        return _run_collection(args)
+        return _run_collection(args, options)
     from lvuq.workflow.phases import Phases
     from lvuq.workflow.report import format_tables
     from lvuq.workflow.run import run_study
 
-    _err = run_progress(args)
     phases = Phases()  # since the process started: the interpreter and imports are the start-up phase
     phases.add("start-up", phases.origin)
-    options = _run_options(args, _err)
     summary = run_study(args.study, **options, phases=phases)
     if args.dry_run:
         _err(f"dry run: {len(summary['todo'])} of {summary['n_samples']} samples would run "
@@ -62,13 +67,27 @@ def _run_options(args, progress) -> dict:
                 take_over=take_over(args))
 
 
-def _run_collection(args) -> int:
+def _workers_ahead(args, options: dict) -> None:
+    """Start the fork server of the workers (:mod:`lvuq.sweep.workerfork`) first thing, when the command will
+    start a local cluster of its own: it imports what the workers need while this process imports the rest
+    of lvuq and checks the study. A command that stops before its cluster (a bad study file) kills it."""
+    if args.dry_run or options["cluster"] != "local" or options["scheduler"] or options["scheduler_file"]:
+        return
+    from lvuq.sweep import workerfork
+
+    if workerfork.enabled():
+        if options["analysis"]:
+            workerfork.also_preload(REPORT_IMPORTS)
+        workerfork.start()
+
+
+def _run_collection(args, options: dict) -> int:
     """``lvuq run FOLDER``: progress on stderr; the studies (dry run) or the report path on stdout."""
     from lvuq.workflow.collection import run_collection
     from lvuq.workflow.report import format_tables
 
     _err = run_progress(args)
-    out = run_collection(args.study, **_run_options(args, _err))
+    out = run_collection(args.study, **options)
     if args.dry_run:
         for s in out["studies"]:
             _err(f"{s['study']}: {s['to_run']} of {s['n_samples']} samples to run {s['to_run_by_role']}")

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 from lvuq.sweep.security import ClusterConfigError, SecurityOptions, parse_dashboard_address, parse_security_table
-from lvuq.sweep.security import SECURITY_KEYS
 from lvuq.tomlcheck import Key, check_keys, declare, get_table, load_toml
 
 __all__ = ["ClusterFile", "SlurmOptions", "load_cluster_config", "load_cluster_file", "walltime_seconds"]

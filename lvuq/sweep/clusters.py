@@ -98,6 +98,7 @@ def local_cluster(workers: int = 2, threads_per_worker: int = 1, dashboard_addre
     method = "spawn"
     if workerfork.enabled() and workerfork.start():
         workerfork.skip_dask_preload()
+        workerfork.mark_forking()
         method = workerfork.METHOD
         env = workerfork.worker_env(env)  # this process's environment and folder now, not the fork server's
     profile = os.environ.get("LVUQ_WORKER_PROFILE", "0") == "1"  # Dask's statistical profiler: off unless asked

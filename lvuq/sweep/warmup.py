@@ -23,13 +23,13 @@ log = logging.getLogger(__name__)
 
 
 def warm_up(task: Mapping) -> dict:
-    """Build (and prime) this worker's model for ``task``; returns what was done and how long it took."""
-    t0 = time.perf_counter()
+    """Build (and prime) this worker's model for ``task``; returns what was done, how long it took
+    (``seconds``) and when (``started_at``, ``ended_at``: unix times of the worker's clock)."""
+    t0, started = time.perf_counter(), time.time()
     try:
         kind, state = prepared(task)
-        done = kind.warm_up(state, task)
-        return {"model": task["model"], **done, "seconds": time.perf_counter() - t0}
+        done = {"model": task["model"], **kind.warm_up(state, task)}
     except Exception as exc:  # noqa: BLE001 - the samples will report what is wrong
         log.warning("warm-up failed: %s: %s", type(exc).__name__, exc)
-        return {"model": task["model"], "built": False, "error": f"{type(exc).__name__}: {exc}",
-                "seconds": time.perf_counter() - t0}
+        done = {"model": task["model"], "built": False, "error": f"{type(exc).__name__}: {exc}"}
+    return {**done, "seconds": time.perf_counter() - t0, "started_at": started, "ended_at": time.time()}

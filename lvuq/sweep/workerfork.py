@@ -27,8 +27,8 @@ import multiprocessing
 import os
 import threading
 
-__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "preloads",
-           "skip_dask_preload", "start", "stop", "worker_env"]
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "mark_forking",
+           "preloads", "skip_dask_preload", "start", "stop", "worker_env"]
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,7 @@ SAFE_PATH_MARK = "LVUQ_FORKSERVER_SAFE_PATH"
 
 _lock = threading.Lock()
 _started = False
+_forked = False  # whether a cluster has asked the server for workers (mark_forking)
 _preloads = [PRELOAD]
 
 
@@ -108,6 +109,12 @@ def start() -> bool:
         return True
 
 
+def mark_forking() -> None:
+    """Record that a cluster forks its workers from the server (:func:`stop` then lets it end by itself)."""
+    global _forked
+    _forked = True
+
+
 def skip_dask_preload() -> None:
     """The fork server runs with lvuq's preload: Dask need not import its own preload list (pandas among it)
     into this process to set it (a private flag of ``distributed.utils``; if it is gone, Dask only does that
@@ -121,7 +128,10 @@ def skip_dask_preload() -> None:
 def stop(timeout: float = 5.0) -> bool:
     """End this process's fork server (if it started one) and wait for it, up to ``timeout`` seconds: its CPU
     time and memory, and its workers', then count as this process's children (``getrusage``, ``time -v``).
-    The server ends at once, without module teardown (:mod:`lvuq.sweep.workerimports`). True if it ended."""
+    The server ends at once, without module teardown (:mod:`lvuq.sweep.workerimports`); one that forked no
+    worker (the command stopped before its cluster, e.g. at a bad study file) may still be importing, and is
+    killed instead of waited for. True if it ended."""
+    import signal
     import time
 
     with _lock:
@@ -138,6 +148,11 @@ def stop(timeout: float = 5.0) -> bool:
         except OSError:
             pass
         server._forkserver_alive_fd = server._forkserver_pid = server._forkserver_address = None
+        if not _forked:
+            try:
+                os.kill(pid, signal.SIGKILL)  # no workers to account for; its preload may take a second more
+            except OSError:
+                pass
         deadline = time.monotonic() + timeout
         while True:
             try:

@@ -1,7 +1,7 @@
 """Where the time of one ``lvuq run`` goes: named phases on the clock of the process.
 
 A :class:`Phases` records intervals (start-up, checks, cluster, prepare,
-sampling, analysis, report, shutdown) as seconds since its origin, by
+warm-up - of the workers, on their clocks -, sampling, analysis, report, shutdown) as seconds since its origin, by
 default the start of the process (so the start-up phase holds the
 interpreter and the imports before the command ran). Each finished phase is
 logged at INFO (``lvuq -v run`` prints one line per phase) and the whole
@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import threading
 import time
 
 __all__ = ["Phases", "process_start"]
@@ -61,14 +62,17 @@ class Phases:
     def __init__(self, origin: float | None = None):
         self.origin = process_start() if origin is None else float(origin)
         self._items: dict[str, tuple[float, float]] = {}
+        self._lock = threading.Lock()  # phases of the cluster's workers are added from Dask's callback thread
 
     def add(self, name: str, start: float, end: float | None = None) -> None:
-        """Record phase ``name`` from ``start`` to ``end`` (unix times; end: now); logged at INFO."""
+        """Record phase ``name`` from ``start`` to ``end`` (unix times; end: now); logged at INFO. A phase
+        added again (the batches of an adaptive design, the warm-up of each worker) spans them all."""
         end = time.time() if end is None else end
         a, b = start - self.origin, end - self.origin
-        if name in self._items:  # a phase entered twice (e.g. the batches of an adaptive design): its span
-            a, b = min(a, self._items[name][0]), max(b, self._items[name][1])
-        self._items[name] = (a, b)
+        with self._lock:
+            if name in self._items:
+                a, b = min(a, self._items[name][0]), max(b, self._items[name][1])
+            self._items[name] = (a, b)
         log.info("phase %-9s %7.2f -> %7.2f s (%.2f s)", name, a, b, b - a)
 
     @contextlib.contextmanager
@@ -82,10 +86,12 @@ class Phases:
 
     def seconds(self, name: str) -> float | None:
         """Length of phase ``name`` (s), None when not recorded."""
-        item = self._items.get(name)
+        with self._lock:
+            item = self._items.get(name)
         return None if item is None else item[1] - item[0]
 
     def as_dict(self) -> dict[str, dict[str, float]]:
         """``{name: {"start", "end", "seconds"}}`` in seconds since the origin, rounded to 1 ms."""
-        return {k: {"start": round(a, 3), "end": round(b, 3), "seconds": round(b - a, 3)}
-                for k, (a, b) in self._items.items()}
+        with self._lock:
+            items = dict(self._items)
+        return {k: {"start": round(a, 3), "end": round(b, 3), "seconds": round(b - a, 3)} for k, (a, b) in items.items()}

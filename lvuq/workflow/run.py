@@ -200,7 +200,7 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
 
         preload_report_on_workers()
 
-        pending = connect_soon(lambda c: _warm_up(c, study, store),
+        pending = connect_soon(lambda c: _warm_up(c, study, store, phases),
                                **{k: v for k, v in connect_opts.items() if v is not None})
     try:
         if not checked:
@@ -238,7 +238,7 @@ def _run_held(study, store, client, connect_opts, retry_failed, analysis, report
         """The cluster phase recorded; the warm-up futures (submitted by the pending cluster, or now)."""
         if pending is None:
             phases.add("cluster", t_cluster)
-            return _warm_up(cl, study, store)
+            return _warm_up(cl, study, store, phases)
         phases.add("cluster", pending.started, pending.connected)
         return pending.ready
 
@@ -298,12 +298,27 @@ def _finished(study: Study, store: Path, retry_failed: bool) -> bool:
     return todo_samples(st.read_status(store, study.name), retry_failed).size == 0
 
 
-def _warm_up(client, study: Study, store: Path) -> list:
-    """One warm-up task per worker of the cluster (:func:`lvuq.sweep.warmup.warm_up`); futures, not awaited."""
+def _warm_up(client, study: Study, store: Path, phases: Phases | None = None) -> list:
+    """One warm-up task per worker of the cluster (:func:`lvuq.sweep.warmup.warm_up`); futures, not awaited.
+    Each one that ends adds its span to the phase ``warm-up`` of ``phases``."""
     task = task_spec(study, store, 0)
     workers = list(client.scheduler_info().get("workers", {}))
-    return [client.submit(warm_up, task, workers=[w], allow_other_workers=False, pure=False,
-                          key=f"lvuq-warmup-{study.name}-{k}-{time.time_ns()}") for k, w in enumerate(workers)]
+    futures = [client.submit(warm_up, task, workers=[w], allow_other_workers=False, pure=False,
+                             key=f"lvuq-warmup-{study.name}-{k}-{time.time_ns()}") for k, w in enumerate(workers)]
+    if phases is not None:
+        for f in futures:
+            f.add_done_callback(lambda f: _warm_up_phase(f, phases))
+    return futures
+
+
+def _warm_up_phase(future, phases: Phases) -> None:
+    """The span of one worker's warm-up (its own clock) into the phase ``warm-up``."""
+    try:
+        done = future.result() if future.status == "finished" else {}
+        if "started_at" in done:
+            phases.add("warm-up", float(done["started_at"]), float(done["ended_at"]))
+    except Exception as exc:  # noqa: BLE001 - a timeline without it is still one
+        log.debug("no warm-up phase: %s: %s", type(exc).__name__, exc)
 
 
 def _prepare_run(study: Study, store: Path, retry_failed: bool, summary: dict, report, phases: Phases) -> dict:
