@@ -2,7 +2,7 @@
 (lvuq's policy) against fresh factors at every sample; prints JSON.
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_sweep_factors.py [--mesh meshes/lv-medium.msh]
-        [--samples 60] [--rounds 2]
+        [--samples 60] [--rounds 2] [--solvers pardiso-sym,pardiso-sym-single]
 
 The study is ``bench_scaling.py``'s Model A at order 1 (``--samples``
 collocation points, means moved by 0.1 std); the samples run in the
@@ -17,6 +17,10 @@ times, each in a new process; CPU times of the solving thread. After the
 solve on the same forward map (best of 3): ``median_vs_warm_neighbour``,
 measured in one process a moment apart, so that the host's drift does not
 enter the ratio.
+
+``--solvers A,B``: instead, the ``kept`` sweep with each of these linear
+solvers (``LVUQ_LINEAR_SOLVER``), alternating ``--rounds`` times, and the
+largest relative difference of their QoIs (``max_qoi_rel_diff``).
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ def one(mode: str, mesh: Path, n: int) -> dict:
         warm_up(task)
         _, state = prepared(task)
         solver = state.forward_map.linear_solver
-        cpu, updates, krylov = [], [], []
+        cpu, updates, krylov, qois = [], [], [], []
         for i in near_first(np.arange(len(x)), x)[::2]:
             if mode == "fresh":
                 solver.stale()
@@ -63,10 +67,11 @@ def one(mode: str, mesh: Path, n: int) -> dict:
             cpu.append(time.thread_time() - t0)
             updates.append(ev.newton_iterations)
             krylov.append(solver.stats.get("krylov_iterations", 0) - k0)
+            qois.append([float(v) for v in ev.y])
         warm = warm_neighbour(state.forward_map) if mode == "kept" else None
     out = {"mode": mode, "samples": len(cpu), "median_cpu_s": round(float(np.median(cpu)), 4),
            "mean_cpu_s": round(float(np.mean(cpu)), 4), "newton_per_sample": round(float(np.mean(updates)), 2),
-           "gmres_per_sample": round(float(np.mean(krylov)), 2), "solver": solver.name}
+           "gmres_per_sample": round(float(np.mean(krylov)), 2), "solver": solver.name, "qois": qois}
     if warm is not None:
         out["warm_neighbour_cpu_s"] = round(warm, 4)
         out["median_vs_warm_neighbour"] = round(float(np.median(cpu)) / warm, 3)
@@ -95,20 +100,34 @@ def main() -> None:
     ap.add_argument("--mesh", default=str(ROOT / "meshes" / "lv-medium.msh"))
     ap.add_argument("--samples", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--solvers", default=None, metavar="A,B",
+                    help="compare these linear solvers (kept factors) instead of kept against fresh factors")
     ap.add_argument("--mode", choices=["kept", "fresh"], help=argparse.SUPPRESS)  # one process's run
     args = ap.parse_args()
     if args.mode:
         print(json.dumps(one(args.mode, Path(args.mesh).resolve(), args.samples)))
         return
+    import os
+
+    import numpy as np
+
     from machine import machine_info
 
+    pairs = ([("kept", s) for s in args.solvers.split(",")] if args.solvers else [("kept", None), ("fresh", None)])
     runs = []
     for _ in range(args.rounds):
-        for mode in ("kept", "fresh"):
+        for mode, solver in pairs:
+            env = dict(os.environ, **({"LVUQ_LINEAR_SOLVER": solver} if solver else {}))
             p = subprocess.run([sys.executable, __file__, "--mode", mode, "--mesh", args.mesh, "--samples",
-                                str(args.samples)], capture_output=True, text=True, check=True)
+                                str(args.samples)], capture_output=True, text=True, check=True, env=env)
             runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
-    print(json.dumps({"machine": machine_info(), "runs": runs}, indent=1))
+    out = {"machine": machine_info(), "runs": runs}
+    if args.solvers:
+        q = [np.asarray(r["qois"]) for r in runs[:len(pairs)]]
+        out["max_qoi_rel_diff"] = float(max(np.max(np.abs(a - q[0]) / np.abs(q[0])) for a in q[1:]))
+    for r in runs:
+        r.pop("qois")
+    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

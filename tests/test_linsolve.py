@@ -175,8 +175,7 @@ def test_choose_and_names():
     for element in ("P1", "P2"):
         for n in (3_000, 20_000, 100_000):
             name = choose_linear_solver(element, n)
-            with_mkl = "pardiso-sym" if element == "P1" else "pardiso-sym-single"
-            assert name == (with_mkl if pardiso.available() else "lu-reuse")
+            assert name == ("pardiso-sym-single" if pardiso.available() else "lu-reuse")
             assert make_linear_solver(element=element, n_dofs=n).name == name
     with pytest.raises(InputError, match="did you mean 'pardiso'"):
         make_linear_solver("pardsio")
@@ -186,6 +185,17 @@ def test_choose_and_names():
         make_linear_solver("lu", backend="mumps")
     with pytest.raises(InputError, match="single-precision factors only with 'pardiso-sym'"):
         make_linear_solver("lu-reuse", single=True)
+
+
+def test_lvuq_linear_solver_pins_what_auto_chooses(monkeypatch):
+    monkeypatch.setenv("LVUQ_LINEAR_SOLVER", "lu-reuse")
+    assert make_linear_solver(element="P1").name == "lu-reuse"
+    assert make_linear_solver("lu").name == "lu"  # a solver asked for by name is not replaced
+    monkeypatch.setenv("LVUQ_LINEAR_SOLVER", "auto")
+    assert make_linear_solver(element="P1").name == choose_linear_solver("P1")
+    monkeypatch.setenv("LVUQ_LINEAR_SOLVER", "pardso")
+    with pytest.raises(InputError, match=r"LVUQ_LINEAR_SOLVER='pardso': linear solver not known; did you mean"):
+        make_linear_solver(element="P1")
 
 
 @needs_mkl

@@ -31,6 +31,7 @@ the measurements are ``benchmarks/bench_linear_solvers.py``.
 from __future__ import annotations
 
 import logging
+import os
 import time
 
 import numpy as np
@@ -453,21 +454,24 @@ _SOLVERS = {
 def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
     """The measured fastest linear solver for an element and problem size (a name for :func:`make_linear_solver`).
 
-    With MKL: ``"pardiso-sym"`` for P1 and ``"pardiso-sym-single"`` for P2:
-    right-preconditioned GMRES (:mod:`lvuq.mechanics.krylov`) with PARDISO's
-    Cholesky factors of the symmetric part of a recent tangent (LDL^T in a
-    solve where it is indefinite, as at the start of a cold solve), kept across
+    With MKL: ``"pardiso-sym-single"``: right-preconditioned GMRES
+    (:mod:`lvuq.mechanics.krylov`) with PARDISO's Cholesky factors, in single
+    precision, of the symmetric part of a recent tangent (LDL^T in a solve
+    where it is indefinite, as at the start of a cold solve), kept across
     Newton iterations, load steps and samples while that is cheaper than
     refactoring (analysis once per mesh and factorisation type; LU instead if
     both fail). The follower pressure's non-symmetric part is so
     small that GMRES needs one or two iterations with fresh factors; the
     Cholesky factorisation costs 0.45-0.55 of PARDISO's LU (LDL^T 5-15% more), which itself is
-    2.2-5x faster than SuperLU. For P2 the factors are single precision
-    (factorisation 1.9x, substitution 1.8x faster on lv-medium P2, the same
-    GMRES iterations there; double precision from the first fresh
-    factorisation on which GMRES gains less than a digit per iteration). For P1 single precision saves nothing
-    measurable. Without MKL: ``"lu-reuse"`` (SuperLU on a METIS ordering, the
-    same reuse). AMG-GMRES lost on every case: the tangents near full load
+    2.2-5x faster than SuperLU. Single-precision factors: factorisation 1.9x,
+    substitution 1.8x faster on lv-medium P2 (Intel Xeon), the same GMRES
+    iterations; on an AMD EPYC a Model A sweep on lv-medium P1 costs 17-32%
+    less CPU per sample than with double-precision factors (on the Intel Xeon
+    P1 was the same either way). Double precision from the first fresh
+    factorisation on which GMRES gains less than a digit per iteration.
+    Without MKL: ``"lu-reuse"`` (SuperLU on a METIS ordering, the
+    same reuse). ``LVUQ_LINEAR_SOLVER`` (a name of :func:`make_linear_solver`)
+    replaces this choice wherever ``"auto"`` is asked for. AMG-GMRES lost on every case: the tangents near full load
     (stiff fibre direction, near-incompressibility) need hundreds of Krylov
     iterations. Numbers: README, Benchmarks; ``benchmarks/bench_linear_solvers.py``.
 
@@ -487,15 +491,19 @@ def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
         raise InputError(f"choose_linear_solver: element {element!r} not known; allowed: P1, P2")
     if _pardiso_backend() != "pardiso":
         return "lu-reuse"
-    return "pardiso-sym-single" if element == "P2" else "pardiso-sym"
+    return "pardiso-sym-single"
 
 
 def make_linear_solver(name: str = "auto", *, element: str = "P1", n_dofs: int = 0, **options) -> LinearSolver:
     """A linear solver by name: ``"auto"`` (default: :func:`choose_linear_solver` for ``element`` and
     ``n_dofs``), ``"pardiso-sym"``, ``"pardiso-sym-single"``, ``"pardiso-reuse"``, ``"pardiso"``,
-    ``"lu-reuse"``, ``"lu"`` or ``"amg"``."""
+    ``"lu-reuse"``, ``"lu"`` or ``"amg"``; ``"auto"`` is ``$LVUQ_LINEAR_SOLVER`` where that is set."""
     if name == "auto":
-        name = choose_linear_solver(element, n_dofs)
+        pinned = os.environ.get("LVUQ_LINEAR_SOLVER", "auto") or "auto"
+        if pinned != "auto" and pinned not in _SOLVERS:
+            raise InputError(f"LVUQ_LINEAR_SOLVER={pinned!r}: linear solver not known; "
+                             f"{did_you_mean(pinned, ['auto', *_SOLVERS])}")
+        name = choose_linear_solver(element, n_dofs) if pinned == "auto" else pinned
     if name not in _SOLVERS:
         raise InputError(f"linear solver {name!r} not known; {did_you_mean(name, ['auto', *_SOLVERS])}")
     return _SOLVERS[name](**options)
