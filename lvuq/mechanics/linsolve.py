@@ -465,7 +465,7 @@ def choose_linear_solver(element: str = "P1", n_dofs: int = 0) -> str:
     Cholesky factorisation costs 0.45-0.55 of PARDISO's LU (LDL^T 5-15% more), which itself is
     2.2-5x faster than SuperLU. Single-precision factors: factorisation 1.9x,
     substitution 1.8x faster on lv-medium P2 (Intel Xeon), the same GMRES
-    iterations; on an AMD EPYC a Model A sweep on lv-medium P1 costs 17-32%
+    iterations; on an AMD EPYC a Model A sweep on lv-medium P1 costs 16-43%
     less CPU per sample than with double-precision factors (on the Intel Xeon
     P1 was the same either way). Double precision from the first fresh
     factorisation on which GMRES gains less than a digit per iteration.
