@@ -126,8 +126,14 @@ def test_warm_starts_give_the_same_curve(pv_map, nominal):
     assert path.solution.warm_start == "path"
     assert path.solution.load_factors == [k / N for k in range(1, N + 1)]
     assert one_state.solution.load_factors == cold.solution.load_factors
+    # every curve within the accuracy of its stops (converged to 1e-3 of their load) of solves to the full
+    # tolerance at each pressure: at most 6.8e-5 in 24 repeats of each of these three on either precision of
+    # the factors; how far two curves differ depends on when the linear solver refactors, which is timed
+    full = [LVForwardMap(MESHES / "lv-coarse.msh", pressure=float(q)).solve(p).qoi["cavity_volume"]
+            for q in pv_map.pv_pressures]
+    for res in (cold, one_state, path):
+        np.testing.assert_allclose(res.qoi["pv_volume"], full, rtol=1e-4)
     for res in (one_state, path):
-        np.testing.assert_allclose(res.qoi["pv_volume"], cold.qoi["pv_volume"], rtol=1e-4)  # both within 5e-5
         assert res.qoi["pv_volume"][-1] == pytest.approx(cold.qoi["pv_volume"][-1], rel=1e-9)
 
 

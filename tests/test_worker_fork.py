@@ -111,9 +111,15 @@ def test_lvuq_worker_profile_1_keeps_dask_s_profiler(tmp_path):
 
 
 def test_a_module_that_does_not_import_leaves_the_fork_server_running():
-    from lvuq.sweep.workerimports import preload
-
-    assert preload(("lvuq_no_such_module_for_test", "lvuq.no_such_module", "json")) == ["json"]
+    script = ("import json, os, sys; from lvuq.sweep import workerimports as w; "
+              "print(json.dumps([w.preload(('lvuq_no_such_module_for_test', 'lvuq.no_such_module', 'json')), "
+              "w.IN_FORK_SERVER, os.environ.get('OMP_NUM_THREADS')])); sys.exit(3)")
+    env = {k: v for k, v in cli_env().items() if k != "OMP_NUM_THREADS"}
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=env)
+    # imported outside a fork server it only imports: the process keeps its environment and its exit status
+    # (a test run that imports it must still fail when a test fails)
+    assert p.returncode == 3, p.stderr[-3000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == [["json"], False, None]
 
 
 def test_a_fork_server_that_forked_no_worker_is_killed_at_the_end_not_waited_for():

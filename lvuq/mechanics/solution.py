@@ -13,7 +13,11 @@ the full load to the full tolerances as without stops. Measured on
 lv-medium P1 (``benchmarks/bench_solve.py --pv --pv-check``, ten stops): with
 the default ``stop_rtol = 1e-3`` the cavity volumes at the stops differ from
 solves to the full tolerance at each pressure by at most 5.1e-5 relative
-(1e-4: 7.3e-6, at 1.4-1.7x the cost of a cold solve instead of 1.07-1.13x). Between
+(1e-4: 7.3e-6, at 1.4-1.7x the cost of a cold solve instead of 1.07-1.13x);
+on lv-coarse (four stops) by at most 6.8e-5 in 24 curves, from zero or warm
+started. Where within that a stop lands depends on the Newton path, which
+depends on when the linear solver refactors (a timed balance), so two runs
+of one curve may differ by up to about 1e-4 at the stops. Between
 stops the predictor is quadratic (the polynomial through the last three
 states). A warm start ``u0`` (one state) cannot give the states
 at the stops; with stops it is not used and the solve steps from zero (the

@@ -4,7 +4,9 @@ Imported once, in the fork server of the local cluster, whose children - the
 worker processes - then start with these modules loaded: Dask's worker, numpy,
 scipy.sparse, numba (with what it loads for the first cached kernel), zarr
 and the LV model's solver. The BLAS thread settings of workers are set first,
-since MKL and OpenBLAS read them when they load. Nothing here may fail the
+since MKL and OpenBLAS read them when they load (in the fork server only:
+imported elsewhere, the module changes neither the environment nor how the
+process exits). Nothing here may fail the
 fork server: a module that does not import (a broken install) is skipped,
 and the worker imports it itself when a task needs it, or reports the error
 then. The analysis and the report's figures are preloaded by
@@ -21,13 +23,17 @@ from lvuq.models.workerenv import BLAS_ENV
 from lvuq.sweep.workerfork import SAFE_PATH_MARK
 from lvuq.sweep.workerstart import exit_at_once
 
-# The fork server ends (its parent gone) without the teardown of what it imported. Its children, the
-# workers, never run it: multiprocessing ends them with os._exit.
-atexit.register(exit_at_once)
-
-os.environ.update(BLAS_ENV)
-if os.environ.pop(SAFE_PATH_MARK, None) == "unset":  # set only to start the fork server
-    os.environ.pop("PYTHONSAFEPATH", None)
+#: Whether this process is a fork server that :func:`lvuq.sweep.workerfork.start` started (it sets the mark in
+#: the environment only for that start); imported anywhere else, this module only imports.
+IN_FORK_SERVER = SAFE_PATH_MARK in os.environ
+if IN_FORK_SERVER:
+    # The fork server ends (its parent gone) without the teardown of what it imported. Its children, the
+    # workers, never run it: multiprocessing ends them with os._exit. Another process keeps its own exit
+    # (and exit status: a test run that imported this module must still fail when a test fails).
+    atexit.register(exit_at_once)
+    os.environ.update(BLAS_ENV)
+    if os.environ.pop(SAFE_PATH_MARK) == "unset":
+        os.environ.pop("PYTHONSAFEPATH", None)
 
 #: Modules a worker of an LV study needs, in import order
 MODULES = (
