@@ -71,14 +71,11 @@ def _workers_ahead(args, options: dict) -> None:
     """Start the fork server of the workers (:mod:`lvuq.sweep.workerfork`) first thing, when the command will
     start a local cluster of its own: it imports what the workers need while this process imports the rest
     of lvuq and checks the study. A command that stops before its cluster (a bad study file) kills it."""
-    if args.dry_run or options["cluster"] != "local" or options["scheduler"] or options["scheduler_file"]:
-        return
-    from lvuq.sweep import workerfork
+    if not args.dry_run:
+        from lvuq.sweep import workerfork
 
-    if workerfork.enabled():
-        if options["analysis"]:
-            workerfork.also_preload(REPORT_IMPORTS)
-        workerfork.start()
+        workerfork.start_for(options["cluster"], options["scheduler"], options["scheduler_file"],
+                             also=(REPORT_IMPORTS,) if options["analysis"] else ())
 
 
 def _run_collection(args, options: dict) -> int:

@@ -97,8 +97,7 @@ def local_cluster(workers: int = 2, threads_per_worker: int = 1, dashboard_addre
     env = dict(BLAS_ENV)
     method = "spawn"
     if workerfork.enabled() and workerfork.start():
-        workerfork.skip_dask_preload()
-        workerfork.mark_forking()
+        workerfork.forking()
         method = workerfork.METHOD
         env = workerfork.worker_env(env)  # this process's environment and folder now, not the fork server's
     profile = os.environ.get("LVUQ_WORKER_PROFILE", "0") == "1"  # Dask's statistical profiler: off unless asked
@@ -224,7 +223,7 @@ def connect(*, scheduler: str | None = None, scheduler_file: str | None = None,
     the cluster file for clusters lvuq starts; ``timeout`` bounds the wait for
     an existing scheduler.
     """
-    _fork_server_ahead(cluster, scheduler, scheduler_file)  # the workers' imports begin while distributed's do here
+    workerfork.start_for(cluster, scheduler, scheduler_file)  # the workers' imports begin while distributed's do here
     from distributed import Client
 
     cfg = check_options(scheduler=scheduler, scheduler_file=scheduler_file, cluster=cluster, workers=workers,
@@ -362,12 +361,5 @@ class PendingCluster:
 def connect_soon(then=None, **options) -> PendingCluster:
     """:func:`connect` in a background thread, while the caller goes on (checks, store): a :class:`PendingCluster`.
     A local cluster's fork server is started here, in the caller's thread, before the thread starts."""
-    _fork_server_ahead(options.get("cluster", "local"), options.get("scheduler"), options.get("scheduler_file"))
+    workerfork.start_for(options.get("cluster", "local"), options.get("scheduler"), options.get("scheduler_file"))
     return PendingCluster(then, **options)
-
-
-def _fork_server_ahead(cluster: str, scheduler: str | None, scheduler_file: str | None) -> None:
-    """Start the fork server of the workers (:func:`lvuq.sweep.workerfork.start`) now when these options make
-    a local cluster, so that its imports overlap what comes before :func:`local_cluster`."""
-    if cluster == "local" and not (scheduler or scheduler_file) and workerfork.enabled():
-        workerfork.start()

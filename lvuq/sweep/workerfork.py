@@ -27,8 +27,8 @@ import multiprocessing
 import os
 import threading
 
-__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "mark_forking",
-           "preloads", "skip_dask_preload", "start", "stop", "worker_env"]
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "forking", "preloads",
+           "start", "start_for", "stop", "worker_env"]
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ SAFE_PATH_MARK = "LVUQ_FORKSERVER_SAFE_PATH"
 
 _lock = threading.Lock()
 _started = False
-_forked = False  # whether a cluster has asked the server for workers (mark_forking)
+_forked = False  # whether a cluster has asked the server for workers (forking)
 _preloads = [PRELOAD]
 
 
@@ -109,16 +109,25 @@ def start() -> bool:
         return True
 
 
-def mark_forking() -> None:
-    """Record that a cluster forks its workers from the server (:func:`stop` then lets it end by itself)."""
+def start_for(cluster: str, scheduler: str | None = None, scheduler_file: str | None = None,
+              also: tuple[str, ...] = ()) -> bool:
+    """:func:`start` (the modules ``also`` preloaded too, :func:`also_preload`) when these cluster options make
+    a local cluster of this process's own and forking is :func:`enabled`, so that the server imports while
+    the caller goes on; whether it runs."""
+    if cluster == "local" and not (scheduler or scheduler_file) and enabled():
+        for module in also:
+            also_preload(module)
+        return start()
+    return False
+
+
+def forking() -> None:
+    """A local cluster is about to fork its workers from the server: :func:`stop` then lets the server end by
+    itself (its workers' CPU counted), and Dask need not import its own preload list (pandas among it) into
+    this process to set it - the server runs with lvuq's (a private flag of ``distributed.utils``; if it is
+    gone, Dask only does that work again). Called where distributed is imported anyway."""
     global _forked
     _forked = True
-
-
-def skip_dask_preload() -> None:
-    """The fork server runs with lvuq's preload: Dask need not import its own preload list (pandas among it)
-    into this process to set it (a private flag of ``distributed.utils``; if it is gone, Dask only does that
-    work again). Called where distributed is imported anyway, when a cluster starts."""
     import distributed.utils
 
     if _started and hasattr(distributed.utils, "_forkserver_preload_set"):
