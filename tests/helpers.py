@@ -22,6 +22,11 @@ from lvuq.sweep.samples import unit_points
 from lvuq.uq.distributions import to_inputs
 from lvuq.uq.pce import n_terms
 
+# Two solves of the same problem agree to this in their QoIs, not bit for bit: Newton stops at a residual of
+# 1e-9 of its start, and which iterate it stops at depends on the start (warm starts, load paths) and on when
+# the linear solver refactors, a timed balance; 1.1e-10 measured between two solves of the same map
+SOLVE_RTOL = 1e-8
+
 ENV1 = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 

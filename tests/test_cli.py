@@ -175,7 +175,7 @@ def test_env_store_and_a_live_driver_refuses_delete(tmp_path, monkeypatch, capsy
     lease.write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "heartbeat": 0.0}))
     assert main(["store", "delete", "--study", "b", "--yes"]) == 2
     err = capsys.readouterr().err
-    assert f"(LVUQ_STORE)" in err and f"is being run by pid {os.getpid()}" in err
+    assert "(LVUQ_STORE)" in err and f"is being run by pid {os.getpid()}" in err
     assert list_studies(store) == ["a", "b"]
     lease.write_text(json.dumps({"host": socket.gethostname(), "pid": 2 ** 22 + 12345, "heartbeat": 0.0}))
     assert main(["store", "delete", "--study", "b", "--yes"]) == 0  # its holder is gone

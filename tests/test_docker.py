@@ -157,7 +157,7 @@ def _compare(store: Path, report: Path, store_here: Path, report_here: Path) -> 
 
     import numpy as np
 
-    from helpers import store_rows
+    from helpers import SOLVE_RTOL, store_rows
 
     name = tomllib.loads(QUICK_STUDY.read_text())["study"]["name"]
     in_docker, here = store_rows(store, name), store_rows(store_here, name)
@@ -165,8 +165,8 @@ def _compare(store: Path, report: Path, store_here: Path, report_here: Path) -> 
     for key in ("x", "role", "role_index", "status"):
         np.testing.assert_array_equal(in_docker[key], here[key], err_msg=key)
     # each worker starts a solve from its previous solution (warm starts), so the QoIs of two runs agree to
-    # the Newton tolerance (rtol 1e-9), not bit for bit: 1.1e-10 measured between two stores of the demo
-    np.testing.assert_allclose(in_docker["y"], here["y"], rtol=1e-9, atol=0)
+    # SOLVE_RTOL (helpers), not bit for bit: 1.1e-10 measured between two stores of the demo
+    np.testing.assert_allclose(in_docker["y"], here["y"], rtol=SOLVE_RTOL, atol=0)
     a = json.loads((report / "analysis.json").read_text())
     b = json.loads((report_here / "analysis.json").read_text())
     assert a.keys() == b.keys()

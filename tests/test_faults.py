@@ -288,7 +288,7 @@ def test_store_file_system_full(refs, tmp_path, tmpfs, cluster_address):
     assert res.returncode == 0, res.stderr
     _equal_to(store, refs["small"], N)
     _recovered(store)
-    before, after = call_counts(tmp_path / "calls1"), call_counts(tmp_path / "calls2")
+    after = call_counts(tmp_path / "calls2")
     assert all(int(i) not in after for i in np.flatnonzero(done))
     assert set(after) | {int(i) for i in np.flatnonzero(done)} == set(range(N))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import logging
 
-from helpers import write_study
+from helpers import SOLVE_RTOL, write_study
 
 from lvuq.sweep import store as st
 from lvuq.workflow.phases import Phases, process_start
@@ -170,9 +170,9 @@ def test_the_second_warm_up_solves_from_the_kept_nominal_solution(tmp_path, monk
     models.clear_caches()
     assert not out[0]["from_kept_solution"] and out[0]["newton_iterations"] > 5, out
     assert out[1]["from_kept_solution"] and out[1]["newton_iterations"] <= 1, out
-    # the solution from the kept one equals the one from zero to the Newton tolerance, the QoIs to 1e-9
+    # the solution from the kept one equals the one from zero to the Newton tolerance, the QoIs to SOLVE_RTOL
     np.testing.assert_allclose(starts[1], starts[0], rtol=0, atol=1e-8 * np.abs(starts[0]).max())
-    np.testing.assert_allclose(qoi[1], qoi[0], rtol=1e-9)
+    np.testing.assert_allclose(qoi[1], qoi[0], rtol=SOLVE_RTOL)
     assert out[0]["derivatives"] == "computed" and out[1]["derivatives"] == "kept"
     # damaged entries are ignored (and replaced)
     kept = sorted((tmp_path / "cache" / "solutions").glob("*.npy"))

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from helpers import SOLVE_RTOL
 from lvuq.cli import main
 from lvuq.errors import InputError, MeshError
 from lvuq.fem.mesh import Mesh, read_mesh, write_mesh
@@ -44,7 +45,7 @@ def _copy(mesh: Mesh, path: Path, points=None, facets=None, vertex_groups=None) 
     return path
 
 
-def _assert_same_qois(res, nominal, rel=1e-8):
+def _assert_same_qois(res, nominal, rel=SOLVE_RTOL):
     assert res.converged, res.reason
     for k in LV_QOIS:
         assert res.reference_qoi[k] == pytest.approx(nominal.reference_qoi[k], rel=1e-12)
@@ -80,7 +81,7 @@ def test_base_endo_epi_only_copy_gives_the_same_qois(original, nominal, tmp_path
     fm = LVForwardMap(path)
     for k in ("ENDORING", "EPIRING", "ENDOPT", "EPIPT"):
         np.testing.assert_array_equal(fm.mesh.vertex_groups[k], original.vertex_groups[k])
-    _assert_same_qois(fm.solve(model_a_means()), nominal, rel=1e-10)
+    _assert_same_qois(fm.solve(model_a_means()), nominal)
     info = mesh_info(path)
     assert info["derived_groups"] == ["ENDORING", "ENDOPT", "EPIRING", "EPIPT", "MYOCARDIUM"]
     assert info["cell_groups"] == {"DOMAIN": original.n_cells, "MYOCARDIUM": original.n_cells}

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import stop_env, write_study
+from helpers import SOLVE_RTOL, stop_env, write_study
 from lvuq.cli import main
 from lvuq.sweep import store as st
 
@@ -111,7 +111,7 @@ def test_random_field_of_a_mm_mesh_is_the_cm_field(tmp_path, capsys):
     q_mm = json.loads(capsys.readouterr().out)["qoi"]
     assert main(["mesh", "info", str(src)]) == 0
     q_cm = json.loads(capsys.readouterr().out)["qoi"]
-    assert q_mm == pytest.approx(q_cm, rel=1e-9)
+    assert q_mm == pytest.approx(q_cm, rel=SOLVE_RTOL)
 
 
 def test_passed_model_check_is_remembered_by_content_not_a_failure(tmp_path, monkeypatch, not_a_mesh):

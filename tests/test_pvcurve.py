@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import SOLVE_RTOL
 from lvuq.errors import InputError
 from lvuq.lv.model import LV_QOIS, LVForwardMap, model_a_means
 from lvuq.mechanics.loadstep import StepControl, check_stops, extrapolate, load_stepping
@@ -95,9 +96,9 @@ def test_last_point_is_the_end_pressure_cavity_volume(pv_map, nominal):
     pv = nominal.qoi["pv_volume"]
     assert pv[-1] == nominal.qoi["cavity_volume"]  # the same state
     plain = LVForwardMap(MESHES / "lv-coarse.msh").solve(model_a_means())  # another load path to the same state
-    assert pv[-1] == pytest.approx(plain.qoi["cavity_volume"], rel=1e-9)
+    assert pv[-1] == pytest.approx(plain.qoi["cavity_volume"], rel=SOLVE_RTOL)
     for k in LV_QOIS:
-        assert nominal.qoi[k] == pytest.approx(plain.qoi[k], rel=1e-9)
+        assert nominal.qoi[k] == pytest.approx(plain.qoi[k], rel=SOLVE_RTOL)
 
 
 def test_curve_is_monotone_and_starts_above_the_unloaded_volume(nominal):
@@ -134,7 +135,7 @@ def test_warm_starts_give_the_same_curve(pv_map, nominal):
     for res in (cold, one_state, path):
         np.testing.assert_allclose(res.qoi["pv_volume"], full, rtol=1e-4)
     for res in (one_state, path):
-        assert res.qoi["pv_volume"][-1] == pytest.approx(cold.qoi["pv_volume"][-1], rel=1e-9)
+        assert res.qoi["pv_volume"][-1] == pytest.approx(cold.qoi["pv_volume"][-1], rel=SOLVE_RTOL)
 
 
 def test_p2_curve_from_the_p1_curve():

@@ -9,6 +9,7 @@ import meshio
 import numpy as np
 import pytest
 
+from helpers import SOLVE_RTOL
 from lvuq.cli import main
 from lvuq.errors import InputError
 from lvuq.fem.mesh import read_mesh, signed_volumes
@@ -152,7 +153,7 @@ def test_an_exact_rigid_translation_mode_leaves_every_qoi_unchanged(mesh, tmp_pa
         res = fm.solve(p, points=modes.points(mesh.points, [c]), initial_guess=ref.displacement)
         assert res.converged
         for k in LV_QOIS:
-            assert res.qoi[k] == pytest.approx(ref.qoi[k], rel=1e-9)
+            assert res.qoi[k] == pytest.approx(ref.qoi[k], rel=SOLVE_RTOL)
             assert res.reference_qoi[k] == pytest.approx(ref.reference_qoi[k], rel=1e-12)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import SOLVE_RTOL
 from lvuq.lv.model import LVForwardMap, model_a_means
 from lvuq.mechanics.guccione import Guccione, first_piola, strain_energy, tangent
 
@@ -103,4 +104,4 @@ def test_lv_qois_are_the_same_for_any_sheet_angles(lv):
     other = lv.solve(dict(model_a_means(), beta_endo=-10.0, beta_epi=80.0))
     assert base.converged and other.converged
     for k, v in base.qoi.items():
-        assert other.qoi[k] == pytest.approx(v, rel=1e-9), k
+        assert other.qoi[k] == pytest.approx(v, rel=SOLVE_RTOL), k

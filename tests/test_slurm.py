@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import call_counts, ishigami_y, run_cli, store_rows, write_study
+from helpers import SOLVE_RTOL, call_counts, ishigami_y, run_cli, store_rows, write_study
 from slurmcluster import cluster_file, driver_env
 
 #: Dask's wait before it gives a lost worker's job up and submits a new one (default 15 s): 1 s here,
@@ -245,5 +245,5 @@ def test_lv_coarse_study_on_slurm_equals_the_local_run(slurm, tmp_path):
     for key in ("x", "role", "role_index", "status"):
         np.testing.assert_array_equal(on_slurm[key], local[key], err_msg=key)
     # each worker starts a solve from its previous solution (warm starts): the QoIs of two runs agree to
-    # the Newton tolerance (rtol 1e-9), not bit for bit
-    np.testing.assert_allclose(on_slurm["y"], local["y"], rtol=1e-9, atol=0)
+    # SOLVE_RTOL (helpers), not bit for bit
+    np.testing.assert_allclose(on_slurm["y"], local["y"], rtol=SOLVE_RTOL, atol=0)

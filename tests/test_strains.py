@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import SOLVE_RTOL
 from lvuq.errors import InputError
 from lvuq.lv.catalogue import CATALOGUE, DEFAULT_QOIS, TWIST_LEVELS, catalogue_table
 from lvuq.lv.geometry import lv_shape
@@ -174,7 +175,7 @@ def test_selected_qois_come_in_the_order_asked_and_the_four_agree_with_the_defau
     res = fm.solve(model_a_means())
     assert list(res.qoi) == names
     default = LVForwardMap(MESHES / "lv-coarse.msh").solve(model_a_means())
-    assert res.qoi["cavity_volume"] == pytest.approx(default.qoi["cavity_volume"], rel=1e-10)
+    assert res.qoi["cavity_volume"] == pytest.approx(default.qoi["cavity_volume"], rel=SOLVE_RTOL)
     # filling stretches the fibers and lengthens the wall
     assert res.qoi["fiber_strain_mid"] > 0 and res.qoi["gls"] > 0
 

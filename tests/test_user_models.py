@@ -9,7 +9,6 @@ sample by a file beside it.
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess

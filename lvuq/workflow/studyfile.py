@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import re
 from pathlib import Path
-from typing import Any
 
 from lvuq.errors import StudyFileError, did_you_mean
 from lvuq.lv.model import MODEL_A
