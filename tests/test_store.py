@@ -193,3 +193,14 @@ def test_an_unknown_array_is_named_not_taken_for_a_compaction(tmp_path):
     with pytest.raises(StoreError, match=r"no per-sample array 'started_at'.*finished_at"):
         st.read_arrays(store, "ish", ["status", "started_at"])
     assert st.read_arrays(store, "ish", ["sample", "x", "worker"])["x"].shape == (13, 3)
+
+
+def test_attributes_are_updated_in_one_write_of_the_metadata(tmp_path, monkeypatch):
+    g = zarr.open_group(tmp_path / "s.zarr", mode="w")
+    g.update_attributes({"kept": 1})
+    writes = []
+    original = zarr.Group.update_attributes
+    monkeypatch.setattr(zarr.Group, "update_attributes", lambda self, new: writes.append(dict(new)) or original(self, new))
+    st.update_attrs(g, {"a": 1, "b": [2, 3], "c": {"d": 4}})
+    assert len(writes) == 1  # zarr's g.attrs.update would write once per key
+    assert dict(zarr.open_group(tmp_path / "s.zarr", mode="r").attrs) == {"kept": 1, "a": 1, "b": [2, 3], "c": {"d": 4}}

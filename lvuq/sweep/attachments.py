@@ -18,7 +18,7 @@ import numpy as np
 
 from lvuq.errors import StoreError
 from lvuq.jsonsafe import to_json
-from lvuq.sweep.store import consolidate, open_store, open_study
+from lvuq.sweep.store import consolidate, open_store, open_study, update_attrs
 
 __all__ = ["has_kl", "read_kl", "write_kl", "read_surrogate", "surrogate_names", "write_surrogates"]
 
@@ -40,7 +40,7 @@ def write_kl(store_path: str | Path, study_name: str, eigenvalues: np.ndarray, m
                    chunks=(min(md.shape[0], 65536), md.shape[1]), overwrite=True)
     g["eigenvalues"][:] = ev
     g["modes"][:] = md
-    g.attrs.update(dict(attrs or {}, n_kl=int(md.shape[1])))
+    update_attrs(g, dict(attrs or {}, n_kl=int(md.shape[1])))
 
 
 def has_kl(store_path: str | Path, study_name: str) -> bool:
@@ -85,9 +85,8 @@ def write_surrogates(store_path: str | Path, study: str,
             value = np.asarray(value)
             dtype = "int64" if value.dtype.kind in "iu" else "float64"
             dims = SURROGATE_DIMS.get(key, [f"dim_{i}" for i in range(value.ndim)])
-            q.create_array(key, shape=value.shape, dtype=dtype, dimension_names=dims)
-            q[key][...] = value.astype(dtype)
-        q.attrs.update(to_json(dict(attrs)))
+            q.create_array(key, data=value.astype(dtype), dimension_names=dims)
+        update_attrs(q, to_json(dict(attrs)))
     consolidate(store_path, study)
 
 

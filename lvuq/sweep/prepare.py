@@ -25,7 +25,8 @@ from lvuq.errors import StoreError
 from lvuq.stophook import stop_point
 from lvuq.sweep.attachments import has_kl, write_kl
 from lvuq.sweep.samples import ROLES
-from lvuq.sweep.store import FORMAT, PROVENANCE_ARRAYS, SAMPLE_ARRAYS, SHARD, STATUS, consolidate, open_store
+from lvuq.sweep.store import (FORMAT, PROVENANCE_ARRAYS, SAMPLE_ARRAYS, SHARD, STATUS, consolidate, open_store,
+                              update_attrs)
 
 __all__ = ["MAX_BLOCK", "SHARD", "block_size", "prepare_study", "refuse_changed"]
 
@@ -113,7 +114,7 @@ def _upgrade_format_1(g, store_path: Path, name: str) -> None:
     for name in PROVENANCE_ARRAYS:
         if name not in g:
             _create_sample_array(g, name, n, q, 1, None)
-    g.attrs.update({"lvuq_format": FORMAT, "block": 1})
+    update_attrs(g, {"lvuq_format": FORMAT, "block": 1})
 
 
 def _refuse_changed(where: str, study, attrs: Mapping, spec_hash: str) -> None:
@@ -209,7 +210,7 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
         stop_point("prepare.created")
         if kl is not None:
             write_kl(store_path, study.name, kl.eigenvalues, kl.modes, _kl_attrs(study, kl))
-        g.attrs.update(dict(_attrs(study, spec_hash, want), block=block, runs=[]))  # last: marks it complete
+        update_attrs(g, dict(_attrs(study, spec_hash, want), block=block, runs=[]))  # last: marks it complete
         return dict(g.attrs)
     g = root[study.name]
     attrs = dict(g.attrs)
@@ -237,7 +238,7 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
         log.warning("%s: rows from %d on were left unwritten by an interrupted run; writing them again", where, n_old)
     if want == have:
         if attrs["spec"] != study.spec():
-            g.attrs.update({"spec": study.spec(), "design": dict(attrs["design"], **study.spec()["design"])})
+            update_attrs(g, {"spec": study.spec(), "design": dict(attrs["design"], **study.spec()["design"])})
         return dict(g.attrs)
     rows = design.rows(have)
     old = design.rows(None)  # the existing rows must regenerate bit for bit
@@ -257,7 +258,7 @@ def _prepare(store_path: str | Path, study, spec_hash: str, design, kl=None) -> 
             stop_point("prepare.resized")
     _write_rows(g, study, n_old, rows)
     stop_point("prepare.rows")
-    g.attrs.update(_attrs(study, spec_hash, want))
+    update_attrs(g, _attrs(study, spec_hash, want))
     log.info("%s: extended from %d to %d samples", where, n_old, n_new)
     return dict(g.attrs)
 

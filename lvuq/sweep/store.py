@@ -140,6 +140,15 @@ def open_study(store_path: str | Path, study: str, mode: str = "r"):
     return g
 
 
+def update_attrs(node, attrs: Mapping) -> None:
+    """Add ``attrs`` to the attributes of a group (or array) ``node`` in one write of its metadata.
+
+    zarr's ``node.attrs.update(d)`` writes the metadata once per key: slower, and
+    a process killed in between leaves some of the keys written and others not.
+    """
+    node.update_attributes(dict(attrs))
+
+
 def read_attrs(store_path: str | Path, study: str) -> dict:
     """The attributes of a study group as a plain dict."""
     return dict(open_study(store_path, study).attrs)

@@ -133,7 +133,7 @@ def _create(store: Path, cal: Calibration, spec_hash: str, attrs: dict, names: l
     g.create_array("coords", shape=(0, w, k), chunks=(b, w, k), dtype="float64",
                    dimension_names=["step", "walker", "parameter"], attributes={"coordinates": "standard"})
     g.create_array("log_prob", shape=(0, w), chunks=(b, w), dtype="float64", dimension_names=["step", "walker"])
-    g.attrs.update(to_json(dict(attrs, n_steps=0, accepted=[0] * w, parameters=names, spec_hash=spec_hash)))
+    st.update_attrs(g, to_json(dict(attrs, n_steps=0, accepted=[0] * w, parameters=names, spec_hash=spec_hash)))
     st.consolidate(store, GROUP)
 
 
@@ -147,8 +147,8 @@ def _append(store: Path, name: str, block: Chains, first: int) -> None:
         arr.resize((n1,) + arr.shape[1:])
         arr[first:n1] = data
     acc = np.asarray(g.attrs["accepted"], dtype=np.int64) + block.accepted
-    g.attrs.update({"n_steps": n1, "accepted": acc.tolist(), "random_state": block.random_state,
-                    "updated": time.time()})
+    st.update_attrs(g, {"n_steps": n1, "accepted": acc.tolist(), "random_state": block.random_state,
+                        "updated": time.time()})
 
 
 def calibration_records(store: str | Path, name: str):
@@ -228,7 +228,7 @@ def run_calibration(path: str | Path, report_dir: str | Path | None = None, prog
     sample_time = time.perf_counter() - t_sample
     status = "converged" if diag["converged"] else "max_steps"
     g = _group(cal.store, cal.name, "a")
-    g.attrs.update(to_json({"status": status, "burn": diag["burn"], "tau": diag["tau"], "ess": diag["ess"]}))
+    st.update_attrs(g, to_json({"status": status, "burn": diag["burn"], "tau": diag["tau"], "ess": diag["ess"]}))
     st.consolidate(cal.store, GROUP)
     if status != "converged":
         report(f"calibration {cal.name!r}: {chains.steps} steps (the most allowed) give a smallest ESS of "
