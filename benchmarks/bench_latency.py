@@ -18,6 +18,11 @@
    waited for them); ``machine_cpu_s``: CPU seconds of the whole machine
    during the run (``/proc/stat``; includes anything else running). CPU
    seconds are inflated less than wall times by a loaded machine.
+   ``cpu_floor_s`` = ``cpu_s`` (on a kept cluster, whose workers are not the
+   command's children: ``machine_cpu_s``) / the machine's cores: the soonest any order of
+   the command's work could end; ``cpu_floor_ratio`` = that / ideal, the
+   lowest ``ratio_to_ideal`` reachable without removing work (imports,
+   warm-up, analysis) rather than overlapping it.
 2. ``scaling``: the ``--scaling-samples`` study end to end on 1 and on 2
    workers (``speedup``), and the cost of a sweep sample: the median in-worker
    time of the 2-worker run's samples against a warm-neighbour solve of
@@ -162,6 +167,10 @@ def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = RO
     out["first_sample_done_s"] = round(float(fin.min() - out["t0"]), 3)
     out["last_sample_done_s"] = round(float(fin.max() - out["t0"]), 3)
     out["ratio_to_ideal"] = round(out["wall_s"] / facts["ideal_s"], 2) if facts["ideal_s"] else None
+    # no order of the work can end sooner than the command's CPU seconds spread over the machine's cores
+    cores = os.cpu_count() or 1
+    out["cpu_floor_s"] = round((out["machine_cpu_s"] if kept else out["cpu_s"]) / cores, 3)
+    out["cpu_floor_ratio"] = round(out["cpu_floor_s"] / facts["ideal_s"], 2) if facts["ideal_s"] else None
     ph = facts.get("phases") or {}
     if ph:
         start = ph.get("start-up", {}).get("seconds", 0.0)

@@ -71,17 +71,18 @@ class PardisoError(RuntimeError):
         self.code = code
 
 
-def _candidates() -> list[str]:
-    paths = []
+def _candidates():
+    """The paths to try for libmkl_rt, in order: ``LVUQ_MKL_RT``, the environment's own (the ``mkl`` wheel),
+    then the system's. Lazily: the system's search (``ctypes.util.find_library``, which runs ldconfig and
+    gcc in subprocesses) runs only when no earlier path loads."""
     if os.environ.get("LVUQ_MKL_RT"):
-        paths.append(os.environ["LVUQ_MKL_RT"])
+        yield os.environ["LVUQ_MKL_RT"]
     for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
-        paths += sorted(glob.glob(os.path.join(prefix, "lib", "libmkl_rt.so*")), key=len)
-        paths += sorted(glob.glob(os.path.join(prefix, "Library", "bin", "mkl_rt*.dll")), key=len)
+        yield from sorted(glob.glob(os.path.join(prefix, "lib", "libmkl_rt.so*")), key=len)
+        yield from sorted(glob.glob(os.path.join(prefix, "Library", "bin", "mkl_rt*.dll")), key=len)
     found = find_library("mkl_rt")
     if found:
-        paths.append(found)
-    return paths
+        yield found
 
 
 def _library():
