@@ -80,13 +80,11 @@ def _scaled_modes(store: str, study: str, spec_hash: str) -> np.ndarray:
 
 
 def fiber_angle(task: Mapping, values: Mapping[str, float]) -> np.ndarray | None:
-    """The KL random fiber-angle field (n_vertices,) rad at the sample's eta, or None."""
-    if not task["random_field"]:
+    """The KL random fiber-angle field (n_vertices,) rad at the sample's eta (``fiber_modes @ eta``), or None."""
+    scaled = fiber_modes(task)
+    if scaled is None:
         return None
-    eig, modes, _ = read_kl(task["store"], task["study"], task.get("spec_hash", ""))
-    n_kl = modes.shape[1]
-    eta = np.array([values[f"eta_{k}"] for k in range(1, n_kl + 1)])
-    return modes @ (np.sqrt(np.maximum(eig[:n_kl], 0.0)) * eta)
+    return scaled @ np.array([values[f"eta_{k}"] for k in range(1, scaled.shape[1] + 1)])
 
 
 def _row(task: Mapping, i: int, x: Sequence[float], attempt: int = 1, careful: bool = False) -> Row:
