@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 import logging
 
-from helpers import SOLVE_RTOL, write_study
+import pytest
+from helpers import SOLVE_RTOL, run_cli, write_study
 
 from lvuq.sweep import store as st
 from lvuq.workflow.phases import Phases, process_start
@@ -63,6 +64,18 @@ def test_phases_are_recorded_in_order_in_the_run_record(tmp_path, cluster_addres
     # the samples were recorded during the sampling phase
     fin = st.read_arrays(store, "p", ["finished_at"])["finished_at"] - rec["process_start"]
     assert (fin >= ph["sampling"]["start"] - 1e-3).all() and (fin <= ph["sampling"]["end"] + 1e-3).all()
+
+
+@pytest.mark.parametrize("analysis", [True, False])
+def test_the_cluster_phase_of_a_cluster_of_its_own_begins_with_its_workers_fork_server(tmp_path, analysis):
+    # `lvuq run` starts the fork server first thing, before the study is read: the cluster's start begins there
+    study = write_study(tmp_path / "a", name="f", design=DESIGN)
+    res = run_cli("-v", "run", str(study), "--store", str(tmp_path / "s.zarr"), "--workers", "1",
+                  *([] if analysis else ["--no-analysis"]), timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ph = st.read_attrs(tmp_path / "s.zarr", "f")["runs"][-1]["phases"]
+    assert 0.0 <= ph["cluster"]["start"] <= ph["start-up"]["end"] + 1e-3 <= ph["checks"]["start"] + 2e-3, ph
+    assert ph["cluster"]["end"] <= ph["sampling"]["start"] + 1e-3, ph
 
 
 def test_a_library_run_starts_its_timeline_at_the_call(tmp_path, cluster_address):

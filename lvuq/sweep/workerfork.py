@@ -26,6 +26,7 @@ import logging
 import multiprocessing
 import os
 import threading
+import time
 
 __all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "forking", "preloads",
            "start", "start_for", "stop", "worker_env"]
@@ -44,6 +45,7 @@ SAFE_PATH_MARK = "LVUQ_FORKSERVER_SAFE_PATH"
 _lock = threading.Lock()
 _started = False
 _forked = False  # whether a cluster has asked the server for workers (forking)
+_started_at: float | None = None  # unix time of the server's start
 _preloads = [PRELOAD]
 
 
@@ -93,7 +95,7 @@ def worker_env(extra: dict[str, str]) -> dict[str, str]:
 def start() -> bool:
     """Start this process's fork server with the workers' imports preloaded (once; later calls return at
     once). False where it cannot start (the workers are then spawned as Dask does by default)."""
-    global _started
+    global _started, _started_at
     with _lock:
         if _started:
             return True
@@ -105,8 +107,18 @@ def start() -> bool:
         except Exception as exc:  # noqa: BLE001 - e.g. no fork on this platform
             log.debug("no fork server for the workers (%s: %s)", type(exc).__name__, exc)
             return False
-        _started = True
+        _started, _started_at = True, time.time()
         return True
+
+
+def started_at() -> float | None:
+    """When this process started its fork server (unix time), or None if it has not."""
+    return _started_at
+
+
+def forks_for(cluster: str, scheduler: str | None = None, scheduler_file: str | None = None) -> bool:
+    """Whether these cluster options make a local cluster of this process's own whose workers fork."""
+    return cluster == "local" and not (scheduler or scheduler_file) and enabled()
 
 
 def start_for(cluster: str, scheduler: str | None = None, scheduler_file: str | None = None,
@@ -114,7 +126,7 @@ def start_for(cluster: str, scheduler: str | None = None, scheduler_file: str | 
     """:func:`start` (the modules ``also`` preloaded too, :func:`also_preload`) when these cluster options make
     a local cluster of this process's own and forking is :func:`enabled`, so that the server imports while
     the caller goes on; whether it runs."""
-    if cluster == "local" and not (scheduler or scheduler_file) and enabled():
+    if forks_for(cluster, scheduler, scheduler_file):
         for module in also:
             also_preload(module)
         return start()

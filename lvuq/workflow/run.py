@@ -237,9 +237,9 @@ def _run_held(study, store, client, connect_opts, retry_failed, analysis, report
     def connected(cl) -> list:
         """The cluster phase recorded; the warm-up futures (submitted by the pending cluster, or now)."""
         if pending is None:
-            phases.add("cluster", t_cluster)
+            phases.add("cluster", _cluster_start(t_cluster, phases, client, connect_opts))
             return _warm_up(cl, study, store, phases)
-        phases.add("cluster", pending.started, pending.connected)
+        phases.add("cluster", _cluster_start(pending.started, phases, client, connect_opts), pending.connected)
         return pending.ready
 
     if study.design.adaptive:  # nested batches until target_error or max_samples
@@ -269,6 +269,19 @@ def _run_held(study, store, client, connect_opts, retry_failed, analysis, report
                 _analysis(cl, study, store, report_dir, summary, report, phases)
             t_close = time.time()
         phases.add("shutdown", t_close)
+
+
+def _cluster_start(t: float, phases: Phases, client, connect_opts: dict) -> float:
+    """When the start of the run's cluster began: ``t``, or, for a local cluster of its own, when this
+    process started its workers' fork server (``lvuq run`` does that first thing), if that was in this
+    run's timeline."""
+    from lvuq.sweep import workerfork
+
+    began = workerfork.started_at()
+    if client is None and began is not None and phases.origin <= began < t and workerfork.forks_for(
+            connect_opts.get("cluster") or "local", connect_opts.get("scheduler"), connect_opts.get("scheduler_file")):
+        return began
+    return t
 
 
 def _refuse_changed(study: Study, store: Path) -> None:
