@@ -79,7 +79,17 @@ def print_json(obj, indent: int = 2) -> None:
 
 
 def quiet_distributed(args) -> None:
-    if not getattr(args, "verbose", 0):  # distributed is chatty at INFO: driver and spawned workers
+    """distributed's logging at WARNING (it is chatty at INFO: driver and workers) unless ``-v`` was given."""
+    _quiet_unless(bool(getattr(args, "verbose", 0)))
+
+
+def quiet_distributed_for(argv) -> None:
+    """:func:`quiet_distributed` for a command line not parsed yet (a driver forked by the kept cluster)."""
+    _quiet_unless(any(a == "--verbose" or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in argv))
+
+
+def _quiet_unless(verbose: bool) -> None:
+    if not verbose:
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
 
 

@@ -36,7 +36,7 @@ import socket
 import sys
 from pathlib import Path
 
-from lvuq.cli.common import CLUSTER_OPTIONS
+from lvuq.cli.common import CLUSTER_OPTIONS, quiet_distributed_for
 from lvuq.workflow.keptcluster import SOCKET, running
 
 __all__ = ["delegable", "delegate", "serve"]
@@ -226,8 +226,7 @@ def _child(conn: socket.socket, request: dict, fds: list[int]) -> None:
         os.environ.clear()
         os.environ.update(request["env"])
         os.environ["LVUQ_COMMAND_START"] = repr(float(request["started"]))
-        if not any(a == "--verbose" or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in request["argv"]):
-            os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")  # as lvuq run's own (quiet_distributed)
+        quiet_distributed_for(request["argv"])  # as lvuq run's own
         _refresh_dask_config()
         sys.argv = ["lvuq", *request["argv"]]
         conn.sendall(json.dumps({"pid": os.getpid()}).encode() + b"\n")
