@@ -28,8 +28,8 @@ import os
 import threading
 import time
 
-__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "forking", "preloads",
-           "start", "start_for", "stop", "worker_env"]
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "forking", "forks_for",
+           "preloads", "start", "start_for", "started_at", "stop", "worker_env"]
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +99,7 @@ def start() -> bool:
     with _lock:
         if _started:
             return True
+        began = time.time()
         try:
             from multiprocessing import forkserver
 
@@ -107,7 +108,7 @@ def start() -> bool:
         except Exception as exc:  # noqa: BLE001 - e.g. no fork on this platform
             log.debug("no fork server for the workers (%s: %s)", type(exc).__name__, exc)
             return False
-        _started, _started_at = True, time.time()
+        _started, _started_at = True, began
         return True
 
 
