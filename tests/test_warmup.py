@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -83,3 +85,72 @@ def test_a_worker_keeps_the_prepared_states_used_last():
         assert prepared(tasks[0])[1] is first  # kept, not rebuilt
     finally:
         clear_prepared()
+
+
+def test_a_state_prepared_for_any_thread_goes_to_the_first_thread_that_asks(monkeypatch):
+    """What the workers' fork server primes (base.for_any_thread) is taken by the worker thread that runs the
+    tasks; a second thread builds its own, as before."""
+    import threading
+
+    from lvuq.models import base, registry
+
+    class PerThread(base.ModelKind):
+        name = "per-thread-test"
+
+        def prepare(self, task):
+            return object()
+
+        def prepare_key(self, task):
+            return (self.name, base.thread_slot())
+
+    monkeypatch.setitem(registry.MODELS, PerThread.name, PerThread())
+    task = {"model": PerThread.name, "options": {}}
+    registry.clear_prepared()
+    with base.for_any_thread():
+        _, primed = registry.prepared(task)
+    assert list(prepared_states()) == [(PerThread.name, base.ANY_THREAD)]
+    got = {}
+
+    def ask(name):
+        got[name] = registry.prepared(task)[1]
+
+    for name in ("first", "second"):
+        t = threading.Thread(target=ask, args=(name,))
+        t.start()
+        t.join()
+    assert got["first"] is primed and got["second"] is not primed
+    assert registry.prepared(task)[1] is not primed  # this thread's own, not the one handed over
+    assert (PerThread.name, base.ANY_THREAD) not in prepared_states()
+    registry.clear_prepared()
+
+
+def test_lvuq_run_primes_the_model_once_in_the_workers_fork_server(tmp_path):
+    """`lvuq run STUDY` on a cluster of its own: the workers begin with the model built and primed by their
+    fork server (their warm-up builds nothing), and the QoIs are those of spawned workers that warm up
+    themselves."""
+    import numpy as np
+
+    from helpers import SOLVE_RTOL, cli_env, store_rows
+
+    study = tmp_path / "lv.toml"
+    study.write_text(f'[study]\nname = "p"\nmodel = "lv"\n[model]\nmesh = "{MESH}"\n'
+                     '[inputs.C]\ndistribution = "lognormal"\nmean = 1.1\nstd = 0.165\n'
+                     '[inputs.bff]\ndistribution = "normal"\nmean = 6.6\nstd = 0.99\n'
+                     '[design]\norders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0\n')
+    runs = {}
+    for label, extra in (("forked", {}), ("spawned", {"LVUQ_WORKER_FORK": "0"})):
+        store = tmp_path / f"{label}.zarr"
+        proc = subprocess.run([sys.executable, "-m", "lvuq.cli", "-vv", "run", str(study), "--store", str(store),
+                               "--no-analysis"], capture_output=True, text=True, env=dict(cli_env(), **extra),
+                              timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        docs = [line.split("warm-up of a worker: ", 1)[1] for line in proc.stderr.splitlines()
+                if "warm-up of a worker: " in line]
+        assert len(docs) == 2, proc.stderr[-3000:]
+        runs[label] = (docs, store_rows(store, "p"))
+    forked, spawned = runs["forked"][0], runs["spawned"][0]
+    assert all("'built': False" in d and "error" not in d for d in forked), forked
+    assert all("'built': True" in d and "'converged': True" in d for d in spawned), spawned
+    y_forked, y_spawned = runs["forked"][1]["y"], runs["spawned"][1]["y"]
+    assert y_forked.shape == y_spawned.shape and np.all(np.isfinite(y_forked))
+    np.testing.assert_allclose(y_forked, y_spawned, rtol=SOLVE_RTOL)

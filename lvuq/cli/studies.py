@@ -10,6 +10,8 @@ from lvuq.errors import InputError
 
 #: what the fork server of the workers also imports for a run that analyses (:data:`lvuq.workflow.run.WORKER_IMPORTS`)
 REPORT_IMPORTS = "lvuq.workflow.workerimports"
+#: what the fork server imports last for a run of one study file: that study's model primed (:mod:`lvuq.workflow.workerprime`)
+PRIME_MODULE = "lvuq.workflow.workerprime"
 
 
 def cmd_run(args) -> int:
@@ -70,12 +72,24 @@ def _run_options(args, progress) -> dict:
 def _workers_ahead(args, options: dict) -> None:
     """Start the fork server of the workers (:mod:`lvuq.sweep.workerfork`) first thing, when the command will
     start a local cluster of its own: it imports what the workers need while this process imports the rest
-    of lvuq and checks the study. A command that stops before its cluster (a bad study file) kills it."""
-    if not args.dry_run:
-        from lvuq.sweep import workerfork
+    of lvuq and checks the study, and then builds and primes a study file's model once for all workers
+    (:mod:`lvuq.workflow.workerprime`). A command that stops before its cluster (a bad study file) kills it."""
+    if args.dry_run:
+        return
+    import os
 
+    from lvuq.sweep import workerfork
+    from lvuq.workflow import workerprime
+
+    also = (REPORT_IMPORTS,) if options["analysis"] else ()
+    asked = workerprime.ask(args.study, options["store"]) if Path(args.study).is_file() else {}
+    os.environ.update(asked)  # the server's environment, while it starts
+    try:
         workerfork.start_for(options["cluster"], options["scheduler"], options["scheduler_file"],
-                             also=(REPORT_IMPORTS,) if options["analysis"] else ())
+                             also=(*also, PRIME_MODULE) if asked else also)
+    finally:
+        for name in asked:
+            os.environ.pop(name, None)
 
 
 def _run_collection(args, options: dict) -> int:

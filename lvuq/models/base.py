@@ -16,8 +16,10 @@ scalar and ``name[k]`` (k = 0..size-1) for a vector component
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -26,7 +28,31 @@ import numpy as np
 
 from lvuq.tomlcheck import REQUIRED, Checker, Key, declare
 
-__all__ = ["Evaluation", "ModelKind", "QoI", "Row", "qoi_columns", "parse_qois", "split_column", "to_columns"]
+__all__ = ["ANY_THREAD", "Evaluation", "ModelKind", "QoI", "Row", "for_any_thread", "qoi_columns", "parse_qois",
+           "split_column", "thread_slot", "to_columns"]
+
+#: The thread slot of a state prepared for whichever thread of the process asks for it first (:func:`for_any_thread`)
+ANY_THREAD = 0
+
+_slot_override: list[int] = []
+
+
+def thread_slot() -> int:
+    """The last element of the key of a state that belongs to one thread (:meth:`ModelKind.prepare_key`): this
+    thread's identity, or :data:`ANY_THREAD` inside :func:`for_any_thread`."""
+    return _slot_override[-1] if _slot_override else threading.get_ident()
+
+
+@contextlib.contextmanager
+def for_any_thread():
+    """Prepare states for the first thread that asks for them (:func:`lvuq.models.registry.prepared`): the
+    fork server of the workers primes a model before it forks them (:mod:`lvuq.workflow.workerprime`), and
+    the worker's thread that runs their tasks then takes it. Only for a process of one thread."""
+    _slot_override.append(ANY_THREAD)
+    try:
+        yield
+    finally:
+        _slot_override.pop()
 
 _QOI_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -243,7 +269,8 @@ class ModelKind:
         return None
 
     def prepare_key(self, task: Mapping) -> tuple:
-        """Identity of the prepared state: equal keys share one state in a worker."""
+        """Identity of the prepared state: equal keys share one state in a worker. A state that one thread
+        of a worker must not share with another ends its key with :func:`thread_slot`."""
         return (self.name, repr(sorted(task["options"].items())))
 
     def evaluate(self, state: Any, task: Mapping, row: Row) -> Evaluation:

@@ -44,7 +44,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import threading
 import time
 from pathlib import Path
 from typing import Any, Mapping
@@ -55,7 +54,7 @@ from lvuq.errors import InputError, did_you_mean
 from lvuq.fem.elements import ELEMENTS
 from lvuq.mechanics.laws import DEFAULT_LAW, LAWS, law_class
 from lvuq.models import lvgeometry
-from lvuq.models.base import _QOI_NAME, Evaluation, ModelKind, QoI, Row, to_columns
+from lvuq.models.base import _QOI_NAME, Evaluation, ModelKind, QoI, Row, thread_slot, to_columns
 from lvuq.tomlcheck import MISSING, Checker, Key, declare
 
 __all__ = ["LVKind", "LV_MAP_OPTIONS", "UNITS", "WARM_START_DEFAULT", "lv_map_kwargs"]
@@ -192,7 +191,7 @@ class LVKind(ModelKind):
         opts = task["options"]
         geometry = {k: opts[k] for k in ("geometry", "resolution", "layers", "shape_modes") if k in opts}
         return (opts.get("mesh"), repr(sorted(geometry.items())), repr(sorted(lv_map_kwargs(opts).items())),
-                threading.get_ident())
+                thread_slot())
 
     # ------------------------------------------------------------------ driver
     def preflight(self, task: Mapping) -> None:

@@ -8,16 +8,19 @@ A new kind is a :class:`~lvuq.models.base.ModelKind` subclass added to
 A worker prepares each kind's state once (:func:`prepared`: the LV forward map,
 an imported function) and keeps it for the studies that follow, the
 :data:`KEEP_PREPARED` used last (a worker of a cluster kept running between
-studies, ``lvuq cluster start``, would otherwise keep every mesh it ever saw).
+studies, ``lvuq cluster start``, would otherwise keep every mesh it ever saw). A state prepared for any
+thread (:func:`lvuq.models.base.for_any_thread`: by the workers' fork server, before it forked them) goes
+to the first thread that asks for it.
 """
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from typing import Any, Mapping
 
 from lvuq.errors import did_you_mean
-from lvuq.models.base import ModelKind
+from lvuq.models.base import ANY_THREAD, ModelKind
 from lvuq.models.command import CommandKind
 from lvuq.models.lv import LVKind
 from lvuq.models.testfunctions import IshigamiKind, SobolGKind
@@ -52,6 +55,10 @@ def prepared(task: Mapping) -> tuple[ModelKind, Any]:
 
     kind = get_kind(task["model"])
     key = kind.prepare_key(task)
+    if key not in _PREPARED and key and key[-1] == threading.get_ident():
+        spare = (*key[:-1], ANY_THREAD)  # prepared for whichever thread asks first (base.for_any_thread)
+        if spare in _PREPARED:
+            _PREPARED[key] = _PREPARED.pop(spare)
     if key not in _PREPARED:
         add_import_dirs(kind.import_dirs(task["options"]))
         _PREPARED[key] = kind.prepare(task)

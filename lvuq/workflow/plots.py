@@ -17,6 +17,7 @@ with the target.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +63,7 @@ def prefetch() -> None:
     ax.plot([0, 1], [0, 1], label="mean $\\pm$ std")
     ax.bar([0], [1], label="main $S_i$")
     ax.legend(fontsize=8)  # a legend and mathtext: their fonts and parser loaded too
-    fig.canvas.draw()
+    fig.savefig(io.BytesIO(), format="png")  # drawn, and the PNG writer's image plugins loaded
 
 
 def plot_qoi(name: str, entry: dict, path: str | Path, dpi: int = 110) -> Path:

@@ -328,6 +328,7 @@ def _warm_up_phase(future, phases: Phases) -> None:
     """The span of one worker's warm-up (its own clock) into the phase ``warm-up``."""
     try:
         done = future.result() if future.status == "finished" else {}
+        log.debug("warm-up of a worker: %s", done)
         if "started_at" in done:
             phases.add("warm-up", float(done["started_at"]), float(done["ended_at"]))
     except Exception as exc:  # noqa: BLE001 - a timeline without it is still one
@@ -403,6 +404,8 @@ def preload_report_on_workers() -> None:
 def prefetch_analysis() -> None:
     """Import the analysis and draw a first figure in this process (a Dask task on workers that have no
     samples left: the analysis and the report's figures that follow start at once)."""
+    import numpoly  # noqa: F401 - what the analysis imports on its first call (the PCE's multi-indices,
+    import scipy.special  # noqa: F401 - the inputs' inverse CDFs): 0.2-0.3 s of CPU
     import lvuq.workflow.analysis  # noqa: F401
     from lvuq.workflow.plots import prefetch
 
