@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 import pytest
 from helpers import (call_counts, cli_env, ishigami_y, kill_group, leftovers, make_store, run_cli, stop_env,
-                     store_rows, wait_reached, write_study)
+                     wait_reached, write_study)
 
 from lvuq.errors import StoreError
 from lvuq.sweep import store as st
@@ -281,52 +281,3 @@ def test_a_resumed_run_compacts_its_big_role_despite_stale_running_rows(staged, 
     ref, after = st.read_arrays(ref_store, "c", SAME), st.read_arrays(store, "c", SAME)
     for k in SAME:
         assert np.array_equal(np.asarray(after[k]).astype(object), np.asarray(ref[k]).astype(object)), k
-
-
-def test_a_run_with_analysis_compacts_the_study_while_its_report_is_drawn(tmp_path, cluster_address, monkeypatch):
-    """With the analysis, the finished study is compacted during the report phase (after the analysis read
-    it, beside the figures): the same samples as a run without analysis, compacted, surrogates stored."""
-    import time
-
-    from lvuq.sweep import compact
-    from lvuq.workflow.analysis import load_surrogate
-    from lvuq.workflow.phases import Phases
-
-    calls = []
-
-    def timed(*args, **kwargs):
-        out = compact.compact_study.__wrapped__(*args, **kwargs)
-        calls.append(time.time())
-        return out
-
-    timed.__wrapped__ = compact.compact_study
-    monkeypatch.setattr(compact, "compact_study", timed)
-    p = write_study(tmp_path, name="a", design="orders = [2]\noversampling = [2]\nvalidation = 4\nqmc = 0")
-    plain = run_study(p, store=tmp_path / "plain.zarr", scheduler=cluster_address, analysis=False)
-    calls.clear()
-    phases = Phases(origin=time.time())
-    out = run_study(p, store=tmp_path / "an.zarr", scheduler=cluster_address, report_dir=tmp_path / "rep",
-                    phases=phases)
-    assert out["compaction"]["layout"] == "compacted" and is_compacted(tmp_path / "an.zarr", "a")
-    report = out["phases"]["report"]
-    (done,) = calls
-    assert report["start"] <= done - phases.origin <= report["end"] + 1e-3, (done - phases.origin, out["phases"])
-    a, b = store_rows(tmp_path / "plain.zarr", "a"), store_rows(tmp_path / "an.zarr", "a")
-    np.testing.assert_array_equal(a["y"], b["y"])
-    assert plain["compaction"]["layout"] == "compacted"
-    (qoi,) = out["analysis"]["_study"]["qois"]
-    assert load_surrogate(tmp_path / "an.zarr", "a", qoi).terms == 10  # order 2 in 3 inputs
-    assert (tmp_path / "rep" / "report.md").is_file() and leftovers(tmp_path / "an.zarr") == []
-
-
-def test_a_failed_analysis_still_leaves_the_study_compacted(tmp_path, cluster_address, monkeypatch):
-    from lvuq.workflow import run as run_mod
-
-    def broken(*args, **kwargs):
-        raise RuntimeError("analysis broke")
-
-    monkeypatch.setattr(run_mod, "analysis_task", broken)
-    p = write_study(tmp_path, name="f", design="orders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0")
-    with pytest.raises(RuntimeError, match="analysis broke"):
-        run_study(p, store=tmp_path / "f.zarr", scheduler=cluster_address, report_dir=tmp_path / "rep")
-    assert is_compacted(tmp_path / "f.zarr", "f") and leftovers(tmp_path / "f.zarr") == []

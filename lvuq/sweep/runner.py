@@ -387,7 +387,7 @@ def _stop_on_store_failure(store, name: str, run: int, client, size, prog: Progr
 
 def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
                 report: Callable[[str], None], batch: int | None = None, compact: bool = True,
-                on_idle: Callable[[], None] | None = None, compact_at_end: bool = True) -> None:
+                on_idle: Callable[[], None] | None = None) -> None:
     """Run the samples ``todo`` in batches (:func:`lvuq.sweep.models.run_batch`) and follow them to the end.
 
     ``batch``: samples per task (rounded up to whole blocks of the store;
@@ -395,8 +395,7 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
     one block per task on each worker first, then batches for about
     :data:`TARGET_TASK_SECONDS` of work each. A study finished by the run (no
     sample pending or running) is compacted at the end
-    (:mod:`lvuq.sweep.compact`) unless not ``compact`` or not ``compact_at_end`` (the caller then
-    compacts it, e.g. while the workers draw its report); so is, before the run
+    (:mod:`lvuq.sweep.compact`) unless not ``compact``; so is, before the run
     goes on, a big role (:data:`ROLE_COMPACT_BLOCKS`) run with others, which
     then runs first (:func:`_phases`). Rows of a compacted study (or of the
     roles after such a role) are written to its staging group. The run is
@@ -412,13 +411,11 @@ def run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: 
     from lvuq.sweep.lease import study_lease
 
     with study_lease(task["store"], task["study"]):
-        _run_samples(client, study, spec_hash, task, todo, x, summary, report, batch, compact, on_idle,
-                     compact_at_end)
+        _run_samples(client, study, spec_hash, task, todo, x, summary, report, batch, compact, on_idle)
 
 
 def _run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x: np.ndarray, summary: dict,
-                 report: Callable[[str], None], batch: int | None, compact: bool, on_idle=None,
-                 compact_at_end: bool = True) -> None:
+                 report: Callable[[str], None], batch: int | None, compact: bool, on_idle=None) -> None:
     from lvuq.sweep.compact import compact_study, is_compacted
     from lvuq.sweep.provenance import begin_run, end_run
 
@@ -471,7 +468,7 @@ def _run_samples(client, study, spec_hash: str, task: dict, todo: np.ndarray, x:
     summary["batch"] = size
     end_run(store, name, run, client=client, batch=size, ok=prog.ok, failed=prog.failed, lost=len(summary["lost"]))
     status = st.read_status(store, name)
-    if compact and compact_at_end and not np.any((status == st.PENDING) | (status == st.RUNNING)):
+    if compact and not np.any((status == st.PENDING) | (status == st.RUNNING)):
         summary["compaction"] = compact_study(store, name)
     if summary["lost"]:
         report(f"{len(summary['lost'])} samples lost to worker deaths (KilledWorker) are not done; "

@@ -7,10 +7,7 @@ basis of a random-field study, creates or extends the study group in the
 store, runs the samples that the store does not record as done
 (:func:`lvuq.sweep.runner.run_samples`), then the analysis as a Dask task
 (:func:`lvuq.workflow.analysis.fit_study`), stores the surrogates and writes
-the report, unless disabled. A study the run finished is compacted
-(:mod:`lvuq.sweep.compact`) at the end of its samples, or, when the analysis
-follows, by the driver while the workers draw the report's figures (the
-analysis has read the samples by then).
+the report, unless disabled.
 """
 
 from __future__ import annotations
@@ -266,14 +263,10 @@ def _run_held(study, store, client, connect_opts, retry_failed, analysis, report
             warming = connected(cl)  # the workers' warm-up began as soon as the cluster was there
             ahead: list = []  # the analysis imported on idle workers at the end of the samples
             _run(cl, ready, study, store, summary, report, phases,
-                 on_idle=(lambda: ahead.extend(_prefetch(cl))) if analysis else None, compact_at_end=not analysis)
+                 on_idle=(lambda: ahead.extend(_prefetch(cl))) if analysis else None)
             del warming
-            if analysis:  # the finished study compacted while the workers draw its report
-                try:
-                    _analysis(cl, study, store, report_dir, summary, report, phases, compact=True)
-                except Exception:
-                    _finish_compaction(store, study.name, summary)  # the study as after a run without analysis
-                    raise
+            if analysis:
+                _analysis(cl, study, store, report_dir, summary, report, phases)
             t_close = time.time()
         phases.add("shutdown", t_close)
 
@@ -361,9 +354,8 @@ def _prepare_run(study: Study, store: Path, retry_failed: bool, summary: dict, r
 
 
 def _run(client, ready: dict, study: Study, store: Path, summary: dict, report, phases: Phases,
-         on_idle=None, compact_at_end: bool = True) -> None:
-    """Every sample not done of a prepared study (:func:`_prepare_run`; the cluster is already warming up);
-    the finished study compacted at the end unless not ``compact_at_end``."""
+         on_idle=None) -> None:
+    """Every sample not done of a prepared study (:func:`_prepare_run`; the cluster is already warming up)."""
     study, n, todo = ready["study"], ready["n"], ready["todo"]
     if not todo.size:
         report(f"study {study.name!r}: all {n} samples already recorded; nothing to run")
@@ -374,15 +366,8 @@ def _run(client, ready: dict, study: Study, store: Path, summary: dict, report, 
     t0 = time.perf_counter()
     with phases.phase("sampling"):
         run_samples(client, study, ready["spec_hash"], task_spec(study, store, n), todo, ready["x"], summary, report,
-                    on_idle=on_idle, compact_at_end=compact_at_end)
+                    on_idle=on_idle)
     summary["sample_time"] = time.perf_counter() - t0
-
-
-def _compact(store: Path, name: str, summary: dict) -> None:
-    """The finished study compacted (:func:`lvuq.sweep.compact.compact_study`), into ``summary["compaction"]``."""
-    from lvuq.sweep.compact import compact_study
-
-    summary["compaction"] = compact_study(store, name)
 
 
 def _finish_compaction(store: Path, name: str, summary: dict) -> None:
@@ -468,9 +453,7 @@ def _analysis_parts(client, study: Study) -> int:
     return max(1, min(n_workers(client), len(study.qois)))
 
 
-def _analysis(client, study, store, report_dir, summary, report, phases: Phases, compact: bool = False) -> None:
-    """The analysis as Dask tasks, then the report; with ``compact``, the finished study compacted by the driver
-    while the workers draw the figures (after its surrogates are written; the analysis has read the samples)."""
+def _analysis(client, study, store, report_dir, summary, report, phases: Phases) -> None:
     status = st.read_status(store, study.name)
     pending = int(np.sum((status == st.PENDING) | (status == st.RUNNING)))
     if pending:
@@ -490,9 +473,6 @@ def _analysis(client, study, store, report_dir, summary, report, phases: Phases,
     dest = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
     with phases.phase("report"), ThreadPoolExecutor(1) as pool:
         stored = pool.submit(store_surrogates, store, study.name, out, surrogates)  # while the workers draw
-        compacted = pool.submit(_compact, store, study.name, summary) if compact else None
         summary["report"] = str(write_report(str(store), study.name, dest, analysis=out, render=_render_on(client)))
         stored.result()
-        if compacted is not None:
-            compacted.result()
     report(f"analysis and report in {time.perf_counter() - t0:.1f} s: {summary['report']}")
