@@ -154,3 +154,23 @@ def test_lvuq_run_primes_the_model_once_in_the_workers_fork_server(tmp_path):
     y_forked, y_spawned = runs["forked"][1]["y"], runs["spawned"][1]["y"]
     assert y_forked.shape == y_spawned.shape and np.all(np.isfinite(y_forked))
     np.testing.assert_allclose(y_forked, y_spawned, rtol=SOLVE_RTOL)
+
+
+def test_a_users_model_is_not_primed_in_the_fork_server(tmp_path):
+    """A user's module may start threads when imported: the fork server leaves it to the workers, which
+    import and build it after their fork."""
+    from helpers import cli_env
+
+    (tmp_path / "usermodel.py").write_text("def model(a, b):\n    return {'y': a + 2.0 * b}\n")
+    study = tmp_path / "u.toml"
+    study.write_text('[study]\nname = "u"\nmodel = "python"\n[model]\nfunction = "usermodel:model"\nqois = ["y"]\n'
+                     '[inputs.a]\ndistribution = "uniform"\nlower = 0.0\nupper = 1.0\n'
+                     '[inputs.b]\ndistribution = "uniform"\nlower = 0.0\nupper = 1.0\n'
+                     '[design]\norders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0\n')
+    proc = subprocess.run([sys.executable, "-m", "lvuq.cli", "-vv", "run", str(study), "--store",
+                           str(tmp_path / "u.zarr"), "--no-analysis"], capture_output=True, text=True,
+                          env=cli_env(), timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    docs = [line.split("warm-up of a worker: ", 1)[1] for line in proc.stderr.splitlines()
+            if "warm-up of a worker: " in line]
+    assert len(docs) == 2 and all("'built': True" in d for d in docs), docs

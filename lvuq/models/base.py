@@ -268,6 +268,12 @@ class ModelKind:
         """What a worker builds once for the task's model (cached by :mod:`lvuq.models.registry`)."""
         return None
 
+    def primed_before_fork(self, task: Mapping) -> bool:
+        """Whether the workers' fork server may build and prime this task's state before it forks the workers
+        (:mod:`lvuq.workflow.workerprime`): only a state whose preparation imports no user module and starts
+        no thread (default False)."""
+        return False
+
     def prepare_key(self, task: Mapping) -> tuple:
         """Identity of the prepared state: equal keys share one state in a worker. A state that one thread
         of a worker must not share with another ends its key with :func:`thread_slot`."""

@@ -187,6 +187,10 @@ class LVKind(ModelKind):
     def import_dirs(self, options: Mapping) -> list[str]:
         return [options["study_dir"]] if "study_dir" in options else []
 
+    def primed_before_fork(self, task: Mapping) -> bool:
+        """lvuq's own solver starts no thread; a user's QoI function (imported when the map is built) may."""
+        return "qoi_function" not in task["options"]
+
     def prepare_key(self, task: Mapping) -> tuple:
         opts = task["options"]
         geometry = {k: opts[k] for k in ("geometry", "resolution", "layers", "shape_modes") if k in opts}

@@ -14,6 +14,10 @@ them, while the driver still checks the study and prepares the store.
 
 The server starts no thread doing this (a fork of a process with threads is
 not safe): the study file is read, the model built and solved, nothing else.
+Only what a kind says may be is primed
+(:meth:`lvuq.models.base.ModelKind.primed_before_fork`: lvuq's LV model
+without a user's QoI function): a user's module may start threads when it is
+imported, and each worker imports it after its fork, as before.
 Nothing here may fail the fork server or change a result: a study that does
 not load, or a model that does not build, is skipped without a word, and
 each worker's warm-up then does the work (or reports what is wrong). The
@@ -45,7 +49,7 @@ def ask(study: str, store: str | None) -> dict[str, str]:
 def _prime(request: str) -> dict | None:
     from pathlib import Path
 
-    from lvuq.models import prepared
+    from lvuq.models import get_kind, prepared
     from lvuq.models.base import for_any_thread
     from lvuq.sweep.models import task_spec
     from lvuq.workflow.run import default_store
@@ -59,6 +63,8 @@ def _prime(request: str) -> dict | None:
             study = load_study(Path(asked["study"]))
             store = Path(asked["store"]).resolve() if asked.get("store") else default_store(study.path)
             task = task_spec(study, store, 0)
+            if not get_kind(task["model"]).primed_before_fork(task):
+                return None
             with for_any_thread():  # the state goes to the thread of the worker that runs its tasks
                 kind, state = prepared(task)
                 return {"model": task["model"], **kind.warm_up(state, task)}
