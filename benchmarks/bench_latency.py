@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py [--mesh meshes/lv-medium.msh]
         [--samples 20] [--scaling-samples 60] [--no-scaling] [--rounds N] [--kept] [--spawned]
-        [--against OLD_SRC]
+        [--against OLD_SRC] [--memory]
 
 1. ``latency``: a Model A study (9 inputs, PCE order 1, ``--samples`` collocation
    samples, lv-medium P1) run by ``python -m lvuq.cli -v run --workers 2`` in a
@@ -41,6 +41,11 @@
 5. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
    (``git archive main lvuq | tar -x -C OLD_SRC``), the two alternating, so both
    see the same machine load.
+6. ``--memory``: ``peak_pss_mb`` of every run, the largest sum of the
+   proportional set sizes of the command and its descendants (psutil, every
+   0.2 s; pages shared copy-on-write counted once), besides ``peak_rss_mb``
+   (their resident sets summed, shared pages counted in each). Off by
+   default: reading the processes' memory maps costs CPU beside the run.
 
 On-disk caches (numba kernels, PARDISO orderings, model checks) are warm:
 each measured run follows one that filled them. The measured trees' modules
@@ -100,20 +105,71 @@ def _env(src: Path = ROOT) -> dict:
     return dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
 
 
+#: whether every run also samples the memory of its processes (``--memory``)
+MEMORY = {"sample": False}
+
+
+def _memory_sampler(pid: int, interval: float = 0.2):
+    """A thread that records the peak PSS and RSS sums (bytes) of process ``pid`` and its descendants; its
+    ``result`` dict is filled until the process ends."""
+    import threading
+
+    import psutil
+
+    result = {"pss": 0, "rss": 0}
+
+    def sample():
+        try:
+            root = psutil.Process(pid)
+        except psutil.Error:
+            return
+        while True:
+            try:
+                procs = [root, *root.children(recursive=True)]
+            except psutil.Error:
+                return
+            pss = rss = 0
+            for q in procs:
+                try:
+                    m = q.memory_full_info()
+                except psutil.Error:
+                    continue
+                pss, rss = pss + getattr(m, "pss", m.rss), rss + m.rss
+            result["pss"], result["rss"] = max(result["pss"], pss), max(result["rss"], rss)
+            try:
+                if not root.is_running() or root.status() == psutil.STATUS_ZOMBIE:
+                    return
+            except psutil.Error:
+                return
+            time.sleep(interval)
+
+    thread = threading.Thread(target=sample, daemon=True)
+    thread.result = result
+    thread.start()
+    return thread
+
+
 def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool = False,
             extra_env: dict | None = None) -> dict:
     """``lvuq -v run`` in a subprocess: end to end wall and CPU time, stamped stderr lines, exit code.
-    ``kept``: no cluster option, so that the kept cluster runs it; ``extra_env``: added to its environment."""
+    ``kept``: no cluster option, so that the kept cluster runs it; ``extra_env``: added to its environment;
+    with ``--memory`` (:data:`MEMORY`) the peak memory of its processes."""
     env = dict(_env(src), **(extra_env or {}))
     cmd = [sys.executable, "-m", "lvuq.cli", "-v", "run", str(study), "--store", str(store),
            "--report-dir", str(store.parent / f"report-{store.stem}")] + ([] if kept else ["--workers", str(workers)])
     cpu0, mcpu0 = _cpu_children(), _cpu_machine()
     t0 = time.time()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=store.parent)
+    sampler = _memory_sampler(p.pid) if MEMORY["sample"] else None
     lines = [(round(time.time() - t0, 3), line.rstrip()) for line in p.stderr]
     stdout = p.stdout.read()
     rc = p.wait()
     wall = time.time() - t0
+    memory = {}
+    if sampler is not None:
+        sampler.join(timeout=5)
+        memory = {"peak_pss_mb": round(sampler.result["pss"] / 2**20, 1),
+                  "peak_rss_mb": round(sampler.result["rss"] / 2**20, 1)}
     events = {}
     for t, line in lines:
         for pattern, event in _MARKERS.items():
@@ -125,7 +181,7 @@ def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool
             "machine_cpu_s": round(_cpu_machine() - mcpu0, 2),
             "log_events": events, "stderr_tail": [ln for _, ln in lines[-3:]] if rc else [],
             "report": next((ln.split("report: ", 1)[1] for ln in stdout.splitlines() if ln.startswith("report: ")), None),
-            "t0": t0, "lines": [ln for _, ln in lines]}
+            "t0": t0, "lines": [ln for _, ln in lines], **memory}
 
 
 def store_facts(store: Path, study: str, workers: int) -> dict:
@@ -249,7 +305,10 @@ def main() -> None:
     ap.add_argument("--kept", action="store_true", help="also the small study on a kept cluster (lvuq cluster start)")
     ap.add_argument("--spawned", action="store_true",
                     help="also the small study with spawned workers (LVUQ_WORKER_FORK=0), alternating with forked ones")
+    ap.add_argument("--memory", action="store_true",
+                    help="also the peak memory of every run (PSS and RSS of the command and its descendants)")
     args = ap.parse_args()
+    MEMORY["sample"] = args.memory
     mesh = Path(args.mesh).resolve()
     import compileall
 
