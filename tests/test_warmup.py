@@ -109,14 +109,20 @@ def test_a_state_prepared_for_any_thread_goes_to_the_first_thread_that_asks(monk
     with base.for_any_thread():
         _, primed = registry.prepared(task)
     assert list(prepared_states()) == [(PerThread.name, base.ANY_THREAD)]
-    got = {}
+    got, asked, done = {}, {name: threading.Event() for name in ("first", "second")}, threading.Event()
 
     def ask(name):
         got[name] = registry.prepared(task)[1]
+        asked[name].set()
+        done.wait(30)  # alive until both asked: a thread's identity is reused once it has ended
 
-    for name in ("first", "second"):
-        t = threading.Thread(target=ask, args=(name,))
-        t.start()
+    threads = [threading.Thread(target=ask, args=(name,)) for name in ("first", "second")]
+    threads[0].start()
+    assert asked["first"].wait(30)
+    threads[1].start()
+    assert asked["second"].wait(30)
+    done.set()
+    for t in threads:
         t.join()
     assert got["first"] is primed and got["second"] is not primed
     assert registry.prepared(task)[1] is not primed  # this thread's own, not the one handed over
