@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py [--mesh meshes/lv-medium.msh]
         [--samples 20] [--scaling-samples 60] [--no-scaling] [--rounds N] [--kept] [--spawned]
-        [--against OLD_SRC] [--memory]
+        [--against OLD_SRC] [--processes]
 
 1. ``latency``: a Model A study (9 inputs, PCE order 1, ``--samples`` collocation
    samples, lv-medium P1) run by ``python -m lvuq.cli -v run --workers 2`` in a
@@ -41,11 +41,15 @@
 5. ``--against OLD_SRC``: the 20-sample study with an older lvuq too
    (``git archive main lvuq | tar -x -C OLD_SRC``), the two alternating, so both
    see the same machine load.
-6. ``--memory``: ``peak_pss_mb`` of every run, the largest sum of the
+6. ``--processes``: ``peak_pss_mb`` of every run, the largest sum of the
    proportional set sizes of the command and its descendants (psutil, every
    0.2 s; pages shared copy-on-write counted once), besides ``peak_rss_mb``
-   (their resident sets summed, shared pages counted in each). Off by
-   default: reading the processes' memory maps costs CPU beside the run.
+   (their resident sets summed, shared pages counted in each), and
+   ``driver_cpu_s``: the CPU seconds of the command's own process (the
+   driver: scheduler, nannies, store) in each phase of the run, to 0.2 s
+   (on a kept cluster the command only hands the run to a driver that the
+   kept cluster forks: nearly nothing).
+   Off by default: reading the processes' memory maps costs CPU beside the run.
 
 On-disk caches (numba kernels, PARDISO orderings, model checks) are warm:
 each measured run follows one that filled them. The measured trees' modules
@@ -105,18 +109,19 @@ def _env(src: Path = ROOT) -> dict:
     return dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
 
 
-#: whether every run also samples the memory of its processes (``--memory``)
-MEMORY = {"sample": False}
+#: whether every run also samples its processes (``--processes``)
+PROCESSES = {"sample": False}
 
 
-def _memory_sampler(pid: int, interval: float = 0.2):
-    """A thread that records the peak PSS and RSS sums (bytes) of process ``pid`` and its descendants; its
-    ``result`` dict is filled until the process ends."""
+def _process_sampler(pid: int, interval: float = 0.2):
+    """A thread that records the peak PSS and RSS sums (bytes) of process ``pid`` and its descendants, and the
+    CPU seconds of ``pid`` itself over time (``cpu``: (unix time, seconds) pairs); its ``result`` dict is
+    filled until the process ends."""
     import threading
 
     import psutil
 
-    result = {"pss": 0, "rss": 0}
+    result = {"pss": 0, "rss": 0, "cpu": []}
 
     def sample():
         try:
@@ -137,6 +142,11 @@ def _memory_sampler(pid: int, interval: float = 0.2):
                 pss, rss = pss + getattr(m, "pss", m.rss), rss + m.rss
             result["pss"], result["rss"] = max(result["pss"], pss), max(result["rss"], rss)
             try:
+                times = root.cpu_times()
+                result["cpu"].append((time.time(), times.user + times.system))
+            except psutil.Error:
+                pass
+            try:
                 if not root.is_running() or root.status() == psutil.STATUS_ZOMBIE:
                     return
             except psutil.Error:
@@ -153,14 +163,14 @@ def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool
             extra_env: dict | None = None) -> dict:
     """``lvuq -v run`` in a subprocess: end to end wall and CPU time, stamped stderr lines, exit code.
     ``kept``: no cluster option, so that the kept cluster runs it; ``extra_env``: added to its environment;
-    with ``--memory`` (:data:`MEMORY`) the peak memory of its processes."""
+    with ``--processes`` (:data:`PROCESSES`) the peak memory of its processes and the command's CPU over time."""
     env = dict(_env(src), **(extra_env or {}))
     cmd = [sys.executable, "-m", "lvuq.cli", "-v", "run", str(study), "--store", str(store),
            "--report-dir", str(store.parent / f"report-{store.stem}")] + ([] if kept else ["--workers", str(workers)])
     cpu0, mcpu0 = _cpu_children(), _cpu_machine()
     t0 = time.time()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=store.parent)
-    sampler = _memory_sampler(p.pid) if MEMORY["sample"] else None
+    sampler = _process_sampler(p.pid) if PROCESSES["sample"] else None
     lines = [(round(time.time() - t0, 3), line.rstrip()) for line in p.stderr]
     stdout = p.stdout.read()
     rc = p.wait()
@@ -169,7 +179,7 @@ def run_cli(study: Path, store: Path, workers: int, src: Path = ROOT, kept: bool
     if sampler is not None:
         sampler.join(timeout=5)
         memory = {"peak_pss_mb": round(sampler.result["pss"] / 2**20, 1),
-                  "peak_rss_mb": round(sampler.result["rss"] / 2**20, 1)}
+                  "peak_rss_mb": round(sampler.result["rss"] / 2**20, 1), "cpu_trace": sampler.result["cpu"]}
     events = {}
     for t, line in lines:
         for pattern, event in _MARKERS.items():
@@ -212,6 +222,7 @@ def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = RO
     store = folder / f"{tag}.zarr"
     out = run_cli(study, store, workers, src, kept=kept, extra_env=extra_env)
     lines = out.pop("lines", [])
+    trace = out.pop("cpu_trace", None)
     if kept and not any("on the kept local cluster" in line for line in lines):
         out["exit"] = out["exit"] or -1
         out["error"] = "the run did not use the kept cluster"
@@ -228,6 +239,8 @@ def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = RO
     out["cpu_floor_s"] = round((out["machine_cpu_s"] if kept else out["cpu_s"]) / cores, 3)
     out["cpu_floor_ratio"] = round(out["cpu_floor_s"] / facts["ideal_s"], 2) if facts["ideal_s"] else None
     ph = facts.get("phases") or {}
+    if trace and ph and facts.get("process_start"):
+        out["driver_cpu_s"] = _cpu_by_phase(trace, ph, float(facts["process_start"]))
     if ph:
         start = ph.get("start-up", {}).get("seconds", 0.0)
         ready = max(ph.get("checks", {}).get("end", 0.0), ph.get("cluster", {}).get("end", 0.0))
@@ -236,6 +249,20 @@ def one(folder: Path, mesh: Path, n: int, workers: int, tag: str, src: Path = RO
         out["analysis_and_report_s"] = round(sum(ar), 3) if ar else None
     out.pop("t0")
     return out
+
+
+def _cpu_by_phase(trace: list, phases: dict, origin: float) -> dict:
+    """The CPU seconds a process spent in each phase (seconds since ``origin``) from its sampled (unix time,
+    CPU seconds) trace: the last sample at or before the phase's end minus the last at or before its start."""
+    import bisect
+
+    times = [t for t, _ in trace]
+
+    def at(t: float) -> float:
+        k = bisect.bisect_right(times, t) - 1
+        return trace[k][1] if k >= 0 else 0.0
+
+    return {name: round(at(origin + p["end"]) - at(origin + p["start"]), 2) for name, p in phases.items()}
 
 
 def warm_neighbour(mesh: str = "medium") -> dict:
@@ -305,10 +332,11 @@ def main() -> None:
     ap.add_argument("--kept", action="store_true", help="also the small study on a kept cluster (lvuq cluster start)")
     ap.add_argument("--spawned", action="store_true",
                     help="also the small study with spawned workers (LVUQ_WORKER_FORK=0), alternating with forked ones")
-    ap.add_argument("--memory", action="store_true",
-                    help="also the peak memory of every run (PSS and RSS of the command and its descendants)")
+    ap.add_argument("--processes", action="store_true",
+                    help="also the peak memory of every run (PSS and RSS of the command and its descendants) and "
+                         "the command's own CPU seconds per phase")
     args = ap.parse_args()
-    MEMORY["sample"] = args.memory
+    PROCESSES["sample"] = args.processes
     mesh = Path(args.mesh).resolve()
     import compileall
 
