@@ -1,7 +1,7 @@
 """Small LV studies end to end, as a user runs them, against their ideal; prints JSON.
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py [--mesh meshes/lv-medium.msh]
-        [--samples 20] [--scaling-samples 60] [--no-scaling] [--rounds N] [--kept] [--spawned]
+        [--samples 20] [--scaling-samples 60] [--scaling-rounds N] [--no-scaling] [--rounds N] [--kept] [--spawned]
         [--against OLD_SRC] [--processes]
 
 1. ``latency``: a Model A study (9 inputs, PCE order 1, ``--samples`` collocation
@@ -24,7 +24,9 @@
    lowest ``ratio_to_ideal`` reachable without removing work (imports,
    warm-up, analysis) rather than overlapping it.
 2. ``scaling``: the ``--scaling-samples`` study end to end on 1 and on 2
-   workers (``speedup``), and the cost of a sweep sample: the median in-worker
+   workers (``speedup``; with ``--scaling-rounds N``, N pairs one after the
+   other, ``speedups`` and their median, since the host's speed drifts
+   between runs), and the cost of a sweep sample: the median in-worker
    time of the 2-worker run's samples against a warm-neighbour solve of
    ``bench_solve.py`` (``--case medium P1``, best of 3, same machine, just
    before).
@@ -327,6 +329,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=20)
     ap.add_argument("--scaling-samples", type=int, default=60)
     ap.add_argument("--no-scaling", action="store_true", help="only the small study")
+    ap.add_argument("--scaling-rounds", type=int, default=1,
+                    help="pairs of scaling runs (1 then 2 workers), for the spread of the speedup")
     ap.add_argument("--against", type=Path, default=None, help="source tree of an older lvuq (its lvuq/ inside)")
     ap.add_argument("--rounds", type=int, default=1, help="measured runs of the small study (the best is summarised)")
     ap.add_argument("--kept", action="store_true", help="also the small study on a kept cluster (lvuq cluster start)")
@@ -369,13 +373,19 @@ def main() -> None:
             out["kept"] = kept_runs(folder, mesh, args.samples, max(args.rounds, 2))
         if not args.no_scaling:
             ref = warm_neighbour()
-            by = {w: one(folder, mesh, args.scaling_samples, w, f"scale{w}") for w in (1, 2)}
-            ok = all(r["exit"] == 0 for r in by.values())
+            pairs = [{w: one(folder, mesh, args.scaling_samples, w, f"scale{w}-{k}") for w in (1, 2)}
+                     for k in range(args.scaling_rounds)]  # 1 then 2 workers, round after round
+            by = pairs[0]
+            ok = all(r["exit"] == 0 for pair in pairs for r in pair.values())
+            speedups = [round(pair[1]["wall_s"] / pair[2]["wall_s"], 3) for pair in pairs] if ok else []
             out["scaling"] = {"samples": args.scaling_samples, "runs": by, "warm_neighbour": ref,
-                              "speedup": round(by[1]["wall_s"] / by[2]["wall_s"], 3) if ok else None,
+                              "speedup": speedups[0] if ok else None,
                               "sample_median_vs_warm_neighbour": (round(by[2]["sample_median_s"] / ref["warm_wall_s"], 3)
                                                                   if ok else None),
                               "targets": {"speedup": 1.7, "sample_median_vs_warm_neighbour": 1.3}}
+            if args.scaling_rounds > 1:
+                out["scaling"].update(rounds=pairs[1:], speedups=speedups,
+                                      speedup_median=statistics.median(speedups) if ok else None)
             if args.kept:
                 out["kept_scaling"] = kept_scaling(folder, mesh, args.scaling_samples)
     out["load_average_after"] = os.getloadavg()
