@@ -53,10 +53,10 @@ def cli_env() -> dict:
     return dict(os.environ, **ENV1)
 
 
-def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    """Run `python -m lvuq.cli ARGS` to completion."""
+def run_cli(*args: str, timeout: float = 120, env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run `python -m lvuq.cli ARGS` to completion (``env``: added to :func:`cli_env`)."""
     return subprocess.run([sys.executable, "-m", "lvuq.cli", *args], capture_output=True, text=True,
-                          env=cli_env(), timeout=timeout)
+                          env=dict(cli_env(), **(env or {})), timeout=timeout)
 
 
 def store_rows(store: Path, study: str) -> dict:

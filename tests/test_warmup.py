@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -130,13 +128,24 @@ def test_a_state_prepared_for_any_thread_goes_to_the_first_thread_that_asks(monk
     registry.clear_prepared()
 
 
+def _warm_up_docs(study: Path, store: Path, env: dict | None = None) -> list[str]:
+    """`lvuq -vv run STUDY --no-analysis` (``env`` added to its environment): the workers' warm-up documents
+    as the driver logs them."""
+    from helpers import run_cli
+
+    proc = run_cli("-vv", "run", str(study), "--store", str(store), "--no-analysis", timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return [line.split("warm-up of a worker: ", 1)[1] for line in proc.stderr.splitlines()
+            if "warm-up of a worker: " in line]
+
+
 def test_lvuq_run_primes_the_model_once_in_the_workers_fork_server(tmp_path):
     """`lvuq run STUDY` on a cluster of its own: the workers begin with the model built and primed by their
     fork server (their warm-up builds nothing), and the QoIs are those of spawned workers that warm up
     themselves."""
     import numpy as np
 
-    from helpers import SOLVE_RTOL, cli_env, store_rows
+    from helpers import SOLVE_RTOL, store_rows
 
     study = tmp_path / "lv.toml"
     study.write_text(f'[study]\nname = "p"\nmodel = "lv"\n[model]\nmesh = "{MESH}"\n'
@@ -146,13 +155,8 @@ def test_lvuq_run_primes_the_model_once_in_the_workers_fork_server(tmp_path):
     runs = {}
     for label, extra in (("forked", {}), ("spawned", {"LVUQ_WORKER_FORK": "0"})):
         store = tmp_path / f"{label}.zarr"
-        proc = subprocess.run([sys.executable, "-m", "lvuq.cli", "-vv", "run", str(study), "--store", str(store),
-                               "--no-analysis"], capture_output=True, text=True, env=dict(cli_env(), **extra),
-                              timeout=300)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        docs = [line.split("warm-up of a worker: ", 1)[1] for line in proc.stderr.splitlines()
-                if "warm-up of a worker: " in line]
-        assert len(docs) == 2, proc.stderr[-3000:]
+        docs = _warm_up_docs(study, store, extra)
+        assert len(docs) == 2, docs
         runs[label] = (docs, store_rows(store, "p"))
     forked, spawned = runs["forked"][0], runs["spawned"][0]
     assert all("'built': False" in d and "error" not in d for d in forked), forked
@@ -165,18 +169,11 @@ def test_lvuq_run_primes_the_model_once_in_the_workers_fork_server(tmp_path):
 def test_a_users_model_is_not_primed_in_the_fork_server(tmp_path):
     """A user's module may start threads when imported: the fork server leaves it to the workers, which
     import and build it after their fork."""
-    from helpers import cli_env
-
     (tmp_path / "usermodel.py").write_text("def model(a, b):\n    return {'y': a + 2.0 * b}\n")
     study = tmp_path / "u.toml"
     study.write_text('[study]\nname = "u"\nmodel = "python"\n[model]\nfunction = "usermodel:model"\nqois = ["y"]\n'
                      '[inputs.a]\ndistribution = "uniform"\nlower = 0.0\nupper = 1.0\n'
                      '[inputs.b]\ndistribution = "uniform"\nlower = 0.0\nupper = 1.0\n'
                      '[design]\norders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0\n')
-    proc = subprocess.run([sys.executable, "-m", "lvuq.cli", "-vv", "run", str(study), "--store",
-                           str(tmp_path / "u.zarr"), "--no-analysis"], capture_output=True, text=True,
-                          env=cli_env(), timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    docs = [line.split("warm-up of a worker: ", 1)[1] for line in proc.stderr.splitlines()
-            if "warm-up of a worker: " in line]
+    docs = _warm_up_docs(study, tmp_path / "u.zarr")
     assert len(docs) == 2 and all("'built': True" in d for d in docs), docs
