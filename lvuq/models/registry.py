@@ -15,12 +15,11 @@ to the first thread that asks for it.
 
 from __future__ import annotations
 
-import threading
 from collections import OrderedDict
 from typing import Any, Mapping
 
 from lvuq.errors import did_you_mean
-from lvuq.models.base import ANY_THREAD, ModelKind
+from lvuq.models.base import ANY_THREAD, ModelKind, thread_slot
 from lvuq.models.command import CommandKind
 from lvuq.models.lv import LVKind
 from lvuq.models.testfunctions import IshigamiKind, SobolGKind
@@ -55,7 +54,7 @@ def prepared(task: Mapping) -> tuple[ModelKind, Any]:
 
     kind = get_kind(task["model"])
     key = kind.prepare_key(task)
-    if key not in _PREPARED and key and key[-1] == threading.get_ident():
+    if key not in _PREPARED and key and key[-1] == thread_slot():
         spare = (*key[:-1], ANY_THREAD)  # prepared for whichever thread asks first (base.for_any_thread)
         if spare in _PREPARED:
             _PREPARED[key] = _PREPARED.pop(spare)
