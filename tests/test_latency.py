@@ -264,6 +264,48 @@ def test_best_start_takes_the_candidate_of_smaller_residual():
     assert best_start(pb, [np.zeros(3), None]) is None
 
 
+def test_the_residual_of_the_chosen_start_is_newtons_first_and_is_not_assembled_again():
+    from pathlib import Path
+
+    import numpy as np
+
+    from lvuq.lv.model import LVForwardMap, best_start, model_a_means
+    from lvuq.mechanics.solution import solve
+
+    fm = LVForwardMap(Path(__file__).resolve().parents[1] / COARSE)
+    p = model_a_means()
+    u = fm.solve(p).displacement
+    q = dict(p, C=1.05 * p["C"])
+    runs = {}
+    for keep in (True, False):
+        pb = fm.problem(q)
+        calls = []
+        residual = pb.residual
+        pb.residual = lambda *a, **k: calls.append(1) or residual(*a, **k)
+        start = best_start(pb, [0.9 * u, u])
+        if not keep:
+            pb._kept_residual = None
+        assert start is u and len(calls) == 2
+        sol = solve(pb, u0=start, linear_solver="lu")  # a factorisation of every tangent: no timed choices
+        runs[keep] = (len(calls), sol)
+    (n_kept, kept), (n_plain, plain) = runs[True], runs[False]
+    assert kept.converged and plain.converged
+    assert n_kept == n_plain - 1  # Newton's first residual was best_start's
+    assert kept.newton_iterations == plain.newton_iterations
+    assert kept.residual_histories == plain.residual_histories  # the same numbers, bit for bit
+    assert np.array_equal(kept.u, plain.u)
+    pb = fm.problem(q)  # a residual kept for another point or load factor is not used
+    w = pb.to_basis(pb.apply_dirichlet(u, 1.0))
+    fake = (np.zeros_like(w), np.zeros_like(w))
+    pb.keep_residual(w, 0.5, fake)
+    assert pb.basis_residual(w, 1.0) is not fake
+    pb.keep_residual(w + 1e-12, 1.0, fake)
+    assert pb.basis_residual(w, 1.0) is not fake
+    pb.keep_residual(w, 1.0, fake)
+    assert pb.basis_residual(w, 1.0) is fake
+    assert pb.basis_residual(w, 1.0) is not fake  # once
+
+
 def test_near_first_is_a_permutation_that_steps_to_the_nearest():
     import numpy as np
 

@@ -294,7 +294,7 @@ class LVForwardMap:
 
         ``initial_guess`` may be a list of candidate starts: Newton starts from
         the one with the smallest out-of-balance force at full load
-        (:func:`best_start`; one residual each).
+        (:func:`best_start`; one residual each, the chosen one's also Newton's first).
 
         A P2 solve without ``initial_guess`` starts from the P1 solution of the
         same sample (load stepping on the P1 space with P2's quadrature rule,
@@ -452,16 +452,18 @@ class LVForwardMap:
 def best_start(problem, starts: Sequence[np.ndarray]) -> np.ndarray | None:
     """Of candidate starts (n_dofs,) of a problem, the one whose out-of-balance force at full load
     (free dofs, Dirichlet values applied) is smallest; None when none is usable (wrong size, not finite)."""
-    best, best_norm = None, np.inf
+    best, best_norm, kept = None, np.inf, None
     for u in starts:
         if u is None or np.shape(u) != (problem.n_dofs,):
             continue
+        w = problem.to_basis(problem.apply_dirichlet(np.asarray(u, dtype=float), 1.0))
         with np.errstate(all="ignore"):
-            r = problem.basis_residual(problem.to_basis(problem.apply_dirichlet(np.asarray(u, dtype=float), 1.0)),
-                                       1.0)[0][problem.free]
-            norm = float(np.linalg.norm(r))
+            out = problem.basis_residual(w, 1.0)
+            norm = float(np.linalg.norm(out[0][problem.free]))
         if norm < best_norm:  # NaN never is
-            best, best_norm = u, norm
+            best, best_norm, kept = u, norm, (w, out)
+    if kept is not None and hasattr(problem, "keep_residual"):  # Newton's first residual, from the same start
+        problem.keep_residual(kept[0], 1.0, kept[1])
     return best
 
 

@@ -181,6 +181,7 @@ class MechanicsProblem:
         self.frame_det = np.ascontiguousarray(frame_det, dtype=float)  # (m, q)
         self.local_grads = np.ascontiguousarray(np.matmul(space.grads, self.frame))  # (m, q, nb, 3); einsum is slower
         self.timers = {"assembly": 0.0}
+        self._kept_residual: tuple | None = None  # (load factor, w, result): basis_residual(keep=True)
         self._setup_bcs(list(bcs))
 
     # ------------------------------------------------------------------ setup
@@ -307,11 +308,26 @@ class MechanicsProblem:
         return (r, r_abs) if magnitude else r
 
     def basis_residual(self, w: np.ndarray, load_factor: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-        """``(T^T r(T w), |T|^T r_abs)`` in the constraint basis (what Newton solves on the free dofs)."""
+        """``(T^T r(T w), |T|^T r_abs)`` in the constraint basis (what Newton solves on the free dofs).
+
+        A residual handed to :meth:`keep_residual` for the same ``w`` and load
+        factor is returned instead of assembled again, once.
+        """
+        kept = self._kept_residual
+        if kept is not None and kept[0] == load_factor and np.array_equal(kept[1], w):
+            self._kept_residual = None
+            return kept[2]
         if self.basis is None:
             return self.residual(w, load_factor, magnitude=True)
         r, r_abs = self.residual(self.basis.from_basis(w), load_factor, magnitude=True)
         return self.basis.to_basis(r), self.basis.abs_to_basis(r_abs)
+
+    def keep_residual(self, w: np.ndarray, load_factor: float, result: tuple[np.ndarray, np.ndarray]) -> None:
+        """Keep ``result``, this problem's :meth:`basis_residual` of ``w`` at ``load_factor``, for its next
+        call with the same ``w`` (one residual less where a start was chosen by its residual,
+        :func:`lvuq.lv.model.best_start`, and Newton then starts from it). One residual is kept, until it
+        is used or another is kept; a problem's data do not change once it is built, so it stays valid."""
+        self._kept_residual = (float(load_factor), np.array(w, dtype=float, copy=True), result)
 
     def jacobian_data(self, u: np.ndarray, load_factor: float = 1.0) -> np.ndarray:
         """CSR data of the consistent tangent dR/du on ``space.pattern`` (displacement basis)."""
