@@ -103,3 +103,20 @@ def test_blocked_pattern_equals_general_construction(element):
     general._build_general(space.cell_dofs, space.n_dofs)
     for name in ("keys", "map", "indices", "indptr"):
         assert np.array_equal(getattr(fast, name), getattr(general, name)), name
+
+
+@pytest.mark.parametrize("element", ["P1", "P2"])
+def test_the_compiled_fiber_frames_match_the_reference(element):
+    """Random non-orthonormal vertex fields, left-handed at half the vertices: frames, signs, gradients in them."""
+    rng = np.random.default_rng(5)
+    mesh = box(2, 3, 2, lengths=(1.0, 1.2, 0.9), distort=0.25, rng=5)
+    f, s, n = (np.eye(3)[i] + 0.3 * rng.standard_normal((mesh.n_vertices, 3)) for i in range(3))
+    n[::2] *= -1.0
+    ref = MechanicsProblem(mesh, MAT, (f, s, n), element, BCS["volume"], kernels="numpy")
+    fast = MechanicsProblem(mesh, MAT, (f, s, n), element, BCS["volume"], space=ref.space, kernels="numba")
+    assert {1.0, -1.0} <= set(np.unique(ref.frame_det).tolist())  # both handedness among the points
+    assert np.array_equal(ref.frame_det, fast.frame_det)
+    assert _rel(ref.frame, fast.frame) < 1e-12  # Gram-Schmidt of nearly parallel fields amplifies round-off
+    assert _rel(ref.local_grads, fast.local_grads) < 1e-12
+    R = fast.frame
+    assert np.abs(np.einsum("cqij,cqik->cqjk", R, R) - np.eye(3)).max() < 1e-12  # orthonormal columns

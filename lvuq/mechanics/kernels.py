@@ -407,6 +407,49 @@ if nb is not None:
                 return data if data is not None else super().load_overload(sig, target_context)
 
 
+@jit
+def fiber_frame(field, cells, p1, grads, R, detR, Gl):  # pragma: no cover - compiled
+    """The fiber frames of a problem at its quadrature points, in one pass (numpy reference:
+    :func:`lvuq.mechanics.problem._frame` of :meth:`lvuq.fem.assembly.Space.interpolate_p1`).
+
+    ``field`` (n_vertices, 9): the vertex fields f, s, n side by side; ``cells`` (m, 4) the cells'
+    vertices; ``p1`` (q, 4) the P1 shape functions at the points; ``grads`` (m, q, nb, 3) the
+    basis gradients. Out: ``R`` (m, q, 3, 3) with columns f, s, n orthonormalised in that order
+    (Gram-Schmidt), ``detR`` (m, q) the sign of det R, ``Gl`` (m, q, nb, 3) = grads @ R.
+    """
+    m, q, nb = grads.shape[0], grads.shape[1], grads.shape[2]
+    v = np.empty(9)
+    for c in range(m):
+        for k in range(q):
+            for j in range(9):
+                v[j] = 0.0
+            for a in range(4):
+                w, row = p1[k, a], cells[c, a]
+                for j in range(9):
+                    v[j] += w * field[row, j]
+            f0, f1, f2 = v[0], v[1], v[2]
+            h = 1.0 / np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+            f0, f1, f2 = f0 * h, f1 * h, f2 * h
+            d = v[3] * f0 + v[4] * f1 + v[5] * f2
+            s0, s1, s2 = v[3] - d * f0, v[4] - d * f1, v[5] - d * f2
+            h = 1.0 / np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+            s0, s1, s2 = s0 * h, s1 * h, s2 * h
+            d, e = v[6] * f0 + v[7] * f1 + v[8] * f2, v[6] * s0 + v[7] * s1 + v[8] * s2
+            n0, n1, n2 = v[6] - d * f0 - e * s0, v[7] - d * f1 - e * s1, v[8] - d * f2 - e * s2
+            h = 1.0 / np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            n0, n1, n2 = n0 * h, n1 * h, n2 * h
+            R[c, k, 0, 0], R[c, k, 0, 1], R[c, k, 0, 2] = f0, s0, n0
+            R[c, k, 1, 0], R[c, k, 1, 1], R[c, k, 1, 2] = f1, s1, n1
+            R[c, k, 2, 0], R[c, k, 2, 1], R[c, k, 2, 2] = f2, s2, n2
+            t = (f1 * s2 - f2 * s1) * n0 + (f2 * s0 - f0 * s2) * n1 + (f0 * s1 - f1 * s0) * n2
+            detR[c, k] = 1.0 if t > 0.0 else (-1.0 if t < 0.0 else t)  # np.sign (NaN stays NaN)
+            for a in range(nb):
+                g0, g1, g2 = grads[c, k, a, 0], grads[c, k, a, 1], grads[c, k, a, 2]
+                Gl[c, k, a, 0] = g0 * f0 + g1 * f1 + g2 * f2
+                Gl[c, k, a, 1] = g0 * s0 + g1 * s1 + g2 * s2
+                Gl[c, k, a, 2] = g0 * n0 + g1 * n1 + g2 * n2
+
+
 def fast_cache(*kernels, depends: tuple = ()) -> None:
     """Load the cached object code of ``kernels`` without refreshing numba's target context (:class:`_LoadWithoutRefresh`).
 
@@ -419,4 +462,4 @@ def fast_cache(*kernels, depends: tuple = ()) -> None:
             kernel._cache = _LoadWithoutRefresh(kernel.py_func, tuple(depends))
 
 
-fast_cache(facet_residual, facet_tangent)
+fast_cache(facet_residual, facet_tangent, fiber_frame)

@@ -117,6 +117,28 @@ def _frame(f: np.ndarray, s: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.
     return R, det
 
 
+def _frames(space: Space, fields: np.ndarray, kernels: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fiber frames (m, q, 3, 3), their determinants' signs (m, q) and the basis gradients in them
+    (m, q, nb, 3) from the vertex fields f, s, n side by side (n_vertices, 9): one compiled pass
+    (:func:`lvuq.mechanics.kernels.fiber_frame`, 1 ms instead of 8 on lv-medium P1: a sample's
+    problem is built anew for its fiber angles), or numpy."""
+    if kernels == "numba":
+        from lvuq.fem.elements import element
+        from lvuq.mechanics.kernels import fiber_frame
+
+        m, q, nb = space.grads.shape[:3]
+        frame, det, grads = np.empty((m, q, 3, 3)), np.empty((m, q)), np.empty((m, q, nb, 3))
+        fiber_frame(np.ascontiguousarray(fields, dtype=float), np.ascontiguousarray(space.mesh.cells),
+                    np.ascontiguousarray(element("P1").values(space.rule.points)),
+                    np.ascontiguousarray(space.grads), frame, det, grads)
+        return frame, det, grads
+    at_points = space.interpolate_p1(fields)  # the three fields at once: (m, q, 9)
+    frame, det = _frame(*(at_points[..., 3 * i:3 * i + 3] for i in range(3)))
+    frame = np.ascontiguousarray(frame)
+    # (m, q, nb, 3); einsum is slower
+    return frame, np.ascontiguousarray(det, dtype=float), np.ascontiguousarray(np.matmul(space.grads, frame))
+
+
 class MechanicsProblem:
     """Residual, Jacobian and post-processing of one hyperelastic configuration.
 
@@ -175,11 +197,7 @@ class MechanicsProblem:
             if v.shape != (nv, 3):
                 raise InputError(f"MechanicsProblem: fiber field {name} has shape {v.shape}; expected ({nv}, 3) or (3,)")
             fields.append(v)
-        at_points = space.interpolate_p1(np.concatenate(fields, axis=1))  # the three fields at once: (m, q, 9)
-        frame, frame_det = _frame(*(at_points[..., 3 * i:3 * i + 3] for i in range(3)))
-        self.frame = np.ascontiguousarray(frame)  # (m, q, 3, 3)
-        self.frame_det = np.ascontiguousarray(frame_det, dtype=float)  # (m, q)
-        self.local_grads = np.ascontiguousarray(np.matmul(space.grads, self.frame))  # (m, q, nb, 3); einsum is slower
+        self.frame, self.frame_det, self.local_grads = _frames(space, np.concatenate(fields, axis=1), self.kernels)
         self.timers = {"assembly": 0.0}
         self._kept_residual: tuple | None = None  # (load factor, w, result): basis_residual(keep=True)
         self._setup_bcs(list(bcs))
@@ -229,7 +247,7 @@ class MechanicsProblem:
                     raise InputError(f"Robin on {bc.boundary!r}: stiffness {bc.stiffness!r} not allowed; must be >= 0")
                 fs, _ = facet_data(space, bc.boundary, mesh.facet_group(bc.boundary))
                 self.robins.append((fs, float(bc.stiffness)))
-                robin.append(robin_entries(space, bc.boundary, fs, float(bc.stiffness)))
+                robin.append((bc.boundary, fs, float(bc.stiffness)))
             else:
                 raise InputError(f"boundary condition {bc!r} not known; use Dirichlet, Pressure or Robin")
         self.basis, mask = normal_constraint_basis(normals, mask, values)
@@ -239,13 +257,16 @@ class MechanicsProblem:
         self.free = np.flatnonzero(~mask)
         self._fixed_values = values[self.fixed]
         self._robin = None  # (positions in the pattern data, values, matrix, |matrix|)
-        if robin:
-            pos = np.concatenate([p for p, _ in robin])
-            keys, inv = np.unique(pos, return_inverse=True)
-            vals = np.bincount(inv, weights=np.concatenate([v for _, v in robin]))
-            rows, cols = space.pattern.rows_cols(keys)
-            R = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
-            self._robin = (keys, vals, R, abs(R))
+        if robin:  # the springs' sum, cached on the space: the same for every problem of a sweep
+            key = ("robin sum", tuple((name, id(fs), k) for name, fs, k in robin))
+            if key not in space.cache:
+                entries = [robin_entries(space, name, fs, k) for name, fs, k in robin]
+                keys, inv = np.unique(np.concatenate([p for p, _ in entries]), return_inverse=True)
+                vals = np.bincount(inv, weights=np.concatenate([v for _, v in entries]))
+                rows, cols = space.pattern.rows_cols(keys)
+                R = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+                space.cache[key] = (keys, vals, R, abs(R))
+            self._robin = space.cache[key]
         self._robin_matrix = None if self._robin is None else self._robin[2]
 
     @property
