@@ -66,6 +66,16 @@ def test_wall_volume_equals_mass_matrix_sum(mesh, ref):
     assert ref["wall_volume"] == pytest.approx(p1_mass(mesh.points, mesh.cells).sum(), rel=1e-12)
 
 
+def test_wall_volume_is_the_sum_of_the_cells_signed_volumes_at_any_positions(geom, mesh):
+    """The boundary-surface sum equals the cells' sum for distorted positions too (interior faces cancel)."""
+    from lvuq.fem.mesh import signed_volumes
+
+    h = np.ptp(mesh.points, axis=0).min()
+    x = mesh.points + 0.02 * h * np.random.default_rng(1).standard_normal(mesh.points.shape)
+    assert lv_qois(geom, x)["wall_volume"] == pytest.approx(signed_volumes(x, mesh.cells).sum(), rel=1e-13)
+    assert geom.surface.shape[0] < mesh.n_cells
+
+
 def test_cavity_volume_with_origin_inside_plus_base_cap(mesh, ref):
     # the divergence theorem with x0 = c inside the cavity needs the base cap: a cone of
     # height dist(c, base) over the ring polygon; must give the same volume

@@ -27,11 +27,12 @@ plane), perpendicular to it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from lvuq.errors import InputError, MeshError
-from lvuq.fem.mesh import Mesh, facet_plane, orient_facets, signed_volumes
+from lvuq.fem.mesh import Mesh, boundary_faces, facet_plane, orient_facets
 
 __all__ = ["QOI_NAMES", "LVGeometry", "lv_qois"]
 
@@ -61,6 +62,13 @@ class LVGeometry:
     endo_apex: int
     epi_apex: int
     n_vertices: int
+
+    @cached_property
+    def surface(self) -> np.ndarray:
+        """The wall's boundary triangles (k, 3), outward by the right-hand rule: the wall volume is their
+        divergence-theorem sum, equal to the sum of the cells' signed volumes for any positions (the
+        interior faces cancel), with a fifth of the work on lv-medium."""
+        return boundary_faces(self.cells, self.n_vertices)[0]
 
     @classmethod
     def from_mesh(cls, mesh: Mesh) -> LVGeometry:
@@ -113,7 +121,8 @@ def lv_qois(geometry: LVGeometry, positions: np.ndarray) -> dict[str, float]:
         d = x[ring] - x0
         return float(np.linalg.norm(d - np.outer(d @ e, e), axis=1).mean())
 
-    wall = signed_volumes(x, geometry.cells).sum()
+    p = x[geometry.surface]
+    wall = np.einsum("ci,ci->", p[:, 0], np.cross(p[:, 1], p[:, 2])) / 6.0
     return {
         "cavity_volume": float(cavity),
         "apex_lengthening": float(depth_epi - depth_endo),
