@@ -67,7 +67,7 @@ class LVGeometry:
     def surface(self) -> np.ndarray:
         """The wall's boundary triangles (k, 3), outward by the right-hand rule: the wall volume is their
         divergence-theorem sum, equal to the sum of the cells' signed volumes for any positions (the
-        interior faces cancel), with a fifth of the work on lv-medium."""
+        interior faces cancel), a third as many triangles as lv-medium has cells."""
         return boundary_faces(self.cells, self.n_vertices)[0]
 
     @classmethod

@@ -120,7 +120,7 @@ def _frame(f: np.ndarray, s: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.
 def _frames(space: Space, fields: np.ndarray, kernels: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The fiber frames (m, q, 3, 3), their determinants' signs (m, q) and the basis gradients in them
     (m, q, nb, 3) from the vertex fields f, s, n side by side (n_vertices, 9): one compiled pass
-    (:func:`lvuq.mechanics.kernels.fiber_frame`, 1 ms instead of 8 on lv-medium P1: a sample's
+    (:func:`lvuq.mechanics.kernels.fiber_frame`, 1.0 ms instead of 5.6 on lv-medium P1: a sample's
     problem is built anew for its fiber angles), or numpy."""
     if kernels == "numba":
         from lvuq.fem.elements import element
@@ -135,8 +135,8 @@ def _frames(space: Space, fields: np.ndarray, kernels: str) -> tuple[np.ndarray,
     at_points = space.interpolate_p1(fields)  # the three fields at once: (m, q, 9)
     frame, det = _frame(*(at_points[..., 3 * i:3 * i + 3] for i in range(3)))
     frame = np.ascontiguousarray(frame)
-    # (m, q, nb, 3); einsum is slower
-    return frame, np.ascontiguousarray(det, dtype=float), np.ascontiguousarray(np.matmul(space.grads, frame))
+    grads = np.ascontiguousarray(np.matmul(space.grads, frame))  # einsum is slower
+    return frame, np.ascontiguousarray(det, dtype=float), grads
 
 
 class MechanicsProblem:
@@ -199,7 +199,7 @@ class MechanicsProblem:
             fields.append(v)
         self.frame, self.frame_det, self.local_grads = _frames(space, np.concatenate(fields, axis=1), self.kernels)
         self.timers = {"assembly": 0.0}
-        self._kept_residual: tuple | None = None  # (load factor, w, result): basis_residual(keep=True)
+        self._kept_residual: tuple | None = None  # (load factor, w, result) of keep_residual
         self._setup_bcs(list(bcs))
 
     # ------------------------------------------------------------------ setup
