@@ -204,3 +204,30 @@ def test_attributes_are_updated_in_one_write_of_the_metadata(tmp_path, monkeypat
     st.update_attrs(g, {"a": 1, "b": [2, 3], "c": {"d": 4}})
     assert len(writes) == 1  # zarr's g.attrs.update would write once per key
     assert dict(zarr.open_group(tmp_path / "s.zarr", mode="r").attrs) == {"kept": 1, "a": 1, "b": [2, 3], "c": {"d": 4}}
+
+
+def test_zarrs_note_on_consolidating_is_not_shown_when_another_thread_resets_the_warning_filters(tmp_path):
+    """``warnings.catch_warnings`` is not thread-safe: another thread leaving one while the store is
+    consolidated restores filters without the one ``consolidate`` set. Simulated in a fresh process
+    (the command line's filters, not pytest's): the other thread's block ends inside the consolidation."""
+    import subprocess
+    import sys
+
+    code = f"""
+import warnings
+import zarr
+from lvuq.sweep import store as st
+root = zarr.open_group({str(tmp_path / 's.zarr')!r}, mode="w", zarr_format=3)
+root.create_group("a").attrs["spec_hash"] = "x"
+other = warnings.catch_warnings()
+other.__enter__()  # another thread's block, entered before the consolidation
+real = zarr.consolidate_metadata
+def consolidate(*a, **k):
+    other.__exit__(None, None, None)  # ... and left during it: the filters as they were before both
+    return real(*a, **k)
+zarr.consolidate_metadata = consolidate
+st.consolidate({str(tmp_path / 's.zarr')!r}, "a")
+"""
+    out = subprocess.run([sys.executable, "-W", "default", "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "Consolidated metadata" not in out.stderr

@@ -68,6 +68,11 @@ log = logging.getLogger(__name__)
 #: arrays) are no Zarr nodes; Zarr's warning about them on every listing of the study group says nothing.
 WORKDIRS = "workdirs"
 warnings.filterwarnings("ignore", message=f"Object at {WORKDIRS} is not recognized", category=UserWarning)
+#: Zarr's note that consolidated metadata is not part of the v3 specification, on every consolidation
+#: (:func:`consolidate`): known, and xarray relies on it. Ignored for the whole process, not only inside
+#: ``consolidate``: ``warnings.catch_warnings`` is not thread-safe, and a thread that enters or leaves it
+#: meanwhile (an emulator's fit, say) let the note through there.
+warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part", category=UserWarning)
 
 FORMAT = 2
 #: formats this lvuq reads (format 1: one chunk per sample, no provenance arrays; upgraded in place by a run)
