@@ -318,6 +318,8 @@ def consolidate(store_path: str | Path, study: str) -> None:
         return
     log.debug("consolidating the metadata of %s after changes to %s", store_path, study)
     with warnings.catch_warnings():  # "not part of the Zarr v3 spec": known, xarray relies on it
+        # also here, beside the process-wide filter above: pytest resets the filters for each test (and a
+        # caller may call warnings.resetwarnings), which drops the one set at import
         warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
         # the temporary file of a lease heartbeat (an atomic write) caught in the walk
         warnings.filterwarnings("ignore", message="Object at .* is not recognized", category=UserWarning)
