@@ -103,6 +103,29 @@ def test_moved_space_equals_a_space_built_on_the_moved_mesh():
             np.testing.assert_allclose(getattr(moved, name), getattr(fresh, name), rtol=1e-11, atol=1e-13)
 
 
+def test_a_moved_spaces_facets_reuse_the_topology_and_equal_facets_built_afresh():
+    from lvuq.mechanics.kernels_assembly import facet_data
+
+    for element in ("P1", "P2"):
+        mesh = FAMILY.mesh()
+        moved_mesh = replace(mesh, points=FAMILY.points(SHAPE))
+        space = Space(mesh, element)
+        for name in ("ENDO", "BASE"):
+            tri = mesh.facet_group(name)
+            fs0, pos0 = facet_data(space, name, tri)
+            moved = space.moved(moved_mesh)
+            fs, pos = facet_data(moved, name, tri)
+            fresh, fresh_pos = facet_data(Space(moved_mesh, element), name, tri)
+            assert fs.topology is fs0.topology and pos is pos0  # kept, not rebuilt
+            assert fresh.topology is not fs0.topology
+            np.testing.assert_array_equal(pos, fresh_pos)
+            for attr in ("cell", "values", "dofs"):
+                np.testing.assert_array_equal(getattr(fs, attr), getattr(fresh, attr))
+            for attr in ("grads", "normal_da", "da"):
+                np.testing.assert_allclose(getattr(fs, attr), getattr(fresh, attr), rtol=1e-11, atol=1e-13)
+            assert abs(fs.area / fs0.area - 1.0) > 1e-3  # the geometry did move
+
+
 def test_cofactor_inverses_equal_numpy_inverses():
     mesh = FAMILY.mesh(SHAPE)
     inv, det = cell_inverses(mesh.points, mesh.cells)

@@ -17,7 +17,7 @@ from lvuq.fem.assembly import Space
 from lvuq.fem.elements import LOCAL_FACES
 from lvuq.fem.quadrature import triangle_rule
 
-__all__ = ["FacetSpace", "facet_cells", "plane_normal", "NodalBasis", "normal_constraint_basis", "PLANE_TOLERANCE"]
+__all__ = ["FacetSpace", "FacetTopology", "facet_cells", "plane_normal", "NodalBasis", "normal_constraint_basis", "PLANE_TOLERANCE"]
 
 _REF_VERTICES = np.vstack([np.zeros(3), np.eye(3)])
 
@@ -52,6 +52,32 @@ def facet_cells(cells: np.ndarray, triangles: np.ndarray, source: str = "<mesh>"
     return flat // 4, flat % 4
 
 
+class FacetTopology:
+    """What a :class:`FacetSpace` takes from the topology alone: the same for every vertex position of the mesh.
+
+    ``cell`` and local face of each triangle, the shape functions (k, qf, nb)
+    and their reference gradients (k, qf, nb, 3) at the facet's quadrature
+    points, the vertex opposite each facet in its cell (to orient the normal).
+    A shape study moves the vertices sample after sample and keeps this.
+    """
+
+    def __init__(self, space: Space, triangles: np.ndarray, degree: int | None = None):
+        triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        self.rule = rule = triangle_rule(degree if degree is not None else 2 * space.element.degree)
+        all_cells = np.asarray(space.mesh.cells)
+        self.cell, face = facet_cells(all_cells, triangles, space.mesh.source)
+        cells = all_cells[self.cell]  # (k, 4)
+        # Local index of each triangle vertex in its cell.
+        local = np.argmax(cells[:, None, :] == triangles[:, :, None], axis=2)  # (k, 3)
+        lam = np.column_stack([1.0 - rule.points.sum(axis=1), rule.points])  # (qf, 3)
+        xi = np.einsum("qt,ktd->kqd", lam, _REF_VERTICES[local])  # (k, qf, 3)
+        k, qf = xi.shape[:2]
+        el = space.element
+        self.values = el.values(xi.reshape(-1, 3)).reshape(k, qf, el.n_nodes)
+        self.ref_grads = el.gradients(xi.reshape(-1, 3)).reshape(k, qf, el.n_nodes, 3)
+        self.opposite = cells[np.arange(k), face]
+
+
 class FacetSpace:
     """Quadrature data of a space on a group of boundary triangles.
 
@@ -63,6 +89,9 @@ class FacetSpace:
         Boundary triangles (any vertex order).
     degree
         Degree of the triangle rule; default ``2 * element degree``.
+    topology
+        The :class:`FacetTopology` of these triangles on this space's cells
+        (built when not given; a moved mesh reuses the template's).
 
     Attributes
     ----------
@@ -74,26 +103,23 @@ class FacetSpace:
     dofs : (k, 3 nb) the cell's dofs
     """
 
-    def __init__(self, space: Space, triangles: np.ndarray, degree: int | None = None):
+    def __init__(self, space: Space, triangles: np.ndarray, degree: int | None = None,
+                 topology: "FacetTopology | None" = None):
         mesh = space.mesh
         triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         self.space = space
         self.triangles = triangles
-        rule = triangle_rule(degree if degree is not None else 2 * space.element.degree)
-        self.cell, face = facet_cells(np.asarray(mesh.cells), triangles, mesh.source)
-        cells = np.asarray(mesh.cells)[self.cell]  # (k, 4)
-        # Local index of each triangle vertex in its cell.
-        local = np.argmax(cells[:, None, :] == triangles[:, :, None], axis=2)  # (k, 3)
-        lam = np.column_stack([1.0 - rule.points.sum(axis=1), rule.points])  # (qf, 3)
-        xi = np.einsum("qt,ktd->kqd", lam, _REF_VERTICES[local])  # (k, qf, 3)
-        k, qf = xi.shape[:2]
-        el = space.element
-        self.values = el.values(xi.reshape(-1, 3)).reshape(k, qf, el.n_nodes)
-        ref = el.gradients(xi.reshape(-1, 3)).reshape(k, qf, el.n_nodes, 3)
-        self.grads = np.ascontiguousarray(np.einsum("kqnr,krd->kqnd", ref, space.inv_jac[self.cell], optimize=True))
+        if topology is None:
+            topology = FacetTopology(space, triangles, degree)
+        self.topology = topology
+        rule = topology.rule
+        self.cell = topology.cell
+        self.values = topology.values
+        self.grads = np.ascontiguousarray(np.einsum("kqnr,krd->kqnd", topology.ref_grads, space.inv_jac[self.cell],
+                                                    optimize=True))
         x = mesh.points[triangles]
         area_vec = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])  # 2 * area * unit normal
-        opposite = mesh.points[cells[np.arange(k), face]]
+        opposite = mesh.points[topology.opposite]
         flip = np.einsum("kd,kd->k", area_vec, x.mean(axis=1) - opposite) < 0
         area_vec[flip] *= -1.0
         self.normal_da = np.ascontiguousarray(area_vec[:, None, :] * rule.weights[None, :, None])

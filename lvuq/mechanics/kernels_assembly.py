@@ -66,11 +66,14 @@ def facet_data(space: Space, name: str, triangles: np.ndarray) -> tuple[FacetSpa
     """The facet space of a group and the CSR positions of its local matrices, cached on the space."""
     key = ("facets", name, triangles.shape, hash(np.ascontiguousarray(triangles).tobytes()))
     if key not in space.cache:
-        fs = FacetSpace(space, triangles)
-        positions = space.topology_cache.get(key)  # the pattern positions depend on the cells only
-        if positions is None:
-            positions = space.topology_cache[key] = space.pattern.locate(fs.dofs).reshape(fs.dofs.shape[0], -1)
-        space.cache[key] = (fs, positions)
+        topology = space.topology_cache.get(key)  # the facets' cells, shape functions, pattern positions
+        if topology is None:
+            fs = FacetSpace(space, triangles)
+            topology = space.topology_cache[key] = (fs.topology,
+                                                     space.pattern.locate(fs.dofs).reshape(fs.dofs.shape[0], -1))
+        else:
+            fs = FacetSpace(space, triangles, topology=topology[0])
+        space.cache[key] = (fs, topology[1])
     return space.cache[key]
 
 
