@@ -249,6 +249,77 @@ def test_sensitivities_along_a_fiber_field_equal_finite_differences_of_solutions
         assert np.linalg.norm(S[:, j] - fd) < 1e-4 * np.linalg.norm(fd), name
 
 
+def test_sensitivities_to_the_reference_shape_equal_finite_differences_of_solutions():
+    import numpy as np
+
+    from lvuq.lv.ellipsoid import EllipsoidFamily
+    from lvuq.lv.model import LVForwardMap, model_a_means
+
+    family = EllipsoidFamily("coarse")
+    fm = LVForwardMap(family.mesh())
+    p, g0 = model_a_means(), family.defaults()
+    g0["wall_thickness_0"] = 0.72  # about a shape that is not the template's: the map moves there
+    u0 = fm.solve(p, points=family.points(g0)).displacement
+    names = ["C", "cavity_volume_0", "wall_thickness_0"]
+    S = fm.sensitivities(p, u0, names, shape=(g0, family.points))
+    C = fm.sensitivities(p, u0, ["C"])[:, 0]  # the map is back at g0: a parameter column as without shape
+    assert np.linalg.norm(S[:, 0] - C) < 1e-6 * np.linalg.norm(C)
+    for j, name in ((1, "cavity_volume_0"), (2, "wall_thickness_0")):
+        h = 1e-3 * g0[name]
+        up = fm.solve(p, initial_guess=u0, points=family.points(dict(g0, **{name: g0[name] + h}))).displacement
+        um = fm.solve(p, initial_guess=u0, points=family.points(dict(g0, **{name: g0[name] - h}))).displacement
+        fd = (up - um) / (2 * h)
+        assert np.linalg.norm(fd) * h > 1e-4 * np.linalg.norm(u0), name  # the shape moves the solution
+        assert np.linalg.norm(S[:, j] - fd) < 1e-4 * np.linalg.norm(fd), name
+
+
+def test_a_shape_studys_warm_starts_predict_the_change_of_shape(tmp_path, monkeypatch):
+    """The warm-up's derivatives of a geometry study include its shape inputs, about the template's shape:
+    the first-order prediction of a sample of another shape is far nearer its solution than the nominal one."""
+    import numpy as np
+
+    from lvuq.lv.ellipsoid import EllipsoidFamily
+    from lvuq.lv.model import model_a_means
+    from lvuq.models.registry import prepared_states
+    from lvuq.sweep import models
+    from lvuq.sweep.warmup import warm_up
+    from lvuq.workflow.studyfile import load_study
+
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path / "cache"))
+    study = tmp_path / "c.toml"
+    study.write_text('[study]\nname = "c"\nmodel = "lv"\n[model]\ngeometry = "ellipsoid"\nresolution = "coarse"\n'
+                     '[inputs.C]\ndistribution = "lognormal"\nmean = 1.1\nstd = 0.165\n'
+                     '[inputs.cavity_volume_0]\ndistribution = "normal"\nmean = 170.0\nstd = 17.0\n'
+                     '[inputs.wall_thickness_0]\ndistribution = "normal"\nmean = 0.699\nstd = 0.07\n'
+                     '[design]\norders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0\n')
+    task = models.task_spec(load_study(study), tmp_path / "s.zarr", 8)
+    models.clear_caches()
+    try:
+        assert warm_up(task)["derivatives"] == "computed"
+        (state,) = prepared_states().values()
+        z0, u0, S = state.starts.origins[tuple(task["inputs"])]
+        defaults = EllipsoidFamily.defaults()
+        assert z0[1:].tolist() == [defaults["cavity_volume_0"], defaults["wall_thickness_0"]]
+        assert np.all(np.linalg.norm(S, axis=0) > 0)  # a column for every input, the shape's too
+        for z, gain in (([1.1, 187.0, 0.699], 0.25), ([1.15, 185.0, 0.74], 0.6)):  # wall thickness: less linear
+            z = np.array(z)
+            shape = dict(defaults, cavity_volume_0=z[1], wall_thickness_0=z[2])
+            solved = state.forward_map.solve(dict(model_a_means(), C=z[0]), initial_guess=u0,
+                                             points=state.geometry.points(shape))
+            assert solved.converged
+            without = S.copy()
+            without[:, 1:] = 0.0  # no columns for the shape, as a start would predict without them
+            error = np.linalg.norm(u0 + S @ (z - z0) - solved.displacement)
+            assert error < gain * np.linalg.norm(u0 + without @ (z - z0) - solved.displacement), z
+        models.clear_caches()  # the next worker: the ellipsoid's nominal solution and derivatives were kept
+        again = warm_up(task)
+        assert again["from_kept_solution"] and again["derivatives"] == "kept", again
+        (state,) = prepared_states().values()
+        assert np.array_equal(state.starts.origins[tuple(task["inputs"])][2], S)
+    finally:
+        models.clear_caches()
+
+
 def test_best_start_takes_the_candidate_of_smaller_residual():
     from pathlib import Path
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -345,7 +345,9 @@ class LVForwardMap:
 
     def sensitivities(self, params: Mapping[str, float], u: np.ndarray, names: Sequence[str],
                       fiber_angle: np.ndarray | None = None, rel_step: float = 1e-4,
-                      fiber_directions: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+                      fiber_directions: Mapping[str, np.ndarray] | None = None,
+                      shape: tuple[Mapping[str, float], Callable[[Mapping[str, float]], np.ndarray]] | None = None,
+                      ) -> np.ndarray:
         """Derivatives du/dp (n_dofs, len(names)) of the solution ``u`` of ``params`` with respect to the
         parameters ``names``: ``-A^{-1} dR/dp_j`` with the tangent ``A`` at ``u`` (the map's linear solver)
         and the residual's derivative by a central difference of step ``rel_step * max(|p_j|, 1)``.
@@ -356,31 +358,51 @@ class LVForwardMap:
         ``rel_step``) - e.g. a Karhunen-Loeve coefficient of a random fiber field,
         whose direction is its mode times the square root of its eigenvalue.
 
+        A name of ``shape = (values, points)`` is a coordinate of the reference
+        geometry: ``u`` solves the map at the vertices ``points(values)`` (file
+        frame, :meth:`move_to`), and the residual's difference moves the vertices
+        to ``points(values with that coordinate +- its step)`` at the same
+        displacement dofs (frame, fibers, facets and QoI data follow the move).
+        The map is at ``points(values)`` on return.
+
         ``u + S (p' - p)`` is the first-order prediction of the solution at
         ``p'`` (a sweep's warm starts, :mod:`lvuq.models.warmstarts`).
         """
         directions = dict(fiber_directions or {})
+        shape_values, points_of = (dict(shape[0]), shape[1]) if shape is not None else ({}, None)
+        if shape_values:
+            self.move_to(points_of(shape_values))
         pb = self.problem(params, fiber_angle)
         w = pb.to_basis(pb.apply_dirichlet(np.asarray(u, dtype=float), 1.0))
         A = pb.jacobian(pb.from_basis(w), 1.0, pb.free)
-        self.linear_solver.bind(pb)
         base = pb.from_basis(w)
-        out = np.zeros((pb.n_dofs, len(names)))
         angle0 = np.zeros(self.n_vertices) if fiber_angle is None else np.asarray(fiber_angle, dtype=float)
 
         def residual(name: str, value: float) -> np.ndarray:
+            if name in shape_values:
+                self.move_to(points_of(dict(shape_values, **{name: value})))
+                return self.problem(params, fiber_angle).basis_residual(w, 1.0)[0][pb.free]
             if name in directions:
                 return self.problem(params, angle0 + value * np.asarray(directions[name], dtype=float)
                                     ).basis_residual(w, 1.0)[0][pb.free]
             return self.problem(dict(params, **{name: value}), fiber_angle).basis_residual(w, 1.0)[0][pb.free]
 
-        for j, name in enumerate(names):
-            if name in directions:
-                p, h = 0.0, rel_step
-            else:
-                p, h = float(params[name]), rel_step * max(abs(float(params[name])), 1.0)
-            dr = (residual(name, p + h) - residual(name, p - h)) / (2.0 * h)
-            dw = self.linear_solver.solve(A, -dr, 1e-8)
+        dr = []
+        try:
+            for name in names:
+                if name in directions:
+                    p, h = 0.0, rel_step
+                else:
+                    p = float(shape_values[name] if name in shape_values else params[name])
+                    h = rel_step * max(abs(p), 1.0)
+                dr.append((residual(name, p + h) - residual(name, p - h)) / (2.0 * h))
+        finally:
+            if shape_values:
+                self.move_to(points_of(shape_values))
+        self.linear_solver.bind(pb)
+        out = np.zeros((pb.n_dofs, len(names)))
+        for j, d in enumerate(dr):
+            dw = self.linear_solver.solve(A, -d, 1e-8)
             wj = w.copy()
             wj[pb.free] += dw
             out[:, j] = pb.from_basis(wj) - base

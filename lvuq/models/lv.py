@@ -272,6 +272,15 @@ class LVKind(ModelKind):
         params = dict(self.inputs(task["options"]), **{k: float(v) for k, v in task["fixed"].items()})
         return {n: params[n] for n in task["model_inputs"] if n not in state.geometry.names}
 
+    @staticmethod
+    def _nominal_shape(state: "_LVState", task: Mapping) -> dict[str, float]:
+        """The geometry inputs' nominal values: fixed, else the template's (the shipped ellipsoid, shape_k = 0)."""
+        g = state.geometry
+        if not g.names:
+            return {}
+        template = g.family.defaults() if g.family is not None else {n: 0.0 for n in g.names}
+        return {n: float(task["fixed"].get(n, template[n])) for n in g.names}
+
     def warm_up(self, state: "_LVState", task: Mapping) -> dict:
         """Solve the nominal problem (fixed values, else Model A means): the first warm start.
 
@@ -286,18 +295,20 @@ class LVKind(ModelKind):
 
         warm = bool(task["options"].get("warm_start", WARM_START_DEFAULT))
         params = self._nominal(state, task)
+        shape = self._nominal_shape(state, task)
         single = not state.forward_map.outputs.stops
-        key = _nominal_key(task["options"], params) if single else None
+        key = _nominal_key(task["options"], {**params, **shape}) if single else None
         if state.primed:  # by an earlier study on this map; the derivatives of this one's inputs may be missing
             out = {"built": False}
         else:
             state.primed = True
             kept = stored_solution(key, state.forward_map.n_dofs)
-            res = state.forward_map.solve(params, initial_guess=kept)
+            res = state.forward_map.solve(params, initial_guess=kept,
+                                          points=state.geometry.points(shape) if shape else None)
             if res.converged and kept is None and single:
                 store_solution(key, res.displacement)
             if res.converged and warm and state.starts.fallback is None:
-                state.starts.fallback = _warm_state(res)
+                state.starts.fallback, state.nominal_shape = _warm_state(res), shape
             out = {"built": True, "converged": bool(res.converged), "from_kept_solution": kept is not None,
                    "newton_iterations": int(res.newton_iterations)}
         if warm and single and state.starts.fallback is not None and tuple(task["inputs"]) not in state.starts.origins:
@@ -355,6 +366,7 @@ class _LVState:
     def __init__(self, forward_map, starts, geometry):
         self.forward_map, self.starts, self.primed = forward_map, starts, False
         self.geometry = geometry  # lvuq.models.lvgeometry.Geometry: the samples' vertices
+        self.nominal_shape: dict[str, float] = {}  # the geometry inputs' values of the fallback solution
 
 
 def _set_origin(state: "_LVState", task: Mapping, params: Mapping[str, float], key: str | None,
@@ -364,7 +376,9 @@ def _set_origin(state: "_LVState", task: Mapping, params: Mapping[str, float], k
 
     The KL coefficients of a random fiber field are derivatives along ``fiber_modes`` (a row's: the change
     of the field per unit of each); without them (a warm-up) the origin of those inputs waits for the
-    first sample. Other inputs that are not parameters of the map get zero columns.
+    first sample. The geometry's inputs (a shape study's) are derivatives with respect to the reference
+    vertices about the geometry of the nominal solution (:attr:`_LVState.nominal_shape`). Other inputs that
+    are not parameters of the map get zero columns.
     """
     from lvuq.models.warmstarts import store_solution, stored_solution
 
@@ -374,22 +388,40 @@ def _set_origin(state: "_LVState", task: Mapping, params: Mapping[str, float], k
         return "deferred"
     directions = {n: fiber_modes[:, int(n[4:]) - 1] for n in etas
                   if n[4:].isdigit() and 1 <= int(n[4:]) <= fiber_modes.shape[1]} if etas else {}
-    own = [n for n in names if n in params or n in directions]  # the map's parameters, the KL coefficients
+    shape = state.nominal_shape
+    own = [n for n in names if n in params or n in directions or n in shape]  # the map's parameters, KL, geometry
     fm, u0 = state.forward_map, state.starts.fallback
     text = f"{key}:derivatives:{','.join(names)}"
     if directions:  # the field's modes differ from study to study (sigma, length, truncation)
         text += ":" + hashlib.sha256(np.ascontiguousarray([directions[n] for n in names if n in directions],
                                                           dtype=float).tobytes()).hexdigest()
+    if any(n in shape for n in names) and "shape_modes" in task["options"]:  # the columns follow the modes
+        from lvuq.cachedir import file_sha256
+
+        try:
+            text += ":" + file_sha256(task["options"]["shape_modes"])
+        except OSError:
+            key = None
     skey = None if key is None else hashlib.sha256(text.encode()).hexdigest()
     S = stored_solution(skey, (fm.n_dofs, len(names)))
     how = "kept"
     if S is None:
         S = np.zeros((fm.n_dofs, len(names)))
         if own:
-            S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own, fiber_directions=directions)
+            geometry = (shape, state.geometry.points) if any(n in shape for n in own) else None
+            try:
+                S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own, fiber_directions=directions,
+                                                                       shape=geometry)
+            except InputError as exc:  # a step of the geometry gives no valid LV: no geometry columns
+                log.info("no warm-start derivatives for the geometry inputs: %s", exc)
+                own = [n for n in own if n not in shape]
+                S[:, :] = 0.0
+                if own:
+                    S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own,
+                                                                           fiber_directions=directions)
         store_solution(skey, S)
         how = "computed"
-    z0 = [float(params[n]) if n in params else 0.0 for n in names]  # a KL coefficient: 0 at the nominal field
+    z0 = [float(params[n]) if n in params else shape.get(n, 0.0) for n in names]  # KL: 0 at the nominal field
     state.starts.set_origin(names, z0, u0, S)
     return how
 
@@ -404,14 +436,21 @@ def _nominal_key(opts: Mapping, params: Mapping[str, float]) -> str | None:
 
 
 def _preflight_key(opts: Mapping) -> str | None:
-    """sha256 of the mesh file's bytes, the forward map's options and lvuq's source (None: mesh unreadable)."""
+    """sha256 of the mesh file's bytes, the forward map's options and lvuq's source (None: mesh unreadable).
+
+    The ellipsoid family's template is made by lvuq's source from its resolution and layers: those stand
+    for the file.
+    """
     import lvuq
     from lvuq.cachedir import file_sha256
 
-    try:
-        h = hashlib.sha256(file_sha256(opts["mesh"]).encode())
-    except (OSError, KeyError, TypeError):
-        return None
+    if opts.get("geometry") == "ellipsoid":
+        h = hashlib.sha256(f"ellipsoid:{opts.get('resolution', 'medium')}:{opts.get('layers')}".encode())
+    else:
+        try:
+            h = hashlib.sha256(file_sha256(opts["mesh"]).encode())
+        except (OSError, KeyError, TypeError):
+            return None
     h.update(json.dumps(lv_map_kwargs(opts), sort_keys=True, default=str).encode())
     h.update(lvuq.__version__.encode())
     for src in sorted(Path(lvuq.__file__).parent.rglob("*.py")):  # any change of the code: a new key
