@@ -17,7 +17,12 @@
   ``--samples`` collocation points, every second in near-first order), with
   the chosen start's residual handed to Newton (lvuq's way) and without
   (:meth:`~lvuq.mechanics.problem.MechanicsProblem.keep_residual` switched
-  off), and the CPU seconds of one residual assembly.
+  off), and the CPU seconds of one residual assembly;
+- ``moved_facets``: a shape study's sample moves the vertices, and its
+  problem needs the ENDO and BASE facet spaces at the new positions: built
+  afresh against built on the kept :class:`~lvuq.fem.boundary.FacetTopology`
+  (lvuq's way), alternating, best of ``--repeats`` (the ellipsoid family's
+  lv-medium template, cavity volume +6%).
 
 Best-of times in one process, alternating, so that the host's drift
 between runs does not enter the comparison.
@@ -90,6 +95,24 @@ def _parts(mesh: str, element: str, repeats: int) -> dict:
     return {"frames": frames, "problem_ms": problem_ms, "wall_volume": wall, "residual_ms": residual_ms}
 
 
+def _moved_facets(element: str, repeats: int) -> dict:
+    from dataclasses import replace
+
+    from lvuq.fem.assembly import Space
+    from lvuq.fem.boundary import FacetSpace
+    from lvuq.lv.ellipsoid import EllipsoidFamily
+
+    family = EllipsoidFamily("medium")
+    mesh = family.mesh()
+    space = Space(mesh, element)
+    moved = space.moved(replace(mesh, points=family.points(dict(family.defaults(), cavity_volume_0=180.0))))
+    groups = [mesh.facet_group(g) for g in ("ENDO", "BASE")]
+    kept = [FacetSpace(space, t).topology for t in groups]
+    return _alternate({"afresh_ms": lambda: [FacetSpace(moved, t) for t in groups],
+                       "kept_topology_ms": lambda: [FacetSpace(moved, t, topology=k) for t, k in zip(groups, kept)]},
+                      repeats)
+
+
 def _residuals(mesh: str, samples: int) -> dict:
     import numpy as np
 
@@ -139,7 +162,7 @@ def main() -> None:
     from machine import machine_info
 
     out = {"machine": machine_info(), "mesh": args.mesh, "element": args.element,
-           **_parts(args.mesh, args.element, args.repeats)}
+           **_parts(args.mesh, args.element, args.repeats), "moved_facets": _moved_facets(args.element, args.repeats)}
     if args.element == "P1":
         out["sweep"] = _residuals(args.mesh, args.samples)
     print(json.dumps(out, indent=1))
