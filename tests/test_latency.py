@@ -320,6 +320,55 @@ def test_a_shape_studys_warm_starts_predict_the_change_of_shape(tmp_path, monkey
         models.clear_caches()
 
 
+def test_a_shape_mode_studys_derivatives_vanish_along_a_rigid_motion_and_not_along_a_dilation(tmp_path, monkeypatch):
+    """The shape modes' columns: zero for a translation of the mesh (the LV's own frame removes it), the
+    dilation's equal to differences of solutions at moved vertices; kept on disk with the modes file's hash."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from lvuq.fem.mesh import read_mesh
+    from lvuq.lv.model import model_a_means
+    from lvuq.lv.shapepca import write_modes
+    from lvuq.models.registry import prepared_states
+    from lvuq.sweep import models
+    from lvuq.sweep.warmup import warm_up
+    from lvuq.workflow.studyfile import load_study
+
+    monkeypatch.setenv("LVUQ_CACHE_DIR", str(tmp_path / "cache"))
+    coarse = Path(__file__).resolve().parents[1] / COARSE
+    mesh = read_mesh(coarse)
+    n = mesh.n_vertices
+    modes = np.stack([np.tile([0.0, 0.6, 0.8], (n, 1)) / np.sqrt(n), mesh.points])  # translation, dilation
+    write_modes(tmp_path / "m.npz", np.zeros((n, 3)), modes, np.array([1.5, 0.05]))
+    study = tmp_path / "s.toml"
+    study.write_text(f'[study]\nname = "m"\nmodel = "lv"\n[model]\nmesh = "{coarse}"\n[model.shape]\n'
+                     f'modes = "{tmp_path / "m.npz"}"\n'
+                     '[design]\norders = [1]\noversampling = [2]\nvalidation = 0\nqmc = 0\n')
+    task = models.task_spec(load_study(study), tmp_path / "s.zarr", 6)
+    assert task["inputs"] == ["shape_1", "shape_2"]
+    models.clear_caches()
+    try:
+        assert warm_up(task)["derivatives"] == "computed"
+        (state,) = prepared_states().values()
+        z0, u0, S = state.starts.origins[("shape_1", "shape_2")]
+        assert z0.tolist() == [0.0, 0.0]
+        translation, dilation = np.linalg.norm(S, axis=0)
+        assert dilation > 1e-3 * np.linalg.norm(u0) and translation < 1e-6 * dilation
+        h = 1e-2
+        up, um = (state.forward_map.solve(model_a_means(), initial_guess=u0,
+                                          points=state.geometry.points({"shape_2": c})).displacement for c in (h, -h))
+        fd = (up - um) / (2 * h)
+        assert np.linalg.norm(S[:, 1] - fd) < 1e-3 * np.linalg.norm(fd)
+        models.clear_caches()
+        assert warm_up(task)["derivatives"] == "kept"
+        write_modes(tmp_path / "m.npz", np.zeros((n, 3)), modes, np.array([1.5, 0.04]))  # other modes: computed
+        models.clear_caches()
+        assert warm_up(task)["derivatives"] == "computed"
+    finally:
+        models.clear_caches()
+
+
 def test_best_start_takes_the_candidate_of_smaller_residual():
     from pathlib import Path
 
