@@ -8,8 +8,6 @@ from pathlib import Path
 from lvuq.cli.common import cluster_options, print_json, quiet_distributed, run_progress, say, store_of, take_over
 from lvuq.errors import InputError
 
-#: what the fork server of the workers also imports for a run that analyses (:data:`lvuq.workflow.run.WORKER_IMPORTS`)
-REPORT_IMPORTS = "lvuq.workflow.workerimports"
 #: what the fork server imports last for a run of one study file: that study's model primed (:mod:`lvuq.workflow.workerprime`)
 PRIME_MODULE = "lvuq.workflow.workerprime"
 
@@ -81,7 +79,7 @@ def _workers_ahead(args, options: dict) -> None:
     from lvuq.sweep import workerfork
     from lvuq.workflow import workerprime
 
-    also = (REPORT_IMPORTS,) if options["analysis"] else ()
+    also = (workerfork.REPORT_PRELOAD,) if options["analysis"] else ()
     asked = workerprime.ask(args.study, options["store"]) if Path(args.study).is_file() else {}
     os.environ.update(asked)  # the server's environment, while it starts
     try:

@@ -28,7 +28,7 @@ import os
 import threading
 import time
 
-__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "forking", "forks_for",
+__all__ = ["CWD_VARIABLE", "METHOD", "PRELOAD", "REPORT_PRELOAD", "SAFE_PATH_MARK", "also_preload", "enabled", "forking", "forks_for",
            "preloads", "start", "start_for", "started_at", "stop", "worker_env"]
 
 log = logging.getLogger(__name__)
@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 METHOD = "forkserver"
 #: the module the fork server imports before it forks workers
 PRELOAD = "lvuq.sweep.workerimports"
+#: what it also imports for a run that analyses: the analysis and the report's figures
+REPORT_PRELOAD = "lvuq.workflow.workerimports"
 #: the working folder a forked worker moves to (:func:`lvuq.sweep.workerstart.dask_setup`)
 CWD_VARIABLE = "LVUQ_WORKER_CWD"
 #: set while the fork server starts: whether its PYTHONSAFEPATH was set by :func:`start` ("unset") or before

@@ -35,7 +35,7 @@ from lvuq.workflow.report import render_here, write_report
 from lvuq.workflow.study import Study
 from lvuq.workflow.studyfile import load_study
 
-__all__ = ["WORKER_IMPORTS", "analysis_task", "default_store", "plan", "prefetch_analysis", "prepare",
+__all__ = ["analysis_task", "default_store", "plan", "prefetch_analysis", "prepare",
            "preload_report_on_workers", "run_study"]
 
 log = logging.getLogger(__name__)
@@ -389,16 +389,12 @@ def _run_adaptive(client, study: Study, store: Path, retry_failed: bool, summary
                  retry_failed=retry_failed)
 
 
-#: the fork server's second preload: the analysis and the report (:mod:`lvuq.workflow.workerimports`)
-WORKER_IMPORTS = "lvuq.workflow.workerimports"
-
-
 def preload_report_on_workers() -> None:
     """Have the workers of the local clusters this process starts from now on import the analysis and the
     report's figures before they are forked (:func:`lvuq.sweep.workerfork.also_preload`)."""
     from lvuq.sweep import workerfork
 
-    workerfork.also_preload(WORKER_IMPORTS)
+    workerfork.also_preload(workerfork.REPORT_PRELOAD)
 
 
 def prefetch_analysis() -> None:
