@@ -206,6 +206,42 @@ def test_attributes_are_updated_in_one_write_of_the_metadata(tmp_path, monkeypat
     assert dict(zarr.open_group(tmp_path / "s.zarr", mode="r").attrs) == {"kept": 1, "a": 1, "b": [2, 3], "c": {"d": 4}}
 
 
+def test_lvuqs_temporary_files_caught_by_a_consolidation_are_not_reported_and_other_objects_are(tmp_path):
+    """A consolidation's walk may meet the temporary file of an atomic write or a lease's ``tmp-`` folder:
+    no warning, even with another thread's filters restored meanwhile (fresh process, warnings as errors);
+    an unknown file of the user's is still reported."""
+    import subprocess
+    import sys
+
+    store = tmp_path / "s.zarr"
+    code = f"""
+import os, uuid, warnings
+import zarr
+from lvuq.sweep import store as st
+root = zarr.open_group({str(store)!r}, mode="w", zarr_format=3)
+root.create_group("a").attrs["spec_hash"] = "x"
+open(os.path.join({str(store)!r}, f".zarr.json.{{os.getpid()}}.{{uuid.uuid4().hex}}.partial"), "w").close()
+tmp = os.path.join({str(store)!r}, "a", f"tmp-{{uuid.uuid4().hex}}")
+os.mkdir(tmp)
+open(os.path.join(tmp, f".zarr.json.{{uuid.uuid4().hex}}.partial"), "w").close()
+other = warnings.catch_warnings()
+other.__enter__()
+real = zarr.consolidate_metadata
+def consolidate(*a, **k):
+    other.__exit__(None, None, None)  # another thread's block left during the consolidation
+    return real(*a, **k)
+zarr.consolidate_metadata = consolidate
+st.consolidate({str(store)!r}, "a")
+print("clean")
+open(os.path.join({str(store)!r}, "a", "notes.txt"), "w").close()
+st.consolidate({str(store)!r}, "a")
+"""
+    out = subprocess.run([sys.executable, "-W", "error::UserWarning", "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.strip() == "clean", out.stderr
+    assert out.returncode != 0 and "Object at notes.txt is not recognized" in out.stderr
+
+
 def test_zarrs_note_on_consolidating_is_not_shown_when_another_thread_resets_the_warning_filters(tmp_path):
     """``warnings.catch_warnings`` is not thread-safe: another thread leaving one while the store is
     consolidated restores filters without the one ``consolidate`` set. Simulated in a fresh process

@@ -73,6 +73,11 @@ warnings.filterwarnings("ignore", message=f"Object at {WORKDIRS} is not recogniz
 #: ``consolidate``: ``warnings.catch_warnings`` is not thread-safe, and a thread that enters or leaves it
 #: meanwhile (an emulator's fit, say) let the note through there.
 warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part", category=UserWarning)
+#: The temporary files and folders of lvuq's own atomic writes (``.<name>.<unique>.partial``, a lease's
+#: ``tmp-<token>``: :mod:`lvuq.sweep.lease`) that a consolidation's walk may catch for a moment, as Zarr's
+#: warning names them. Ignored for the whole process, as the note above; other unknown objects still show.
+TEMPORARY_OBJECTS = r"Object at (\S*/)?(\.[^/\s]+\.partial|tmp-[0-9a-f]{32}) is not recognized"
+warnings.filterwarnings("ignore", message=TEMPORARY_OBJECTS, category=UserWarning)
 
 FORMAT = 2
 #: formats this lvuq reads (format 1: one chunk per sample, no provenance arrays; upgraded in place by a run)
@@ -322,7 +327,7 @@ def consolidate(store_path: str | Path, study: str) -> None:
         # caller may call warnings.resetwarnings), which drops the one set at import
         warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
         # the temporary file of a lease heartbeat (an atomic write) caught in the walk
-        warnings.filterwarnings("ignore", message="Object at .* is not recognized", category=UserWarning)
+        warnings.filterwarnings("ignore", message=TEMPORARY_OBJECTS, category=UserWarning)
         zarr.consolidate_metadata(LocalStore(store_path), zarr_format=3)
     if _rewriting(store_path, study):  # one began meanwhile: our copy may hold its old layout
         drop_consolidated(store_path)
