@@ -104,7 +104,7 @@ class Space:
         #: pattern), shared with the :meth:`moved` spaces of the same topology.
         self.topology_cache: dict = {}
 
-    def moved(self, mesh: Mesh) -> "Space":
+    def moved(self, mesh: Mesh, inverses: tuple[np.ndarray, np.ndarray] | None = None) -> "Space":
         """This space on ``mesh``: the same cells with moved vertices.
 
         The topology - node numbering, dofs, the sparsity :class:`Pattern`
@@ -112,13 +112,15 @@ class Space:
         space; the geometry (node points, inverse Jacobians, physical
         gradients, integration weights) is recomputed, and :attr:`cache`
         starts empty (it holds geometric data: facet normals and areas).
+        ``inverses``: :func:`cell_inverses` of ``mesh`` when the caller has them.
         """
         if mesh.cells is not self.mesh.cells and not np.array_equal(mesh.cells, self.mesh.cells):
             raise MeshError(f"{mesh.source}: moved mesh: the cells differ from the space's mesh")
         new = object.__new__(Space)
         new.__dict__.update(self.__dict__)
         new.mesh = mesh
-        inv, det = cell_inverses(np.asarray(mesh.points, dtype=float), np.asarray(mesh.cells))
+        inv, det = inverses if inverses is not None else cell_inverses(np.asarray(mesh.points, dtype=float),
+                                                                        np.asarray(mesh.cells))
         if not np.all(det > 0.0):
             bad = int(np.argmin(det))
             raise MeshError(f"{mesh.source}: cell {bad} has non-positive volume {det[bad] / 6:.3e}; cells must be "

@@ -40,9 +40,10 @@ __all__ = ["MovingLDRB"]
 log = logging.getLogger(__name__)
 
 
-def _p1_gradients(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """As :func:`lvuq.fem.scalar.p1_gradients` (hat-function gradients (m, 4, 3), signed volumes (m,)), by cofactors."""
-    inv, det = cell_inverses(points, cells)
+def _p1_gradients(points: np.ndarray, cells: np.ndarray, inverses=None) -> tuple[np.ndarray, np.ndarray]:
+    """As :func:`lvuq.fem.scalar.p1_gradients` (hat-function gradients (m, 4, 3), signed volumes (m,)), by cofactors
+    (``inverses``: :func:`~lvuq.fem.assembly.cell_inverses` of the points, when the caller has them)."""
+    inv, det = inverses if inverses is not None else cell_inverses(points, cells)
     grads = np.empty((cells.shape[0], 4, 3))
     grads[:, 1:] = inv
     grads[:, 0] = -inv.sum(axis=1)
@@ -150,15 +151,16 @@ class MovingLDRB:
         local = np.einsum("cid,cjd->cij", grads * np.abs(vol)[:, None, None], grads, optimize=True)
         return np.bincount(self._map, weights=local.ravel(), minlength=self._nnz)
 
-    def axes(self, points: np.ndarray, direct: bool = False) -> FiberField:
-        """The LDRB axes at ``points`` (n_vertices, 3), cm (``direct``: new factors, no CG).
+    def axes(self, points: np.ndarray, direct: bool = False, inverses=None) -> FiberField:
+        """The LDRB axes at ``points`` (n_vertices, 3), cm (``direct``: new factors, no CG; ``inverses``:
+        :func:`~lvuq.fem.assembly.cell_inverses` of the points, when the caller has them).
 
         Returns a :class:`~lvuq.fibers.fields.FiberField` with f, s, n = e0, e1, e2
         (as :func:`lvuq.fibers.ldrb.ldrb` builds before the rotation; apply
         :func:`lvuq.fibers.ldrb.with_angles`).
         """
         pts = np.asarray(points, dtype=float)
-        grads, vol = _p1_gradients(pts, self.cells)
+        grads, vol = _p1_gradients(pts, self.cells, inverses)
         data = self._stiffness_data(grads, vol)
         solutions = []
         self.iterations = []

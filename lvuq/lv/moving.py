@@ -150,15 +150,18 @@ class GeometryMover:
     def _placed(self, canonical: np.ndarray, frame) -> PlacedGeometry:
         from lvuq.fibers.ldrbmoving import MovingLDRB
 
+        from lvuq.fem.assembly import cell_inverses
+
         t = self.template
         tmesh = t.lv_mesh.mesh
         mesh = replace(tmesh, points=canonical)
-        space = t.space.moved(mesh)
-        p1 = t.p1_space.moved(mesh) if t.p1_space is not None else None
+        inverses = cell_inverses(canonical, np.asarray(tmesh.cells))  # of the affine cells: P1, P2 and LDRB alike
+        space = t.space.moved(mesh, inverses)
+        p1 = t.p1_space.moved(mesh, inverses) if t.p1_space is not None else None
         if self._ldrb is None:
             self._ldrb = MovingLDRB(tmesh)
         try:
-            axes = self._ldrb.axes(canonical)
+            axes = self._ldrb.axes(canonical, inverses=inverses)
         except (ArithmeticError, RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
             reason = f"{tmesh.source}: moved vertices: cannot compute LDRB fibers: {exc}".splitlines()[0]
             raise MeshError(reason) from exc
