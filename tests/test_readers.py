@@ -73,6 +73,31 @@ def _check(store, ref, analysis: bool = False) -> None:
             {k: an[k] for k in ("mean", "std", "sobol_total", "order")}
 
 
+def test_a_row_whose_data_is_written_before_its_status_reads_as_not_done_without_data(finished, tmp_path):
+    """A worker writes a row's data, then its status: a read in between sees the row running, no data."""
+    import shutil
+
+    _, store = finished
+    copy = tmp_path / "st.zarr"
+    shutil.copytree(store, copy)
+    before = st.read_arrays(copy, "r", ROWS)
+    ok = np.flatnonzero(before["status"] == st.OK)
+    failed = np.flatnonzero(before["status"] == st.FAILED)
+    assert ok.size and failed.size
+    g = st.open_study(copy, "r", mode="r+")
+    g["status"][int(ok[0])] = st.RUNNING  # its data written, its status not yet
+    g["status"][int(failed[0])] = st.PENDING
+    got = st.read_arrays(copy, "r", ROWS)
+    for i, code in ((ok[0], st.RUNNING), (failed[0], st.PENDING)):
+        assert got["status"][i] == code and np.all(np.isnan(got["y"][i])) and got["error"][i] == ""
+        assert got["attempts"][i] == 0 and got["run"][i] == -1 and got["newton_iterations"][i] == -1
+    rest = np.setdiff1d(np.arange(before["status"].size), [ok[0], failed[0]])
+    _same({k: np.asarray(got[k])[rest] for k in ROWS}, {k: np.asarray(before[k])[rest] for k in ROWS})
+    _consistent(got)
+    whole = st.read_arrays(copy, "r", ["y", "status", "error"], whole=True)  # the compaction's read: all kept
+    assert np.array_equal(whole["y"], before["y"], equal_nan=True) and whole["error"][failed[0]] != ""
+
+
 def test_readers_at_every_step_of_a_compaction(finished, tmp_path):
     _, src = finished
     store = tmp_path / "st.zarr"

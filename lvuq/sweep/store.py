@@ -199,7 +199,9 @@ def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None 
     the study: ``status`` is read before the other arrays and again after them
     (workers write data first, status last), and a row whose status changed in
     between comes back as running, without data (as it was at some moment of
-    the read); an array whose layout a compaction switched while it was read
+    the read), and so does any row not done (pending or running): its data may
+    be written already while its status is not (unless ``whole``); an array
+    whose layout a compaction switched while it was read
     is read again; rows of an extension whose counts are not yet written are
     left out (unless ``whole``: every row of the arrays, for the driver's
     compaction). Raises StoreError (one line) when no consistent read succeeds
@@ -215,7 +217,7 @@ def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None 
     for attempt in range(READ_ATTEMPTS):
         try:
             n = None if whole else g.attrs.get("n_samples")
-            out = _snapshot(g, gpath, names, None if n is None else int(n))
+            out = _snapshot(g, gpath, names, None if n is None else int(n), undone_empty=not whole)
         except (FileNotFoundError, KeyError, ValueError) as exc:  # a folder renamed or deleted under the read
             log.debug("%s/%s: read interrupted by a rewrite (%s); reading again", store_path, study, exc)
             out = None
@@ -231,8 +233,9 @@ def read_arrays(store_path: str | Path, study: str, names: Sequence[str] | None 
     return out
 
 
-def _snapshot(g, gpath: Path, names: list[str], n_samples: int | None) -> dict | None:
-    """One attempt of :func:`read_arrays`; None if a concurrent rewrite spoilt it."""
+def _snapshot(g, gpath: Path, names: list[str], n_samples: int | None, undone_empty: bool = True) -> dict | None:
+    """One attempt of :func:`read_arrays`; None if a concurrent rewrite spoilt it (``undone_empty``: rows not
+    done come back without data)."""
     watch = len(names) > 1 or names != ["status"]  # a status alone is consistent per row
     order = ["status"] + [k for k in names if k != "status"] if watch else names
     before = _stamp(gpath / STAGING / "status")  # the staging group read first, the compacted arrays after
@@ -258,6 +261,12 @@ def _snapshot(g, gpath: Path, names: list[str], n_samples: int | None) -> dict |
                 dtype, fill, _ = SAMPLE_ARRAYS[k]
                 out[k] = np.array(out[k])
                 out[k][changed] = RUNNING if k == "status" else fill
+        undone = np.flatnonzero(out["status"] <= RUNNING) if undone_empty else np.zeros(0, dtype=np.int64)
+        if undone.size:  # a worker writes a row's data before its status: none of it counts before that
+            for k in (set(out) & set(WORKER_ARRAYS)) - {"status"}:
+                dtype, fill, _ = SAMPLE_ARRAYS[k]
+                out[k] = np.array(out[k])
+                out[k][undone] = fill
     lengths = {k: v.shape[0] for k, v in out.items() if k in SAMPLE_ARRAYS or k in ("x", "sample", "y")}
     if len(set(lengths.values())) > 1 and n_samples is None:
         return None  # an extension resizing the arrays
