@@ -42,6 +42,26 @@ def study_text(mesh: Path, sigma: float, length: float, n: float) -> str:
             f'[design]\norders = [1]\noversampling = [{n}]\nrule = "halton"\nvalidation = 0\nqmc = 0\n')
 
 
+def share(kind, state, task: dict, rows) -> dict:
+    """Evaluate ``rows`` one after another as a worker does: CPU seconds of the solving thread, Newton updates
+    and GMRES iterations per sample (summarised), and the QoIs (``y``)."""
+    import numpy as np
+
+    solver = state.forward_map.linear_solver
+    cpu, updates, krylov, ys = [], [], [], []
+    for row in rows:
+        k0 = solver.stats.get("krylov_iterations", 0)
+        t0 = time.thread_time()
+        (ev,) = kind.evaluate_rows(state, task, [row])
+        cpu.append(time.thread_time() - t0)
+        updates.append(ev.newton_iterations)
+        krylov.append(solver.stats.get("krylov_iterations", 0) - k0)
+        ys.append(np.asarray(ev.y, dtype=float))
+    return {"samples": len(cpu), "median_cpu_s": round(float(np.median(cpu)), 4),
+            "mean_cpu_s": round(float(np.mean(cpu)), 4), "newton_per_sample": round(float(np.mean(updates)), 2),
+            "gmres_per_sample": round(float(np.mean(krylov)), 2), "y": np.asarray(ys).tolist()}
+
+
 def one(mode: str, mesh: Path, sigma: float, length: float, n: float) -> dict:
     import dataclasses
 
@@ -67,23 +87,15 @@ def one(mode: str, mesh: Path, sigma: float, length: float, n: float) -> dict:
         models.clear_caches()
         warm_up(task)
         kind, state = prepared(task)
-        solver = state.forward_map.linear_solver
-        cpu, updates, krylov, ys = [], [], [], []
+        rows = []
         for i in near_first(np.arange(len(x)), x)[::2]:
             row = models._row(task, int(i), x[i])
             if mode == "zero":
                 row = dataclasses.replace(row, fiber_modes=np.zeros_like(row.fiber_modes))
-            k0 = solver.stats.get("krylov_iterations", 0)
-            t0 = time.thread_time()
-            (ev,) = kind.evaluate_rows(state, task, [row])
-            cpu.append(time.thread_time() - t0)
-            updates.append(ev.newton_iterations)
-            krylov.append(solver.stats.get("krylov_iterations", 0) - k0)
-            ys.append(np.asarray(ev.y, dtype=float))
+            rows.append(row)
+        out = share(kind, state, task, rows)
     return {"mode": mode, "sigma": sigma, "length": length, "n_kl": sum(n.startswith("eta_") for n in task["inputs"]),
-            "samples": len(cpu), "median_cpu_s": round(float(np.median(cpu)), 4),
-            "mean_cpu_s": round(float(np.mean(cpu)), 4), "newton_per_sample": round(float(np.mean(updates)), 2),
-            "gmres_per_sample": round(float(np.mean(krylov)), 2), "y": np.asarray(ys).tolist()}
+            **out}
 
 
 def main() -> None:

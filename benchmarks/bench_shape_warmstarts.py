@@ -36,6 +36,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 def one(mode: str, study_file: Path, samples: int) -> dict:
     import numpy as np
 
+    from bench_kl_warmstarts import share
+
     from lvuq.models import prepared
     from lvuq.sweep import models
     from lvuq.sweep.runner import near_first
@@ -63,21 +65,9 @@ def one(mode: str, study_file: Path, samples: int) -> dict:
             S = S.copy()
             S[:, shape] = 0.0
             state.starts.set_origin(names, z0, u0, S)
-        solver = state.forward_map.linear_solver
-        cpu, updates, krylov, ys = [], [], [], []
-        for i in near_first(np.arange(len(x)), x)[::2][:samples]:
-            row = models._row(task, int(i), x[i])
-            k0 = solver.stats.get("krylov_iterations", 0)
-            t0 = time.thread_time()
-            (ev,) = kind.evaluate_rows(state, task, [row])
-            cpu.append(time.thread_time() - t0)
-            updates.append(ev.newton_iterations)
-            krylov.append(solver.stats.get("krylov_iterations", 0) - k0)
-            ys.append(np.asarray(ev.y, dtype=float))
-    return {"mode": mode, "geometry_inputs": [names[j] for j in shape], "samples": len(cpu),
-            "warm_up_cpu_s": round(warm_cpu, 3), "median_cpu_s": round(float(np.median(cpu)), 4),
-            "mean_cpu_s": round(float(np.mean(cpu)), 4), "newton_per_sample": round(float(np.mean(updates)), 2),
-            "gmres_per_sample": round(float(np.mean(krylov)), 2), "y": np.asarray(ys).tolist()}
+        rows = [models._row(task, int(i), x[i]) for i in near_first(np.arange(len(x)), x)[::2][:samples]]
+        out = share(kind, state, task, rows)
+    return {"mode": mode, "geometry_inputs": [names[j] for j in shape], "warm_up_cpu_s": round(warm_cpu, 3), **out}
 
 
 def main() -> None:

@@ -148,9 +148,8 @@ class GeometryMover:
         self._current = canonical
 
     def _placed(self, canonical: np.ndarray, frame) -> PlacedGeometry:
-        from lvuq.fibers.ldrbmoving import MovingLDRB
-
         from lvuq.fem.assembly import cell_inverses
+        from lvuq.fibers.ldrbmoving import MovingLDRB
 
         t = self.template
         tmesh = t.lv_mesh.mesh

@@ -407,18 +407,15 @@ def _set_origin(state: "_LVState", task: Mapping, params: Mapping[str, float], k
     how = "kept"
     if S is None:
         S = np.zeros((fm.n_dofs, len(names)))
+        geometry = (shape, state.geometry.points) if any(n in shape for n in own) else None
+        try:
+            columns = fm.sensitivities(params, u0, own, fiber_directions=directions, shape=geometry) if own else None
+        except InputError as exc:  # a step of the geometry gives no valid LV: no geometry columns
+            log.info("no warm-start derivatives for the geometry inputs: %s", exc)
+            own = [n for n in own if n not in shape]
+            columns = fm.sensitivities(params, u0, own, fiber_directions=directions) if own else None
         if own:
-            geometry = (shape, state.geometry.points) if any(n in shape for n in own) else None
-            try:
-                S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own, fiber_directions=directions,
-                                                                       shape=geometry)
-            except InputError as exc:  # a step of the geometry gives no valid LV: no geometry columns
-                log.info("no warm-start derivatives for the geometry inputs: %s", exc)
-                own = [n for n in own if n not in shape]
-                S[:, :] = 0.0
-                if own:
-                    S[:, [names.index(n) for n in own]] = fm.sensitivities(params, u0, own,
-                                                                           fiber_directions=directions)
+            S[:, [names.index(n) for n in own]] = columns
         store_solution(skey, S)
         how = "computed"
     z0 = [float(params[n]) if n in params else shape.get(n, 0.0) for n in names]  # KL: 0 at the nominal field

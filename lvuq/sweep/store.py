@@ -257,16 +257,15 @@ def _snapshot(g, gpath: Path, names: list[str], n_samples: int | None, undone_em
             return None
         changed = np.flatnonzero(last["status"] != status)
         if changed.size:  # written while we read: running, no data yet
-            for k in set(out) & set(WORKER_ARRAYS):
-                dtype, fill, _ = SAMPLE_ARRAYS[k]
-                out[k] = np.array(out[k])
-                out[k][changed] = RUNNING if k == "status" else fill
-        undone = np.flatnonzero(out["status"] <= RUNNING) if undone_empty else np.zeros(0, dtype=np.int64)
-        if undone.size:  # a worker writes a row's data before its status: none of it counts before that
+            out["status"] = np.array(status)
+            out["status"][changed] = RUNNING
+        # a worker writes a row's data before its status: none of a row's data counts before it is done
+        empty = np.flatnonzero(out["status"] <= RUNNING) if undone_empty else changed
+        if empty.size:
             for k in (set(out) & set(WORKER_ARRAYS)) - {"status"}:
                 dtype, fill, _ = SAMPLE_ARRAYS[k]
                 out[k] = np.array(out[k])
-                out[k][undone] = fill
+                out[k][empty] = fill
     lengths = {k: v.shape[0] for k, v in out.items() if k in SAMPLE_ARRAYS or k in ("x", "sample", "y")}
     if len(set(lengths.values())) > 1 and n_samples is None:
         return None  # an extension resizing the arrays
