@@ -122,10 +122,18 @@ def open_store(store_path: str | Path, mode: str = "r"):
     path = Path(store_path)
     if mode in ("r", "r+") and not (path / "zarr.json").is_file():
         raise StoreError(f"{path}: not a lvuq store (no zarr.json); run `lvuq run STUDY.toml --store {path}` first")
+    from zarr.errors import ContainsGroupError
+
     try:
         # never trust consolidated metadata here: it is a read-only convenience for xarray
-        return zarr.open_group(store=LocalStore(path, read_only=(mode == "r")), mode=mode, zarr_format=3,
-                               use_consolidated=False)
+        try:
+            return zarr.open_group(store=LocalStore(path, read_only=(mode == "r")), mode=mode, zarr_format=3,
+                                   use_consolidated=False)
+        except ContainsGroupError:
+            if mode != "a":
+                raise
+            # another process created the store between zarr's look and its write (two drivers at once): open it
+            return zarr.open_group(store=LocalStore(path), mode="r+", zarr_format=3, use_consolidated=False)
     except Exception as exc:  # noqa: BLE001 - any zarr failure is a bad store for the user
         raise StoreError(f"{path}: cannot open as a Zarr v3 store: {exc}") from exc
 
