@@ -207,9 +207,9 @@ def test_attributes_are_updated_in_one_write_of_the_metadata(tmp_path, monkeypat
 
 
 def test_lvuqs_temporary_files_caught_by_a_consolidation_are_not_reported_and_other_objects_are(tmp_path):
-    """A consolidation's walk may meet the temporary file of an atomic write or a lease's ``tmp-`` folder:
-    no warning, even with another thread's filters restored meanwhile (fresh process, warnings as errors);
-    an unknown file of the user's is still reported."""
+    """Zarr's walk of a store (a first consolidation, any listing of a group) may meet the temporary file
+    of an atomic write or a lease's ``tmp-`` folder: no warning, even with another thread's filters restored
+    meanwhile (fresh process, warnings as errors); an unknown file of the user's is still reported."""
     import subprocess
     import sys
 
@@ -231,10 +231,10 @@ def consolidate(*a, **k):
     other.__exit__(None, None, None)  # another thread's block left during the consolidation
     return real(*a, **k)
 zarr.consolidate_metadata = consolidate
-st.consolidate({str(store)!r}, "a")
+st._consolidate_all(st.Path({str(store)!r}), "a")  # Zarr's walk (lvuq's own reads zarr.json files only)
 print("clean")
 open(os.path.join({str(store)!r}, "a", "notes.txt"), "w").close()
-st.consolidate({str(store)!r}, "a")
+st._consolidate_all(st.Path({str(store)!r}), "a")  # Zarr's walk: lvuq's own passes over unknown files
 """
     out = subprocess.run([sys.executable, "-W", "error::UserWarning", "-c", code], capture_output=True, text=True,
                          timeout=60)
@@ -262,7 +262,7 @@ def consolidate(*a, **k):
     other.__exit__(None, None, None)  # ... and left during it: the filters as they were before both
     return real(*a, **k)
 zarr.consolidate_metadata = consolidate
-st.consolidate({str(tmp_path / 's.zarr')!r}, "a")
+st._consolidate_all(st.Path({str(tmp_path / 's.zarr')!r}), "a")  # Zarr's walk, where lvuq's own declines
 """
     out = subprocess.run([sys.executable, "-W", "default", "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -328,15 +328,34 @@ def consolidate(store_path: str | Path, study: str) -> None:
     (:mod:`lvuq.sweep.compact`, which removes the consolidated metadata first
     and writes it again at its end), nothing is consolidated: the other
     study's metadata would be caught half switched.
-    """
 
-    import zarr
-    from zarr.storage import LocalStore
+    The nodes' ``zarr.json`` files are read by lvuq
+    (:func:`lvuq.sweep.consolidation.update_study`): where the root holds
+    consolidated metadata already, only those of ``study``, so the cost does
+    not grow with the other studies of the store; else (a new store, after
+    a compaction) all of them. Zarr's own walk, 10-30x slower, runs only
+    where that declines (a ``zarr.json`` that does not parse, a root
+    rewritten meanwhile by another process).
+    """
+    from lvuq.sweep.consolidation import update_study
 
     store_path = Path(store_path)
     if _rewriting(store_path, study):
         log.debug("%s: not consolidated, another study is being rewritten (it consolidates at its end)", store_path)
         return
+    if update_study(store_path, study):
+        log.debug("consolidated metadata of %s updated for %s", store_path, study)
+    else:
+        _consolidate_all(store_path, study)
+    if _rewriting(store_path, study):  # one began meanwhile: our copy may hold its old layout
+        drop_consolidated(store_path)
+
+
+def _consolidate_all(store_path: Path, study: str) -> None:
+    """Zarr's consolidation: a walk of every node of the store."""
+    import zarr
+    from zarr.storage import LocalStore
+
     log.debug("consolidating the metadata of %s after changes to %s", store_path, study)
     with warnings.catch_warnings():  # "not part of the Zarr v3 spec": known, xarray relies on it
         # also here, beside the process-wide filter above: pytest resets the filters for each test (and a
@@ -345,8 +364,6 @@ def consolidate(store_path: str | Path, study: str) -> None:
         # the temporary file of a lease heartbeat (an atomic write) caught in the walk
         warnings.filterwarnings("ignore", message=TEMPORARY_OBJECTS, category=UserWarning)
         zarr.consolidate_metadata(LocalStore(store_path), zarr_format=3)
-    if _rewriting(store_path, study):  # one began meanwhile: our copy may hold its old layout
-        drop_consolidated(store_path)
 
 
 def drop_consolidated(store_path: str | Path) -> None:
