@@ -26,7 +26,22 @@ SCRIPT = textwrap.dedent("""
                 "cwd": os.getcwd(), "profile": dask.config.get("distributed.worker.profile.enabled"),
                 "ppid": os.getppid(), "pid": os.getpid(), "numba": "numba" in sys.modules,
                 "shadowed": getattr(sys.modules.get("numba"), "SHADOW", False),
-                "safe_path": os.environ.get("PYTHONSAFEPATH")}
+                "safe_path": os.environ.get("PYTHONSAFEPATH"), "png": png(),
+                "set_doc": "Properties:" in (sys.modules["matplotlib.lines"].Line2D.set.__doc__ or "")}  # png() imported it
+
+    def png():  # a figure drawn in the worker: what the report's tasks do
+        import io
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(2, 2))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        ax.plot([0, 1], [1, 0], label="$S_i$")
+        ax.legend()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()[:4] == b"\\x89PNG"
 
     preload_report_on_workers()
     os.chdir(sys.argv[2])  # a folder with a numba.py: the fork server starts here
@@ -58,8 +73,10 @@ SCRIPT = textwrap.dedent("""
 
     stopped = workerfork.stop()  # the fork server waited for: its workers' CPU and memory are our children's
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    import matplotlib.lines
+
     print(json.dumps({"facts": facts, "restarted": restarted, "pid": os.getpid(), "preloads": workerfork.preloads(), "stopped": stopped,
-                      "children_maxrss_kb": rss}))
+                      "children_maxrss_kb": rss, "set_doc": "Properties:" in matplotlib.lines.Line2D.set.__doc__}))
 """)
 
 
@@ -86,6 +103,9 @@ def test_forked_workers_start_with_the_solver_and_figures_imported_in_this_proce
         # the fork server started in a folder with a numba.py preloaded the real numba, and left no
         # PYTHONSAFEPATH to the workers (their commands run as the user's would)
         assert f["numba"] and not f["shadowed"] and f["safe_path"] is None, f
+        # figures draw; the fork server left out matplotlib's property tables in docstrings, nothing else
+        assert f["png"] and not f["set_doc"], f
+    assert out["set_doc"]  # this process's matplotlib is as it comes
 
 
 def test_a_worker_its_nanny_starts_again_is_forked_too(tmp_path):

@@ -37,6 +37,10 @@ __all__ = ["EMPTY_CONSOLIDATED", "store_entries", "study_entries", "update_study
 #: the consolidated metadata Zarr gives every group below the root in the root's document
 EMPTY_CONSOLIDATED = {"kind": "inline", "must_understand": False, "metadata": {}}
 
+
+def _empty() -> dict:
+    return {**EMPTY_CONSOLIDATED, "metadata": {}}
+
 # the temporary objects of lvuq's atomic writes (a lease's tmp-<token> folder; files are never nodes)
 _TEMPORARY = re.compile(r"tmp-[0-9a-f]{32}\Z")
 
@@ -65,9 +69,10 @@ def study_entries(store_path: str | Path, study: str) -> dict[str, dict]:
         doc = _node(folder)
         if doc is None:
             return
-        if doc["node_type"] == "group":
-            doc.pop("consolidated_metadata", None)
-            doc = {"attributes": doc.pop("attributes", {}), **doc, "consolidated_metadata": dict(EMPTY_CONSOLIDATED)}
+        if doc["node_type"] == "group":  # its own consolidated metadata if it has some, as Zarr keeps it
+            own = doc.pop("consolidated_metadata", None)
+            doc = {"attributes": doc.pop("attributes", {}), **doc,
+                   "consolidated_metadata": own if isinstance(own, dict) else _empty()}
         out[key] = doc
         if doc["node_type"] != "group":
             return
@@ -108,7 +113,7 @@ def update_study(store_path: str | Path, study: str) -> bool:
                         if k != study and not k.startswith(prefix)}
             metadata.update(study_entries(store_path, study))
         else:
-            consolidated, metadata = dict(EMPTY_CONSOLIDATED), store_entries(store_path)
+            consolidated, metadata = _empty(), store_entries(store_path)
     except (OSError, ValueError):
         return False
     # depth first, siblings together: Zarr rebuilds the tree from the flat keys by grouping neighbours
