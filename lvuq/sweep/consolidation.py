@@ -121,7 +121,7 @@ def update_study(store_path: str | Path, study: str) -> bool:
     doc["consolidated_metadata"] = consolidated
     tmp = root.with_name(f".zarr.json.{os.getpid()}.{time.time_ns()}.partial")
     try:
-        tmp.write_text(json.dumps(doc, indent=2))
+        tmp.write_text(json.dumps(doc))  # no indent: indented JSON takes the pure-Python encoder
         try:
             if root.read_bytes() != before:  # another driver rewrote the root meanwhile: Zarr walks it all
                 return False
