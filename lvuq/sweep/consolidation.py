@@ -32,17 +32,17 @@ import re
 import time
 from pathlib import Path
 
-__all__ = ["EMPTY_CONSOLIDATED", "store_entries", "study_entries", "update_study"]
+from lvuq.sweep.lease import TEMPORARY_NAME
 
-#: the consolidated metadata Zarr gives every group below the root in the root's document
-EMPTY_CONSOLIDATED = {"kind": "inline", "must_understand": False, "metadata": {}}
+__all__ = ["rewrite_root", "store_entries", "study_entries", "update_study"]
+
+# the temporary folders of lvuq's atomic writes (a lease's next generation; files are never nodes)
+_TEMPORARY = re.compile(TEMPORARY_NAME + r"\Z")
 
 
 def _empty() -> dict:
-    return {**EMPTY_CONSOLIDATED, "metadata": {}}
-
-# the temporary objects of lvuq's atomic writes (a lease's tmp-<token> folder; files are never nodes)
-_TEMPORARY = re.compile(r"tmp-[0-9a-f]{32}\Z")
+    """The consolidated metadata Zarr gives every group below the root in the root's document."""
+    return {"kind": "inline", "must_understand": False, "metadata": {}}
 
 
 def _node(folder: str) -> dict | None:
@@ -119,14 +119,23 @@ def update_study(store_path: str | Path, study: str) -> bool:
     # depth first, siblings together: Zarr rebuilds the tree from the flat keys by grouping neighbours
     consolidated["metadata"] = dict(sorted(metadata.items(), key=lambda kv: kv[0].split("/")))
     doc["consolidated_metadata"] = consolidated
+    return rewrite_root(store_path, doc, unless_changed_from=before)
+
+
+def rewrite_root(store_path: str | Path, doc: dict, unless_changed_from: bytes | None = None) -> bool:
+    """Replace the root's ``zarr.json`` by ``doc`` atomically (a temporary file renamed over it); with
+    ``unless_changed_from``, only if the root still holds those bytes just before the replace (False if
+    another process rewrote it meanwhile, or it cannot be read). True if written."""
+    root = Path(store_path) / "zarr.json"
     tmp = root.with_name(f".zarr.json.{os.getpid()}.{time.time_ns()}.partial")
     try:
         tmp.write_text(json.dumps(doc))  # no indent: indented JSON takes the pure-Python encoder
-        try:
-            if root.read_bytes() != before:  # another driver rewrote the root meanwhile: Zarr walks it all
+        if unless_changed_from is not None:
+            try:
+                if root.read_bytes() != unless_changed_from:
+                    return False
+            except OSError:
                 return False
-        except OSError:
-            return False
         os.replace(tmp, root)
     finally:
         tmp.unlink(missing_ok=True)

@@ -52,6 +52,9 @@ from typing import Callable, Iterator
 from lvuq.errors import StoreError, StudyBusyError
 from lvuq.stophook import stop_point
 
+#: the name of the folder a driver writes whole before renaming it to the next generation (``tmp-<token>``)
+TEMPORARY_NAME = r"tmp-[0-9a-f]{32}"
+
 __all__ = ["HEARTBEAT", "LEASE", "TIMEOUT", "Lease", "describe", "lease_state", "study_lease"]
 
 log = logging.getLogger(__name__)

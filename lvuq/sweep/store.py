@@ -32,6 +32,7 @@ import numpy as np
 
 from lvuq.errors import StoreError, did_you_mean
 from lvuq.sweep.chunkfiles import ChunkFiles
+from lvuq.sweep.lease import TEMPORARY_NAME
 
 __all__ = [
     "ChunkFiles",
@@ -76,7 +77,7 @@ warnings.filterwarnings("ignore", message="Consolidated metadata is currently no
 #: The temporary files and folders of lvuq's own atomic writes (``.<name>.<unique>.partial``, a lease's
 #: ``tmp-<token>``: :mod:`lvuq.sweep.lease`) that a consolidation's walk may catch for a moment, as Zarr's
 #: warning names them. Ignored for the whole process, as the note above; other unknown objects still show.
-TEMPORARY_OBJECTS = r"Object at (\S*/)?(\.[^/\s]+\.partial|tmp-[0-9a-f]{32}) is not recognized"
+TEMPORARY_OBJECTS = rf"Object at (\S*/)?(\.[^/\s]+\.partial|{TEMPORARY_NAME}) is not recognized"
 warnings.filterwarnings("ignore", message=TEMPORARY_OBJECTS, category=UserWarning)
 
 FORMAT = 2
@@ -370,13 +371,12 @@ def drop_consolidated(store_path: str | Path) -> None:
     """Remove the root's consolidated metadata (atomic rewrite of the root zarr.json; driver only)."""
     import json
 
+    from lvuq.sweep.consolidation import rewrite_root
+
     store_path = Path(store_path)
     doc = json.loads((store_path / "zarr.json").read_text())
-    if doc.pop("consolidated_metadata", None) is None:
-        return
-    tmp = store_path / f".zarr.json.{os.getpid()}.{time.time_ns()}.partial"
-    tmp.write_text(json.dumps(doc, indent=2))
-    os.replace(tmp, store_path / "zarr.json")
+    if doc.pop("consolidated_metadata", None) is not None:
+        rewrite_root(store_path, doc)
 
 
 # -------------------------------------------------------------- worker side
