@@ -13,16 +13,62 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ChunkFiles"]
+__all__ = ["ChunkCodec", "ChunkFiles", "atomic_write"]
+
+
+class ChunkCodec:
+    """The encoding of one chunk of a per-sample array: ``bytes`` (little endian) or ``vlen-utf8``, then
+    optionally ``zstd`` - that of the live chunk files and of the inner chunks of lvuq's shards
+    (:mod:`lvuq.sweep.shardfiles`). A chunk is stored whole: the last one of an array padded with the
+    fill value."""
+
+    def __init__(self, meta: dict, codecs: list, chunk_shape: tuple):
+        import numcodecs
+
+        self.chunk_shape = tuple(chunk_shape)
+        self.string = meta["data_type"] == "string"
+        self.dtype = np.dtype(object) if self.string else np.dtype(meta["data_type"]).newbyteorder("<")
+        fill = meta["fill_value"]
+        self.fill = fill if self.string else np.array(float("nan") if fill == "NaN" else fill, self.dtype)[()]
+        zstd = codecs[1:]
+        self.zstd = numcodecs.Zstd(**zstd[0].get("configuration", {})) if zstd else None
+        self.vlen = numcodecs.VLenUTF8() if self.string else None
+
+    @staticmethod
+    def handles(meta: dict, codecs: list) -> bool:
+        """Whether the data type and the codecs of a chunk are the kind described above."""
+        dtype = meta.get("data_type")
+        return bool(codecs and all(c.get("name") == "zstd" for c in codecs[1:]) and len(codecs) <= 2
+                    and ((dtype == "string" and codecs[0].get("name") == "vlen-utf8")
+                         or (dtype in _NUMERIC and codecs[0].get("name") == "bytes"
+                             and codecs[0].get("configuration", {}).get("endian", "little") == "little")))
+
+    def decode(self, data: bytes) -> np.ndarray:
+        raw = self.zstd.decode(data) if self.zstd else data
+        if self.string:
+            return np.asarray(self.vlen.decode(raw), dtype=object).reshape(self.chunk_shape)
+        return np.frombuffer(raw, dtype=self.dtype).reshape(self.chunk_shape)
+
+    def empty(self) -> np.ndarray:
+        return np.full(self.chunk_shape, self.fill, dtype=self.dtype)
+
+    def encode(self, rows: np.ndarray) -> bytes | None:
+        """The stored bytes of a chunk's rows (fewer than a chunk: padded); None if all are the fill value
+        (a chunk Zarr does not store by default)."""
+        if rows.shape[0] < self.chunk_shape[0]:
+            rows = np.concatenate([rows, self.empty()[rows.shape[0]:]])
+        if _all_fill(rows, self.fill):
+            return None
+        raw = self.vlen.encode(rows.ravel()) if self.string else np.ascontiguousarray(rows).tobytes()
+        return self.zstd.encode(raw) if self.zstd else raw
 
 
 class ChunkFiles:
     """Direct reads and writes of the chunk files of one live worker-written array.
 
     The live layout (chunks of ``block`` samples, default chunk keys ``c/<k>``
-    or ``c/<k>/0``, no sharding, codecs ``bytes`` or ``vlen-utf8`` then
-    optionally ``zstd``) is simple enough to encode here, in the calling
-    thread: one atomic file write (temporary file, ``os.replace``) per block,
+    or ``c/<k>/0``, no sharding, codecs of :class:`ChunkCodec`) is simple enough to encode here, in the
+    calling thread: one atomic file write (temporary file, ``os.replace``) per block,
     byte for byte what Zarr writes (tests/test_store.py checks it), without
     Zarr's event-loop round trips (~1 ms per array and task, most of a
     one-sample task's cost). As Zarr does by default, a block that is all
@@ -31,17 +77,10 @@ class ChunkFiles:
     """
 
     def __init__(self, path: Path, meta: dict):
-        import numcodecs
-
         self.path, self.shape = path, tuple(meta["shape"])
         self.block = int(meta["chunk_grid"]["configuration"]["chunk_shape"][0])
-        self.string = meta["data_type"] == "string"
-        self.dtype = np.dtype(object) if self.string else np.dtype(meta["data_type"]).newbyteorder("<")
-        fill = meta["fill_value"]
-        self.fill = fill if self.string else np.array(float("nan") if fill == "NaN" else fill, self.dtype)[()]
-        zstd = meta["codecs"][1:]
-        self.zstd = numcodecs.Zstd(**zstd[0].get("configuration", {})) if zstd else None
-        self.vlen = numcodecs.VLenUTF8() if self.string else None
+        self.codec = ChunkCodec(meta, meta["codecs"], (self.block,) + self.shape[1:])
+        self.dtype = self.codec.dtype
         self.tail = f"{os.sep}0" if len(self.shape) == 2 else ""  # 2-D: one chunk across the columns
         self.root = f"{os.fspath(path)}{os.sep}c{os.sep}"  # str paths: pathlib costs ~20 us per chunk
 
@@ -52,28 +91,15 @@ class ChunkFiles:
 
         meta = json.loads((path / "zarr.json").read_text())
         grid, codecs = meta.get("chunk_grid", {}), meta.get("codecs", [])
-        dtype = meta.get("data_type")
         ok = (grid.get("name") == "regular"
               and meta.get("chunk_key_encoding") == {"name": "default", "configuration": {"separator": "/"}}
               and len(meta["shape"]) in (1, 2) and not meta.get("storage_transformers")
               and (len(meta["shape"]) == 1 or grid["configuration"]["chunk_shape"][1] == meta["shape"][1])
-              and codecs and all(c["name"] == "zstd" for c in codecs[1:]) and len(codecs) <= 2
-              and ((dtype == "string" and codecs[0]["name"] == "vlen-utf8")
-                   or (dtype in _NUMERIC and codecs[0]["name"] == "bytes"
-                       and codecs[0].get("configuration", {}).get("endian", "little") == "little")))
+              and ChunkCodec.handles(meta, codecs))
         return cls(path, meta) if ok else None
 
     def _file(self, k: int) -> str:
         return f"{self.root}{k}{self.tail}"
-
-    def _decode(self, data: bytes) -> np.ndarray:
-        raw = self.zstd.decode(data) if self.zstd else data
-        if self.string:
-            return np.asarray(self.vlen.decode(raw), dtype=object).reshape((self.block,) + self.shape[1:])
-        return np.frombuffer(raw, dtype=self.dtype).reshape((self.block,) + self.shape[1:])
-
-    def _empty(self) -> np.ndarray:
-        return np.full((self.block,) + self.shape[1:], self.fill, dtype=self.dtype)
 
     def __getitem__(self, sel: slice) -> np.ndarray:
         lo, hi, _ = sel.indices(self.shape[0])
@@ -83,12 +109,16 @@ class ChunkFiles:
         for k in range(lo // self.block, (hi - 1) // self.block + 1):
             try:
                 with open(self._file(k), "rb") as f:
-                    parts.append(self._decode(f.read()))
+                    parts.append(self.codec.decode(f.read()))
             except FileNotFoundError:
-                parts.append(self._empty())
+                parts.append(self.codec.empty())
         first = (lo // self.block) * self.block
         out = np.concatenate(parts) if len(parts) > 1 else parts[0]
         return np.array(out[lo - first:hi - first], dtype=self.dtype.newbyteorder("="))
+
+    def write_all(self, values) -> None:
+        """Write the whole array (one atomic write per block), as Zarr's ``array[...] = values`` does."""
+        self[:] = values
 
     def __setitem__(self, sel: slice, values) -> None:
         """Write rows ``sel`` (whole blocks, or up to the end of the array), one atomic write per block."""
@@ -97,16 +127,13 @@ class ChunkFiles:
             raise ValueError(f"{self.path}: rows {lo}:{hi} are not whole blocks of {self.block}")
         values = np.asarray(values, dtype=self.dtype).reshape((hi - lo,) + self.shape[1:])
         for k in range(lo // self.block, -(-hi // self.block)):
-            rows = values[k * self.block - lo:min((k + 1) * self.block, hi) - lo]
-            if rows.shape[0] < self.block:  # the last block of the array is stored whole, padded
-                rows = np.concatenate([rows, self._empty()[rows.shape[0]:]])
+            data = self.codec.encode(values[k * self.block - lo:min((k + 1) * self.block, hi) - lo])
             path = self._file(k)
-            if _all_fill(rows, self.fill):
+            if data is None:
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(path)
                 continue
-            raw = self.vlen.encode(rows.ravel()) if self.string else np.ascontiguousarray(rows).tobytes()
-            _atomic_write(path, self.zstd.encode(raw) if self.zstd else raw, os.fspath(self.path))
+            atomic_write(path, data, os.fspath(self.path))
 
 
 _NUMERIC = {"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "float32", "float64"}
@@ -118,7 +145,7 @@ def _all_fill(values: np.ndarray, fill) -> bool:
     return bool(np.all(values == fill))
 
 
-def _atomic_write(path: str, data: bytes, root: str) -> None:
+def atomic_write(path: str, data: bytes, root: str) -> None:
     """Write a file whole or not at all (temporary file in the same folder, then ``os.replace``).
 
     Missing chunk folders below the array's folder ``root`` are created, never ``root`` itself:

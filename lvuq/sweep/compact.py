@@ -88,15 +88,26 @@ def count_files(path: str | Path) -> int:
     return n
 
 
-def _sample_arrays(g) -> list[str]:
-    return sorted(name for name, arr in g.arrays()
-                  if arr.metadata.dimension_names and arr.metadata.dimension_names[0] == "sample")
+def _sample_arrays(gpath: Path) -> list[str]:
+    """The study's per-sample arrays (dimension ``sample`` first), by name, from their ``zarr.json``."""
+    names = []
+    for entry in os.scandir(gpath):
+        if not entry.is_dir():
+            continue
+        try:
+            meta = _meta(Path(entry.path))
+        except FileNotFoundError:
+            continue
+        if meta.get("node_type") == "array" and (meta.get("dimension_names") or [None])[0] == "sample":
+            names.append(entry.name)
+    return sorted(names)
 
 
 def is_compacted(store_path: str | Path, study: str) -> bool:
     """Whether any per-sample array of the study is in the compacted layout."""
     gpath = Path(store_path) / study
-    return any(_compacted_meta(_meta(gpath / name)) for name in _sample_arrays(st.open_study(store_path, study)))
+    st.open_study(store_path, study)  # StoreError for a study that is not there
+    return any(_compacted_meta(_meta(gpath / name)) for name in _sample_arrays(gpath))
 
 
 def _clean(path: Path) -> None:
@@ -118,9 +129,9 @@ def has_staging(store_path: str | Path, study: str) -> bool:
 def recover(store_path: str | Path, study: str) -> None:
     """Finish the clean-up of an interrupted compaction, expansion or staging change (driver only)."""
     gpath = Path(store_path) / study
-    g = st.open_study(store_path, study)
+    st.open_study(store_path, study)  # StoreError for a study that is not there
     _remove_partials(Path(store_path), gpath)
-    for name in _sample_arrays(g):
+    for name in _sample_arrays(gpath):
         _clean(gpath / name)
     if (gpath / SCRATCH).exists():
         log.info("%s: removing the scratch copies of an interrupted compaction", gpath)
@@ -193,26 +204,51 @@ def _layout(name: str, ndim_rest: tuple, compacted: bool, block: int) -> dict:
             "chunk_key_encoding": {"name": "default", "separator": "/"}}
 
 
+def _layout_meta(meta: dict, layout: dict) -> dict:
+    """The ``zarr.json`` of an array rewritten in ``layout`` (:func:`_layout`): ``meta`` with its chunk grid,
+    chunk keys and codecs replaced, the chunks' own codecs kept - what Zarr's ``create_array`` with the
+    same arguments writes (``tests/test_shardfiles.py`` compares them)."""
+    codecs = meta["codecs"]
+    inner = codecs[0]["configuration"]["codecs"] if codecs and codecs[0]["name"] == "sharding_indexed" else codecs
+    encoding = layout["chunk_key_encoding"]
+    out = dict(meta)
+    out["chunk_grid"] = {"name": "regular",
+                         "configuration": {"chunk_shape": list(layout["shards"] or layout["chunks"])}}
+    out["chunk_key_encoding"] = {"name": encoding["name"], "configuration": {"separator": encoding["separator"]}}
+    out["codecs"] = inner if not layout["shards"] else [{"name": "sharding_indexed", "configuration": {
+        "chunk_shape": list(layout["chunks"]), "codecs": inner,
+        "index_codecs": [{"name": "bytes", "configuration": {"endian": "little"}}, {"name": "crc32c"}],
+        "index_location": "end"}}]
+    return out
+
+
 def _relayout(g, gpath: Path, name: str, compacted: bool, block: int, data=None) -> bool:
     """Rewrite one array in the compacted (or live) layout by the protocol above, with ``data``
-    (default: its own); False if it already is in that layout and no ``data`` is given."""
+    (default: its own); False if it already is in that layout and no ``data`` is given. Its new
+    ``zarr.json`` and data files are written here (:func:`_layout_meta`, :func:`lvuq.sweep.store.direct_files`),
+    through Zarr only for a layout those do not cover."""
     dst = gpath / name
     meta = _meta(dst)
     if _compacted_meta(meta) == compacted and data is None:
         return False
-    arr = g[name]
     if data is None:
-        direct = st.ChunkFiles.of(dst)
-        data = direct[:] if direct is not None else arr[...]
-    scratch = g.require_group(SCRATCH)
-    dtype = str if meta["data_type"] == "string" else arr.dtype
-    new = scratch.create_array(name, shape=arr.shape, dtype=dtype, fill_value=arr.fill_value,
-                               dimension_names=meta.get("dimension_names"), attributes=dict(arr.attrs),
-                               overwrite=True, **_layout(name, tuple(arr.shape[1:]), compacted, block))
-    if arr.shape[0]:
-        new[...] = data
-    stop_point("compact.scratch")
+        direct = st.direct_files(dst)
+        data = direct[:] if direct is not None else g[name][...]
     src = gpath / SCRATCH / name
+    if src.exists():  # an interrupted attempt's copy
+        shutil.rmtree(src)
+    src.mkdir(parents=True)
+    layout = _layout(name, tuple(meta["shape"][1:]), compacted, block)
+    (src / "zarr.json").write_text(json.dumps(_layout_meta(meta, layout), indent=2))
+    if meta["shape"][0]:
+        direct = st.direct_files(src)
+        if direct is not None:
+            direct.write_all(data)
+        else:
+            import zarr
+
+            zarr.open_array(src, mode="r+", zarr_format=3)[...] = data
+    stop_point("compact.scratch")
     _clean(dst)  # strays of an interrupted attempt
     for entry in src.iterdir():
         if entry.name != "zarr.json":
@@ -240,7 +276,7 @@ def _rewrite_held(store_path: Path, study: str, compacted: bool, keep_live: bool
     staged = has_staging(store_path, study)
     merged = (st.read_arrays(store_path, study, [n for n in st.WORKER_ARRAYS if n in g], whole=True)
               if staged else {})
-    names = [n for n in _sample_arrays(g) if _compacted_meta(_meta(gpath / n)) != compacted or n in merged]
+    names = [n for n in _sample_arrays(gpath) if _compacted_meta(_meta(gpath / n)) != compacted or n in merged]
     live = keep_live and compacted  # rows still to run: a fresh staging group for them
     out = {"study": study, "layout": "compacted" if compacted else "live", "arrays": names,
            "merged_staging": staged, "files_before": count_files(gpath)}
@@ -291,10 +327,10 @@ def finish_compaction(store_path: str | Path, study: str) -> dict | None:
     status = st.read_status(store_path, study)
     if np.any((status == st.PENDING) | (status == st.RUNNING)):
         return None
-    g = st.open_study(store_path, study)
+    st.open_study(store_path, study)
     leftovers = (gpath / SCRATCH).exists() or (gpath / st.STAGING).exists() or any(
         gpath.glob(f"{st.STAGING}.merged-*"))
-    if not leftovers and all(_compacted_meta(_meta(gpath / name)) for name in _sample_arrays(g)):
+    if not leftovers and all(_compacted_meta(_meta(gpath / name)) for name in _sample_arrays(gpath)):
         return None
     log.info("%s/%s: finishing an interrupted compaction", store_path, study)
     return compact_study(store_path, study)

@@ -41,6 +41,7 @@ __all__ = [
     "STAGING",
     "WORKER_ARRAYS",
     "consolidate",
+    "direct_files",
     "drop_consolidated",
     "FORMAT",
     "READABLE_FORMATS",
@@ -300,13 +301,21 @@ def _read(g, gpath: Path, names) -> dict[str, np.ndarray]:
                 continue
             for _ in range(5):
                 before = _stamp(gpath / k)
-                direct = ChunkFiles.of(gpath / k)  # live blocks: read the files here, ~10x faster than Zarr
+                direct = direct_files(gpath / k)  # live blocks or shards: read the files here, ~10x faster
                 data = direct[:] if direct is not None else np.asarray(g[k][...])
                 if _stamp(gpath / k) == before:
                     break
                 log.debug("%s/%s: layout switched while reading; reading again", gpath, k)
             out[k] = data
     return out
+
+
+def direct_files(path: Path):
+    """The direct reads of the array at ``path``: :class:`ChunkFiles` (live chunk files) or
+    :class:`lvuq.sweep.shardfiles.ShardFiles` (shards); None for any other layout (read through Zarr)."""
+    from lvuq.sweep.shardfiles import ShardFiles
+
+    return ChunkFiles.of(path) or ShardFiles.of(path)
 
 
 def _rewriting(store_path: Path, study: str) -> bool:
