@@ -13,7 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ChunkCodec", "ChunkFiles", "atomic_write"]
+__all__ = ["ChunkCodec", "ChunkFiles", "TEMPORARY_FOLDER", "atomic_write"]
+
+#: the name of a folder written whole before it is renamed into place: a lease's next generation
+#: (``tmp-<token>``, :mod:`lvuq.sweep.lease`); readers of the store pass over it
+TEMPORARY_FOLDER = r"tmp-[0-9a-f]{32}"
 
 
 class ChunkCodec:

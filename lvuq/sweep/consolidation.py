@@ -32,12 +32,12 @@ import re
 import time
 from pathlib import Path
 
-from lvuq.sweep.lease import TEMPORARY_NAME
+from lvuq.sweep.chunkfiles import TEMPORARY_FOLDER
 
 __all__ = ["rewrite_root", "store_entries", "study_entries", "update_study"]
 
 # the temporary folders of lvuq's atomic writes (a lease's next generation; files are never nodes)
-_TEMPORARY = re.compile(TEMPORARY_NAME + r"\Z")
+_TEMPORARY = re.compile(TEMPORARY_FOLDER + r"\Z")
 
 
 def _empty() -> dict:

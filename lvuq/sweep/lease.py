@@ -52,9 +52,6 @@ from typing import Callable, Iterator
 from lvuq.errors import StoreError, StudyBusyError
 from lvuq.stophook import stop_point
 
-#: the name of the folder a driver writes whole before renaming it to the next generation (``tmp-<token>``)
-TEMPORARY_NAME = r"tmp-[0-9a-f]{32}"
-
 __all__ = ["HEARTBEAT", "LEASE", "TIMEOUT", "Lease", "describe", "lease_state", "study_lease"]
 
 log = logging.getLogger(__name__)
@@ -286,7 +283,7 @@ def _acquire(store: Path, study: str, take_over: bool | Callable[[str], bool]) -
                 taken = f"study {study!r}: taking over the lease of {who}: {why}"
         token = uuid.uuid4().hex
         rec = _record(token)
-        tmp = lease_dir / f"tmp-{token}"
+        tmp = lease_dir / f"tmp-{token}"  # lvuq.sweep.chunkfiles.TEMPORARY_FOLDER: readers pass over it
         try:
             tmp.mkdir()
             _write_record(tmp, rec)

@@ -31,8 +31,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from lvuq.errors import StoreError, did_you_mean
-from lvuq.sweep.chunkfiles import ChunkFiles
-from lvuq.sweep.lease import TEMPORARY_NAME
+from lvuq.sweep.chunkfiles import TEMPORARY_FOLDER, ChunkFiles
 
 __all__ = [
     "ChunkFiles",
@@ -78,7 +77,7 @@ warnings.filterwarnings("ignore", message="Consolidated metadata is currently no
 #: The temporary files and folders of lvuq's own atomic writes (``.<name>.<unique>.partial``, a lease's
 #: ``tmp-<token>``: :mod:`lvuq.sweep.lease`) that a consolidation's walk may catch for a moment, as Zarr's
 #: warning names them. Ignored for the whole process, as the note above; other unknown objects still show.
-TEMPORARY_OBJECTS = rf"Object at (\S*/)?(\.[^/\s]+\.partial|{TEMPORARY_NAME}) is not recognized"
+TEMPORARY_OBJECTS = rf"Object at (\S*/)?(\.[^/\s]+\.partial|{TEMPORARY_FOLDER}) is not recognized"
 warnings.filterwarnings("ignore", message=TEMPORARY_OBJECTS, category=UserWarning)
 
 FORMAT = 2

@@ -194,8 +194,13 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
         study, _ = _with_kl(study, store)
         summary["spec_hash"] = study.spec_hash()
         return _dry_run(study, store, retry_failed, summary)
-    pending = None
-    if client is None and analysis:  # the study needs a cluster: it starts while the study is checked
+    pending, here = None, False
+    if client is None and analysis and _recorded_here(study, store, retry_failed, connect_opts):
+        here = True  # every sample recorded: analysis and report in this process, no cluster of its own started
+        from lvuq.sweep import workerfork
+
+        workerfork.stop()  # the workers' fork server that the command started first thing is not needed
+    elif client is None and analysis:  # the study needs a cluster: it starts while the study is checked
         from lvuq.sweep.clusters import connect_soon
 
         preload_report_on_workers()
@@ -213,7 +218,7 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
                 pending.release()  # the warm-up is submitted as soon as the cluster is there
             phases.add("checks", t_checks)
             _run_held(study, store, client, connect_opts, retry_failed, analysis, report_dir, summary, report,
-                      phases, pending)
+                      phases, pending, here)
     except BaseException:
         if pending is not None:
             pending.discard()  # a failed check or lease: the cluster closed unused (a no-op once it was used)
@@ -230,8 +235,10 @@ def run_study(study_path: str | Path | Study, store: str | Path | None = None, w
 
 
 def _run_held(study, store, client, connect_opts, retry_failed, analysis, report_dir, summary, report,
-              phases: Phases, pending=None) -> None:
-    """The run of :func:`run_study` once it holds the study's lease (``pending``: the cluster being started)."""
+              phases: Phases, pending=None, here: bool = False) -> None:
+    """The run of :func:`run_study` once it holds the study's lease (``pending``: the cluster being started;
+    ``here``: every sample was recorded, the analysis runs in this process unless the lease's holder finds
+    samples to run after all)."""
     t_cluster = time.time()
 
     def connected(cl) -> list:
@@ -259,6 +266,10 @@ def _run_held(study, store, client, connect_opts, retry_failed, analysis, report
                        n_samples=int(st.read_status(store, study.name).size))
     else:
         ready = _prepare_run(study, store, retry_failed, summary, report, phases)  # while the cluster starts
+        if here and not ready["todo"].size:  # nothing to run: no cluster
+            _run(None, ready, study, store, summary, report, phases)
+            _analysis(None, study, store, report_dir, summary, report, phases)
+            return
         with cluster_client(client=client, pending=pending, **connect_opts) as cl:
             warming = connected(cl)  # the workers' warm-up began as soon as the cluster was there
             ahead: list = []  # the analysis imported on idle workers at the end of the samples
@@ -295,6 +306,23 @@ def _check_low_fidelity(study: Study, store: Path) -> None:
     if not ((store / "zarr.json").is_file() and low in st.list_studies(store)):
         raise StoreError(f"{study.path}: correction.low_fidelity = {low!r}: no such study in {store}; run {low!r} "
                          "first, or both as one collection (or this one with --no-analysis)")
+
+
+def _recorded_here(study: Study, store: Path, retry_failed: bool, connect_opts: dict) -> bool:
+    """Whether this run would start a local cluster of its own only for the analysis and report of a study
+    whose samples are all recorded (:func:`_finished`): they then run in this process, as ``lvuq report``
+    does, without the 2-3 s of a cluster's start. A kept or named cluster is used as before; a new
+    study (no group in the store yet) is not read at all, so that its cluster starts at once."""
+    from lvuq.sweep import workerfork
+
+    own = workerfork.forks_for(connect_opts.get("cluster") or "local", connect_opts.get("scheduler"),
+                               connect_opts.get("scheduler_file"))
+    if not own or study.design.adaptive or not (store / study.name / "zarr.json").is_file():
+        return False
+    try:
+        return _finished(study, store, retry_failed)
+    except Exception:  # noqa: BLE001 - a store this cannot read: the run's own checks say what is wrong
+        return False
 
 
 def _finished(study: Study, store: Path, retry_failed: bool) -> bool:
@@ -459,8 +487,10 @@ def _analysis(client, study, store, report_dir, summary, report, phases: Phases)
     from concurrent.futures import ThreadPoolExecutor
 
     with phases.phase("analysis"):
-        n = _analysis_parts(client, study)
-        if n == 1:
+        n = 0 if client is None else _analysis_parts(client, study)
+        if n == 0:  # no cluster: in this process
+            out, surrogates = analysis_task(str(store), study.name)
+        elif n == 1:
             out, surrogates = client.submit(analysis_task, str(store), study.name, pure=False).result()
         else:  # the QoIs split over the workers; equal to the analysis in one task
             out, surrogates = merge_parts(client.gather(
@@ -469,6 +499,7 @@ def _analysis(client, study, store, report_dir, summary, report, phases: Phases)
     dest = Path(report_dir) if report_dir else store.parent / f"report-{study.name}"
     with phases.phase("report"), ThreadPoolExecutor(1) as pool:
         stored = pool.submit(store_surrogates, store, study.name, out, surrogates)  # while the workers draw
-        summary["report"] = str(write_report(str(store), study.name, dest, analysis=out, render=_render_on(client)))
+        summary["report"] = str(write_report(str(store), study.name, dest, analysis=out,
+                                             render=None if client is None else _render_on(client)))
         stored.result()
     report(f"analysis and report in {time.perf_counter() - t0:.1f} s: {summary['report']}")
