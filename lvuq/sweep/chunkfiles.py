@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ChunkCodec", "ChunkFiles", "TEMPORARY_FOLDER", "atomic_write"]
+__all__ = ["ChunkCodec", "ChunkFiles", "TEMPORARY_FOLDER", "atomic_write", "store_file"]
 
 #: the name of a folder written whole before it is renamed into place: a lease's next generation
 #: (``tmp-<token>``, :mod:`lvuq.sweep.lease`); readers of the store pass over it
@@ -56,6 +56,15 @@ class ChunkCodec:
     def empty(self) -> np.ndarray:
         return np.full(self.chunk_shape, self.fill, dtype=self.dtype)
 
+    def rows(self, parts: list[np.ndarray], lo: int, hi: int) -> np.ndarray:
+        """Rows ``lo:hi`` (native byte order) of consecutive decoded chunks ``parts``, the first of which holds
+        row ``lo``; no rows for an empty range."""
+        if hi <= lo:
+            return np.empty((0,) + self.chunk_shape[1:], dtype=self.dtype.newbyteorder("="))
+        first = (lo // self.chunk_shape[0]) * self.chunk_shape[0]
+        out = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        return np.array(out[lo - first:hi - first], dtype=self.dtype.newbyteorder("="))
+
     def encode(self, rows: np.ndarray) -> bytes | None:
         """The stored bytes of a chunk's rows (fewer than a chunk: padded); None if all are the fill value
         (a chunk Zarr does not store by default)."""
@@ -89,11 +98,12 @@ class ChunkFiles:
         self.root = f"{os.fspath(path)}{os.sep}c{os.sep}"  # str paths: pathlib costs ~20 us per chunk
 
     @classmethod
-    def of(cls, path: Path) -> "ChunkFiles | None":
-        """The direct I/O of the array at ``path`` if its layout is the live one described above."""
+    def of(cls, path: Path, meta: dict | None = None) -> "ChunkFiles | None":
+        """The direct I/O of the array at ``path`` (``meta``: its ``zarr.json``, read if not given) if its
+        layout is the live one described above."""
         import json
 
-        meta = json.loads((path / "zarr.json").read_text())
+        meta = json.loads((path / "zarr.json").read_text()) if meta is None else meta
         grid, codecs = meta.get("chunk_grid", {}), meta.get("codecs", [])
         ok = (grid.get("name") == "regular"
               and meta.get("chunk_key_encoding") == {"name": "default", "configuration": {"separator": "/"}}
@@ -107,18 +117,14 @@ class ChunkFiles:
 
     def __getitem__(self, sel: slice) -> np.ndarray:
         lo, hi, _ = sel.indices(self.shape[0])
-        if hi <= lo:
-            return np.empty((0,) + self.shape[1:], dtype=self.dtype.newbyteorder("="))
         parts = []
-        for k in range(lo // self.block, (hi - 1) // self.block + 1):
+        for k in range(lo // self.block, (hi - 1) // self.block + 1 if hi > lo else 0):
             try:
                 with open(self._file(k), "rb") as f:
                     parts.append(self.codec.decode(f.read()))
             except FileNotFoundError:
                 parts.append(self.codec.empty())
-        first = (lo // self.block) * self.block
-        out = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        return np.array(out[lo - first:hi - first], dtype=self.dtype.newbyteorder("="))
+        return self.codec.rows(parts, lo, hi)
 
     def write_all(self, values) -> None:
         """Write the whole array (one atomic write per block), as Zarr's ``array[...] = values`` does."""
@@ -132,12 +138,7 @@ class ChunkFiles:
         values = np.asarray(values, dtype=self.dtype).reshape((hi - lo,) + self.shape[1:])
         for k in range(lo // self.block, -(-hi // self.block)):
             data = self.codec.encode(values[k * self.block - lo:min((k + 1) * self.block, hi) - lo])
-            path = self._file(k)
-            if data is None:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(path)
-                continue
-            atomic_write(path, data, os.fspath(self.path))
+            store_file(self._file(k), data, os.fspath(self.path))
 
 
 _NUMERIC = {"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "float32", "float64"}
@@ -147,6 +148,16 @@ def _all_fill(values: np.ndarray, fill) -> bool:
     if values.dtype.kind == "f" and np.isnan(fill):
         return bool(np.isnan(values).all())
     return bool(np.all(values == fill))
+
+
+def store_file(path: str, data: bytes | None, root: str) -> None:
+    """Write a chunk's or a shard's file atomically (:func:`atomic_write`), or remove it where ``data`` is
+    None (fill values only: no file, as Zarr does by default)."""
+    if data is None:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+    else:
+        atomic_write(path, data, root)
 
 
 def atomic_write(path: str, data: bytes, root: str) -> None:

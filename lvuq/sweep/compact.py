@@ -56,6 +56,7 @@ import numpy as np
 from lvuq.errors import StoreError
 from lvuq.stophook import stop_point
 from lvuq.sweep import store as st
+from lvuq.sweep.shardfiles import INDEX_CODECS
 
 __all__ = ["COMPACT_CHUNK", "COMPACT_SHARD", "compact_study", "count_files", "expand_study", "finish_compaction",
            "has_staging", "is_compacted", "recover"]
@@ -217,8 +218,7 @@ def _layout_meta(meta: dict, layout: dict) -> dict:
     out["chunk_key_encoding"] = {"name": encoding["name"], "configuration": {"separator": encoding["separator"]}}
     out["codecs"] = inner if not layout["shards"] else [{"name": "sharding_indexed", "configuration": {
         "chunk_shape": list(layout["chunks"]), "codecs": inner,
-        "index_codecs": [{"name": "bytes", "configuration": {"endian": "little"}}, {"name": "crc32c"}],
-        "index_location": "end"}}]
+        "index_codecs": INDEX_CODECS, "index_location": "end"}}]
     return out
 
 

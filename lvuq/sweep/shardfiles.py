@@ -23,12 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from lvuq.sweep.chunkfiles import ChunkCodec, atomic_write
+from lvuq.sweep.chunkfiles import ChunkCodec, store_file
 
-__all__ = ["ShardFiles"]
+__all__ = ["INDEX_CODECS", "ShardFiles"]
 
 _EMPTY = np.uint64(2**64 - 1)
-_INDEX_CODECS = [{"name": "bytes", "configuration": {"endian": "little"}}, {"name": "crc32c"}]
+#: the codecs of a shard's index, the only ones lvuq reads and writes (Zarr's default)
+INDEX_CODECS = [{"name": "bytes", "configuration": {"endian": "little"}}, {"name": "crc32c"}]
 
 
 def _crc32c(data: bytes) -> bytes:
@@ -53,9 +54,10 @@ class ShardFiles:
         self._key = lambda s: os.path.join(os.fspath(path), *f"{prefix}{s}{tail}".split("/"))
 
     @classmethod
-    def of(cls, path: Path) -> "ShardFiles | None":
-        """The direct I/O of the array at ``path`` if it is sharded as described above, else None."""
-        meta = json.loads((path / "zarr.json").read_text())
+    def of(cls, path: Path, meta: dict | None = None) -> "ShardFiles | None":
+        """The direct I/O of the array at ``path`` (``meta``: its ``zarr.json``, read if not given) if it is
+        sharded as described above, else None."""
+        meta = json.loads((path / "zarr.json").read_text()) if meta is None else meta
         codecs, grid, shape = meta.get("codecs", []), meta.get("chunk_grid", {}), meta.get("shape", [])
         if not (len(codecs) == 1 and codecs[0].get("name") == "sharding_indexed" and grid.get("name") == "regular"
                 and len(shape) in (1, 2) and not meta.get("storage_transformers")):
@@ -63,7 +65,7 @@ class ShardFiles:
         sharding = codecs[0].get("configuration", {})
         outer, inner = grid["configuration"]["chunk_shape"], sharding.get("chunk_shape", [])
         encoding = meta.get("chunk_key_encoding", {})
-        ok = (sharding.get("index_location", "end") == "end" and sharding.get("index_codecs") == _INDEX_CODECS
+        ok = (sharding.get("index_location", "end") == "end" and sharding.get("index_codecs") == INDEX_CODECS
               and len(inner) == len(shape) and outer[0] % inner[0] == 0
               and all(o == i == s for o, i, s in zip(outer[1:], inner[1:], shape[1:]))
               and encoding.get("name") in ("default", "v2")
@@ -93,18 +95,14 @@ class ShardFiles:
         lo, hi, step = sel.indices(self.shape[0])
         if step != 1:
             raise ValueError(f"{self.path}: only contiguous rows are read directly")
-        if hi <= lo:
-            return np.empty((0,) + self.shape[1:], dtype=self.codec.dtype.newbyteorder("="))
         parts = []
-        for s in range(lo // self.shard, (hi - 1) // self.shard + 1):
+        for s in range(lo // self.shard, (hi - 1) // self.shard + 1 if hi > lo else 0):
             chunks = self._read_shard(s)
             first, last = s * self.per_shard, min((s + 1) * self.per_shard, -(-hi // self.block))
             for k in range(max(first, lo // self.block), last):
                 chunk = chunks[k - first]
                 parts.append(self.codec.empty() if chunk is None else chunk)
-        first = (lo // self.block) * self.block
-        out = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        return np.array(out[lo - first:hi - first], dtype=self.codec.dtype.newbyteorder("="))
+        return self.codec.rows(parts, lo, hi)
 
     def write_all(self, values) -> None:
         """Write the whole array (every shard file, one atomic write each; a shard of fill values only has no
@@ -124,12 +122,6 @@ class ShardFiles:
                 buffers.append(encoded)
                 index[j] = offset, len(encoded)
                 offset += len(encoded)
-            path = self._key(s)
-            if not buffers:
-                try:
-                    os.unlink(path)
-                except FileNotFoundError:
-                    pass
-                continue
             raw = index.tobytes()
-            atomic_write(path, b"".join(buffers) + raw + _crc32c(raw), os.fspath(self.path))
+            store_file(self._key(s), b"".join(buffers) + raw + _crc32c(raw) if buffers else None,
+                       os.fspath(self.path))

@@ -312,9 +312,12 @@ def _read(g, gpath: Path, names) -> dict[str, np.ndarray]:
 def direct_files(path: Path):
     """The direct reads of the array at ``path``: :class:`ChunkFiles` (live chunk files) or
     :class:`lvuq.sweep.shardfiles.ShardFiles` (shards); None for any other layout (read through Zarr)."""
+    import json
+
     from lvuq.sweep.shardfiles import ShardFiles
 
-    return ChunkFiles.of(path) or ShardFiles.of(path)
+    meta = json.loads((path / "zarr.json").read_text())  # read once for both
+    return ChunkFiles.of(path, meta) or ShardFiles.of(path, meta)
 
 
 def _rewriting(store_path: Path, study: str) -> bool:
